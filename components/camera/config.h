@@ -1,0 +1,23 @@
+/* Camera: the FMI variables (generated) plus the delay line and the noise generator. */
+#ifndef CONFIG_H
+#define CONFIG_H
+
+#include "variables.h"
+
+#define MAX_DELAY 100 /* keep equal to delay_frames' max in variables.toml (a test checks) */
+
+typedef struct {
+    double s[3];      /* features [x1, y1, d_I], px, noise included */
+    double s_dot[3];  /* exact feature rate at capture, px/s */
+} Frame;
+
+typedef struct {
+    MODEL_VARIABLES
+    Frame line[MAX_DELAY + 1]; /* frame captured at step j lives in line[j mod (delay_frames + 1)] */
+    long steps;                /* frames captured so far (= completed steps) */
+    double noise[3];           /* noise of the frame to be captured at the current time, px */
+    double period;             /* length of the last step, s */
+    unsigned long long rng;    /* splitmix64 state */
+} ModelData;
+
+#endif

@@ -1,0 +1,54 @@
+/* The contract between the shared FMI layer (fmi2_wrapper.c) and one model.
+ *
+ * A model provides config.h (its ModelData struct: the generated MODEL_VARIABLES
+ * plus any internal state, plain data only so that FMU states are memcpy copies)
+ * and model.c with the three functions below. It never sees FMI types, states
+ * or callbacks; it reports problems through model_error / model_warning and a
+ * non-zero return value. */
+#ifndef FMI_MODEL_H
+#define FMI_MODEL_H
+
+#include <stddef.h>
+#include "config.h"
+
+typedef enum { VAR_REAL, VAR_INTEGER, VAR_BOOLEAN } VariableType;
+typedef enum { CAUSALITY_PARAMETER, CAUSALITY_INPUT, CAUSALITY_OUTPUT, CAUSALITY_LOCAL } Causality;
+typedef enum { BOUND_NONE, BOUND_INCLUSIVE, BOUND_EXCLUSIVE } BoundKind;
+
+typedef struct {
+    unsigned int vr;
+    const char *name;
+    VariableType type;
+    Causality causality;
+    size_t offset;          /* byte offset of the value in ModelData */
+    BoundKind low_kind;
+    double low;
+    BoundKind high_kind;
+    double high;
+} VariableInfo;
+
+/* Generated from variables.toml (variables.c). */
+extern const VariableInfo MODEL_VARIABLE_TABLE[];
+extern const size_t MODEL_N_VARIABLES;
+void model_set_start_values(ModelData *m);
+
+/* Opaque handle the model passes back when it reports something. */
+typedef struct ModelInstance ModelInstance;
+
+void model_error(ModelInstance *self, const char *format, ...);
+void model_warning(ModelInstance *self, const char *format, ...);
+
+/* Implemented by each model (model.c). Return 0 on success, non-zero after
+ * reporting the reason with model_error. */
+
+/* Parameters are set: check them together and set up the initial state. */
+int model_initialize(ModelInstance *self, ModelData *m, double time);
+
+/* Compute outputs and logged locals at `time` from the state and the inputs. */
+int model_outputs(ModelInstance *self, ModelData *m, double time);
+
+/* Advance the state from `time` to `time + h`, inputs held over the step.
+ * Called right after model_outputs at `time`. */
+int model_step(ModelInstance *self, ModelData *m, double time, double h);
+
+#endif

@@ -1,0 +1,102 @@
+/* Plant: Bosch SR800 SCARA, spec section 1.
+ *   x = l1 cos q1 + l2 cos(q1+q2),  y = l1 sin q1 + l2 sin(q1+q2),  z = h + q3
+ *   dynamic mode:   M(q) q'' + C(q, q') q' = q'_ref   (RK4, n_sub sub-steps)
+ *   kinematic mode: q' = q'_ref                        (exact for a held input) */
+#include <math.h>
+#include "fmi_model.h"
+
+/* q'' = M(q)^-1 (q'_ref - C(q, q') q') with X = [d12, a2, a3, m3, a1, d3]. */
+static void acceleration(const ModelData *m, const double q[3], const double qd[3], double qdd[3])
+{
+    const double s = sin(q[1]), c = cos(q[1]);
+    const double M11 = m->a1 + 2.0 * m->a2 * c, M12 = m->a3 + m->a2 * c, M22 = m->a3;
+    const double C11 = m->d12 - m->a2 * s * qd[1], C12 = -m->a2 * s * (qd[0] + qd[1]);
+    const double C21 = m->a2 * s * qd[0], C22 = m->d12;
+    const double r1 = m->q_dot_ref[0] - (C11 * qd[0] + C12 * qd[1]);
+    const double r2 = m->q_dot_ref[1] - (C21 * qd[0] + C22 * qd[1]);
+    const double det = M11 * M22 - M12 * M12;
+    qdd[0] = (M22 * r1 - M12 * r2) / det;
+    qdd[1] = (M11 * r2 - M12 * r1) / det;
+    qdd[2] = (m->q_dot_ref[2] - m->d3 * qd[2]) / m->m3;
+}
+
+static void forward_kinematics(ModelData *m)
+{
+    const double c1 = cos(m->q[0]), s1 = sin(m->q[0]);
+    const double c12 = cos(m->q[0] + m->q[1]), s12 = sin(m->q[0] + m->q[1]);
+    const double w1 = m->q_dot[0], w12 = m->q_dot[0] + m->q_dot[1];
+    m->x[0] = m->l1 * c1 + m->l2 * c12;
+    m->x[1] = m->l1 * s1 + m->l2 * s12;
+    m->x[2] = m->h + m->q[2];
+    m->x_dot[0] = -m->l1 * s1 * w1 - m->l2 * s12 * w12;
+    m->x_dot[1] = m->l1 * c1 * w1 + m->l2 * c12 * w12;
+    m->x_dot[2] = m->q_dot[2];
+}
+
+int model_initialize(ModelInstance *self, ModelData *m, double time)
+{
+    int i;
+    (void)time;
+    /* M is positive definite for every q2 only if a1 a3 - a3^2 - a2^2 > 0. */
+    if (m->mode == 1 && m->a1 * m->a3 - m->a3 * m->a3 - m->a2 * m->a2 <= 0.0) {
+        model_error(self, "a1 = %g, a2 = %g, a3 = %g: the inertia matrix M(q) is not positive definite "
+                          "(needs a1 a3 - a3^2 - a2^2 > 0)", m->a1, m->a2, m->a3);
+        return 1;
+    }
+    for (i = 0; i < 3; i++) {
+        m->q[i] = m->q0[i];
+        m->q_dot[i] = 0.0;
+    }
+    return 0;
+}
+
+int model_outputs(ModelInstance *self, ModelData *m, double time)
+{
+    (void)self;
+    (void)time;
+    forward_kinematics(m);
+    return 0;
+}
+
+int model_step(ModelInstance *self, ModelData *m, double time, double h)
+{
+    double q[3], qd[3], k1q[3], k1v[3], k2q[3], k2v[3], k3q[3], k3v[3], k4q[3], k4v[3], tmp_q[3], tmp_v[3];
+    const double dt = h / m->n_sub;
+    int i, n;
+    (void)self;
+    (void)time;
+    if (m->mode == 0) {
+        for (i = 0; i < 3; i++) {
+            m->q_dot[i] = m->q_dot_ref[i];
+            m->q[i] += h * m->q_dot_ref[i];
+        }
+        return 0;
+    }
+    for (i = 0; i < 3; i++) {
+        q[i] = m->q[i];
+        qd[i] = m->q_dot[i];
+    }
+    for (n = 0; n < m->n_sub; n++) {
+        /* classic RK4 on the state (q, q') */
+        for (i = 0; i < 3; i++) k1q[i] = qd[i];
+        acceleration(m, q, qd, k1v);
+        for (i = 0; i < 3; i++) { tmp_q[i] = q[i] + 0.5 * dt * k1q[i]; tmp_v[i] = qd[i] + 0.5 * dt * k1v[i]; }
+        for (i = 0; i < 3; i++) k2q[i] = tmp_v[i];
+        acceleration(m, tmp_q, tmp_v, k2v);
+        for (i = 0; i < 3; i++) { tmp_q[i] = q[i] + 0.5 * dt * k2q[i]; tmp_v[i] = qd[i] + 0.5 * dt * k2v[i]; }
+        for (i = 0; i < 3; i++) k3q[i] = tmp_v[i];
+        acceleration(m, tmp_q, tmp_v, k3v);
+        for (i = 0; i < 3; i++) { tmp_q[i] = q[i] + dt * k3q[i]; tmp_v[i] = qd[i] + dt * k3v[i]; }
+        for (i = 0; i < 3; i++) k4q[i] = tmp_v[i];
+        acceleration(m, tmp_q, tmp_v, k4v);
+        for (i = 0; i < 3; i++) {
+            q[i] += dt / 6.0 * (k1q[i] + 2.0 * k2q[i] + 2.0 * k3q[i] + k4q[i]);
+            qd[i] += dt / 6.0 * (k1v[i] + 2.0 * k2v[i] + 2.0 * k3v[i] + k4v[i]);
+        }
+    }
+    for (i = 0; i < 3; i++) {
+        m->q[i] = q[i];
+        m->q_dot[i] = qd[i];
+    }
+    return 0;
+}
