@@ -1,0 +1,171 @@
+"""The MCAP log: an observer that writes every instance's variables after each step.
+
+One channel per instance (``/plant``, ``/camera``, ...), one JSON message per
+communication point with named fields (arrays for indexed variables, so
+Foxglove plots ``/plant.q[0]``), a jsonschema per channel, and a
+``/cosim/status`` channel for warnings and the final status. log_time =
+publish_time = simulation time in integer ns (plus `epoch_ns`, recorded in the
+metadata).
+
+Crash safety: the writer flushes a chunk every `flush_every` messages, so a
+killed run loses at most that many; the file is written as ``<path>.partial``
+and renamed to `<path>` only when the run completed. A run that failed or was
+interrupted keeps the ``.partial`` name but is still a finished, indexed MCAP
+whose metadata record ``outcome`` and last status message say what happened.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from . import __version__
+
+__all__ = ["McapLog", "field_layout", "STATUS_TOPIC", "PROFILE"]
+
+STATUS_TOPIC = "/cosim/status"
+PROFILE = "scara-cosim"
+_INDEXED = re.compile(r"^(.*)\[(\d+)\]$")
+_JSON_TYPES = {"Real": "number", "Integer": "integer", "Boolean": "boolean"}
+
+try:  # orjson is 2-3x faster; plain json is the fallback
+    import orjson
+
+    def _dumps(obj) -> bytes:
+        return orjson.dumps(obj)
+except ImportError:  # pragma: no cover
+    def _dumps(obj) -> bytes:
+        return json.dumps(obj, allow_nan=False, separators=(",", ":")).encode()
+
+
+def field_layout(names: Sequence[str]) -> list[tuple[str, list[int], bool]]:
+    """Group scalar names into message fields.
+
+    ``q[1]``, ``q[2]``, ``q[3]`` -> ("q", [their positions], True); a scalar ``t_f`` -> ("t_f", [pos], False).
+    """
+    fields: dict[str, list[tuple[int, int]]] = {}
+    arrays: set[str] = set()
+    for pos, name in enumerate(names):
+        m = _INDEXED.match(name)
+        key, index = (m.group(1), int(m.group(2))) if m else (name, 0)
+        if m:
+            arrays.add(key)
+        fields.setdefault(key, []).append((index, pos))
+    return [(key, [p for _, p in sorted(items)], key in arrays) for key, items in fields.items()]
+
+
+def _schema(name: str, names, types, units, layout) -> dict:
+    props = {"t": {"type": "number", "description": "simulation time, s"}}
+    for key, positions, is_array in layout:
+        jtype = _JSON_TYPES[types[positions[0]]]
+        unit = ", ".join(dict.fromkeys(units[p] for p in positions if units[p])) or "no unit"
+        if is_array:
+            props[key] = {"type": "array", "items": {"type": jtype}, "minItems": len(positions),
+                          "maxItems": len(positions), "description": f"{key}[0..{len(positions) - 1}], {unit}"}
+        else:
+            props[key] = {"type": jtype, "description": unit}
+    return {"title": name, "type": "object", "properties": props,
+            "required": list(props), "additionalProperties": False}
+
+
+class McapLog:
+    """Observer writing an MCAP file. `components` give names, types and units of what they log."""
+
+    def __init__(self, path: str | Path, components: Sequence, metadata: dict[str, dict[str, str]],
+                 epoch_ns: int = 0, flush_every: int = 1000):
+        self.path = Path(path)
+        self.partial = self.path.with_name(self.path.name + ".partial")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.epoch_ns = epoch_ns
+        self.flush_every = flush_every
+        self._file = open(self.partial, "wb")
+        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
+        self._writer.start(profile=PROFILE, library=f"scara-cosim {__version__}")
+        self._channels = []
+        self._topics = []
+        self._layouts = []
+        self._converters = []
+        self.counts: dict[str, int] = {}
+        for comp in components:
+            layout = field_layout(comp.logged_names)
+            schema = _schema(comp.name, comp.logged_names, comp.logged_types, comp.logged_units, layout)
+            sid = self._writer.register_schema(name=f"scara_cosim.{comp.name}", encoding="jsonschema",
+                                               data=json.dumps(schema).encode())
+            topic = f"/{comp.name}"
+            self._channels.append(self._writer.register_channel(topic=topic, message_encoding="json",
+                                                                schema_id=sid))
+            self.counts[topic] = 0
+            self._layouts.append(layout)
+            self._converters.append([{"Real": float, "Integer": int, "Boolean": bool}[comp.logged_types[p[0]]]
+                                     for _, p, _ in layout])
+            self._topics.append(topic)
+        status_schema = {"title": "status", "type": "object",
+                         "properties": {"t": {"type": "number"}, "level": {"type": "string"},
+                                        "message": {"type": "string"}},
+                         "required": ["t", "level", "message"], "additionalProperties": False}
+        sid = self._writer.register_schema(name="scara_cosim.Status", encoding="jsonschema",
+                                           data=json.dumps(status_schema).encode())
+        self._status = self._writer.register_channel(topic=STATUS_TOPIC, message_encoding="json", schema_id=sid)
+        self.counts[STATUS_TOPIC] = 0
+        self._since_flush = 0
+        self._last_status_ns = 0
+        for name, record in metadata.items():
+            self._writer.add_metadata(name, {k: str(v) for k, v in record.items()})
+
+    def _add(self, channel: int, topic: str, t_ns: int, payload: bytes) -> None:
+        stamp = self.epoch_ns + t_ns
+        self._writer.add_message(channel, log_time=stamp, publish_time=stamp, data=payload,
+                                 sequence=self.counts[topic])
+        self.counts[topic] += 1
+        self._since_flush += 1
+        if self._since_flush >= self.flush_every:
+            self._writer.flush()
+            self._since_flush = 0
+
+    def on_values(self, instance: int, t_ns: int, values: np.ndarray) -> None:
+        if not np.isfinite(values).all():
+            bad = [k for k, p, _ in self._layouts[instance] if not np.isfinite(values[p]).all()]
+            raise ValueError(f"{self._topics[instance]}: {', '.join(bad)} not finite at t = {t_ns} ns "
+                             "(NaN is not JSON)")
+        msg = {"t": t_ns / 1e9}
+        for (key, pos, is_array), conv in zip(self._layouts[instance], self._converters[instance]):
+            msg[key] = [conv(values[p]) for p in pos] if is_array else conv(values[pos[0]])
+        self._add(self._channels[instance], self._topics[instance], t_ns, _dumps(msg))
+
+    def on_status(self, t_ns: int, level: str, message: str) -> None:
+        # status times must not run backwards on their channel
+        t_ns = max(t_ns, self._last_status_ns)
+        self._last_status_ns = t_ns
+        self._add(self._status, STATUS_TOPIC, t_ns,
+                  _dumps({"t": t_ns / 1e9, "level": level, "message": message}))
+
+    def on_finish(self, result) -> None:
+        """Write the outcome, finish the file, and rename it if the run completed."""
+        try:
+            self.on_status(result.end_ns, "info" if result.outcome == "complete" else "error",
+                           f"run {result.outcome} at t = {result.end_ns / 1e9:.9g} s"
+                           + (f": {result.error}" if result.error else ""))
+            outcome = {"outcome": result.outcome, "end_ns": str(result.end_ns),
+                       "error": result.error or "", "failed_instance": result.failed_instance or "",
+                       "fmu_messages": json.dumps(result.messages),
+                       "steps": json.dumps(result.steps), "message_counts": json.dumps(self.counts)}
+            self._writer.add_metadata("outcome", outcome)
+            self._writer.finish()
+        finally:
+            self._file.close()
+        if result.outcome == "complete":
+            os.replace(self.partial, self.path)
+        self.final_path = self.path if result.outcome == "complete" else self.partial
+
+    def abort(self) -> None:
+        """Close the file without finishing it (the writer failed)."""
+        try:
+            self._file.close()
+        except OSError:
+            pass

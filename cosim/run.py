@@ -1,0 +1,186 @@
+"""Run a scenario: FMU instances, observers and the master, then a summary.
+
+This is the execution layer: it decides nothing about stepping (the master
+does) and formats nothing into the log (the observers do). It owns the
+lifetimes: FMUs are extracted once per file into a temporary folder that is
+removed afterwards, whatever happened.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+import math
+import shutil
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from fmpy import extract
+
+from . import __version__
+from .master import Master, RunResult
+from .mcap_log import McapLog
+from .scenario import Scenario
+from .slave import FMUSlave
+from .system import NS_PER_S
+
+__all__ = ["RunOptions", "RunSummary", "ImageErrorStats", "run_scenario", "run_metadata", "default_log_path"]
+
+
+@dataclass
+class RunOptions:
+    output: Path | None = None        # None: the scenario's output template
+    log: bool = True                  # False: no MCAP file (benchmarks)
+    progress: bool = False
+    debug_logging: bool = False
+    flush_every: int = 1000
+
+
+@dataclass
+class RunSummary:
+    scenario: str
+    outcome: str
+    sim_time_s: float
+    wall_time_s: float
+    final_error_px: float | None
+    rms_error_px: float | None
+    max_error_px: float | None
+    log_path: Path | None
+    result: RunResult
+    counts: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else math.inf
+
+    def lines(self) -> list[str]:
+        def px(v):
+            return "n/a" if v is None else f"{v:.4g} px"
+        out = [f"scenario          {self.scenario}",
+               f"outcome           {self.outcome}" + (f" ({self.result.error})" if self.result.error else ""),
+               f"simulated time    {self.sim_time_s:.6g} s",
+               f"wall time         {self.wall_time_s:.3f} s",
+               f"real-time factor  {self.real_time_factor:.2f}",
+               f"final |e|         {px(self.final_error_px)}",
+               f"RMS |e|           {px(self.rms_error_px)}",
+               f"max |e|           {px(self.max_error_px)}"]
+        if self.log_path:
+            out.append(f"log               {self.log_path}")
+        return out
+
+
+class ImageErrorStats:
+    """Observer: the norm of the visual controller's image error e, for the summary."""
+
+    def __init__(self, components):
+        self.instance, self.index = None, None
+        for i, c in enumerate(components):
+            names = list(c.logged_names)
+            if all(f"e[{k}]" in names for k in (1, 2, 3)) and getattr(c, "md", None) is not None \
+                    and c.md.modelName == "VisualController":
+                self.instance = i
+                self.index = np.array([names.index(f"e[{k}]") for k in (1, 2, 3)])
+                break
+        self.sum_sq, self.n, self.last, self.max = 0.0, 0, None, 0.0
+
+    def on_values(self, instance, t_ns, values):
+        if instance == self.instance:
+            norm = float(np.linalg.norm(values[self.index]))
+            self.sum_sq += norm * norm
+            self.n += 1
+            self.last = norm
+            self.max = max(self.max, norm)
+
+    def on_status(self, t_ns, level, message):
+        pass
+
+    def on_finish(self, result):
+        pass
+
+    @property
+    def rms(self):
+        return math.sqrt(self.sum_sq / self.n) if self.n else None
+
+
+def _git_commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
+                             text=True, timeout=5)
+        return out.stdout.strip() if out.returncode == 0 else ""
+    except (OSError, subprocess.SubprocessError):
+        return ""
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def run_metadata(scenario: Scenario) -> dict[str, dict[str, str]]:
+    """What the log records about the run, as MCAP metadata records (string maps)."""
+    system = scenario.system
+    params = {}
+    for name, md in scenario.model_descriptions.items():
+        values = {v.name: v.start for v in md.modelVariables if v.causality == "parameter"}
+        values.update(scenario.parameters[name])
+        params[name] = json.dumps(values)
+    return {
+        "scenario": {"name": scenario.name, "file": str(scenario.path),
+                     "overrides": json.dumps(scenario.overrides), "as_run": json.dumps(scenario.data)},
+        "parameters": params,
+        "fmus": {name: f"{Path(p).name} sha256:{_sha256(p)}" for name, p in scenario.fmu_paths.items()},
+        "run": {"package": "scara-cosim", "version": __version__, "git_commit": _git_commit(),
+                "algorithm": system.algorithm, "base_step_ns": str(system.base_step_ns),
+                "start_ns": str(system.start_ns), "stop_ns": str(system.stop_ns), "epoch_ns": "0",
+                "seed": str(scenario.data.get("seed", 0)),
+                "instances": json.dumps([{"name": i.name, "fmu": i.fmu, "step_ns": i.step_ns}
+                                         for i in system.instances]),
+                "connections": json.dumps([str(c) for c in system.connections]),
+                "created_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")},
+    }
+
+
+def default_log_path(scenario: Scenario) -> Path:
+    utc = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    return Path(scenario.output.format(name=scenario.name, utc=utc))
+
+
+def run_scenario(scenario: Scenario, options: RunOptions = RunOptions(), progress=None) -> RunSummary:
+    """Run `scenario` to its stop time (or the first failure) and summarize it."""
+    system = scenario.system
+    workdir = Path(tempfile.mkdtemp(prefix="scara-cosim-"))
+    log = None
+    try:
+        unzipped = {}
+        for p in dict.fromkeys(scenario.fmu_paths.values()):
+            unzipped[p] = extract(str(p), unzipdir=str(workdir / Path(p).stem))
+        components = [FMUSlave(i.name, scenario.model_descriptions[i.name], unzipped[scenario.fmu_paths[i.name]],
+                               scenario.parameters[i.name], debug_logging=options.debug_logging)
+                      for i in system.instances]
+        observers = []
+        stats = None
+        if options.log:
+            path = Path(options.output) if options.output else default_log_path(scenario)
+            log = McapLog(path, components, run_metadata(scenario), flush_every=options.flush_every)
+            stats = ImageErrorStats(components)
+            observers = [log, stats]
+        master = Master(system, components, observers)
+        start = time.perf_counter()
+        result = master.run(progress=progress)
+        wall = time.perf_counter() - start
+    except BaseException:
+        if log is not None:
+            log.abort()
+        raise
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
+    return RunSummary(scenario=scenario.name, outcome=result.outcome,
+                      sim_time_s=(result.end_ns - system.start_ns) / NS_PER_S, wall_time_s=wall,
+                      final_error_px=stats.last if stats else None, rms_error_px=stats.rms if stats else None,
+                      max_error_px=stats.max if stats else None,
+                      log_path=getattr(log, "final_path", None), result=result,
+                      counts=dict(log.counts) if log else {})

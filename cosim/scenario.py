@@ -1,0 +1,368 @@
+"""Scenario files (TOML): load, merge, override, check, and turn into a `System`.
+
+A scenario names FMU instances (``[instances.<name>]`` with ``fmu``, ``step`` and
+``parameters``), connections (``"plant.x -> camera.p"``; array names connect
+element-wise), the stop time, base step, algorithm, seed and output path.
+``extends = "<scenario>"`` starts from another file and overrides it key by key.
+Everything is checked against the FMUs' model descriptions before any FMU is
+loaded; each problem is one ScenarioError naming the file, the key and the reason.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import zlib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+from fmpy import read_model_description
+from fmpy.model_description import ModelDescription
+
+from . import build
+from .system import NS_PER_S, ConfigError, Connection, Instance, System
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+__all__ = ["Scenario", "ScenarioError", "load_scenario", "shipped_scenarios", "parse_override",
+           "SCENARIO_DIR"]
+
+SCENARIO_DIR = Path(str(resources.files("cosim") / "scenarios"))
+TOP_KEYS = {"extends": str, "name": str, "description": str, "paper": str, "stop_time": float,
+            "base_step": float, "algorithm": str, "seed": int, "output": str, "instances": dict,
+            "connections": list, "validation": dict}
+INSTANCE_KEYS = {"fmu": str, "step": float, "parameters": dict}
+
+
+class ScenarioError(ConfigError):
+    """A scenario that cannot run. str() is the one-line message for the user."""
+
+    def __init__(self, file: str | Path, key: str, reason: str):
+        self.file, self.key, self.reason = str(file), key, reason
+        super().__init__(f"{file}: {key}: {reason}")
+
+
+@dataclass
+class Scenario:
+    name: str
+    path: Path
+    data: dict                                   # the merged scenario, overrides applied
+    system: System
+    fmu_paths: dict[str, Path]                   # instance -> FMU file
+    model_descriptions: dict[str, ModelDescription]
+    parameters: dict[str, dict]                  # instance -> scalar parameter values set
+    overrides: list[str] = field(default_factory=list)
+
+    @property
+    def output(self) -> str:
+        return self.data.get("output", "logs/{name}-{utc}.mcap")
+
+
+def shipped_scenarios() -> dict[str, Path]:
+    """Scenarios shipped with the package, by name (files starting with '_' are bases)."""
+    return {p.stem: p for p in sorted(SCENARIO_DIR.glob("*.toml")) if not p.name.startswith("_")}
+
+
+def _resolve(ref: str, relative_to: Path | None = None) -> Path:
+    candidates = []
+    if relative_to is not None:
+        candidates += [relative_to / ref, relative_to / f"{ref}.toml"]
+    candidates += [Path(ref), SCENARIO_DIR / f"{ref}.toml"]
+    for c in candidates:
+        if c.is_file():
+            return c.resolve()
+    names = ", ".join(shipped_scenarios())
+    raise ScenarioError(ref, "scenario", f"no such file or shipped scenario (shipped: {names})")
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
+    return out
+
+
+def _read(path: Path, chain: tuple = ()) -> dict:
+    if path in chain:
+        raise ScenarioError(path, "extends", "extends itself through " + " -> ".join(p.name for p in chain))
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(path, "toml", str(exc)) from exc
+    except OSError as exc:
+        raise ScenarioError(path, "file", exc.strerror or str(exc)) from exc
+    if "extends" in data:
+        if not isinstance(data["extends"], str):
+            raise ScenarioError(path, "extends", "must be a scenario name or file")
+        base = _read(_resolve(data["extends"], path.parent), chain + (path,))
+        base.pop("name", None)
+        data = _merge(base, {k: v for k, v in data.items() if k != "extends"})
+    return data
+
+
+def parse_override(text: str) -> tuple[list[str], object]:
+    """``camera.delay_frames=2`` -> (["camera", "delay_frames"], 2); the value is TOML (strings may be bare)."""
+    if "=" not in text:
+        raise ValueError(f"--set {text!r}: expected KEY=VALUE")
+    key, raw = text.split("=", 1)
+    key, raw = key.strip(), raw.strip()
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return key.split("."), value
+
+
+def _apply_override(data: dict, text: str, path: Path) -> None:
+    try:
+        keys, value = parse_override(text)
+    except ValueError as exc:
+        raise ScenarioError(path, "--set", str(exc)) from None
+    instances = data.get("instances", {})
+    if len(keys) == 1:
+        if keys[0] not in TOP_KEYS or keys[0] in ("instances", "connections", "extends"):
+            raise ScenarioError(path, f"--set {text}", f"{keys[0]!r} is not a top-level scenario key")
+        data[keys[0]] = value
+    elif len(keys) == 2 and keys[0] in instances:
+        inst = instances[keys[0]]
+        if keys[1] in INSTANCE_KEYS and keys[1] != "parameters":
+            inst[keys[1]] = value
+        else:
+            inst.setdefault("parameters", {})[keys[1]] = value
+    else:
+        known = ", ".join(instances)
+        raise ScenarioError(path, f"--set {text}",
+                            f"expected KEY or INSTANCE.PARAMETER with INSTANCE one of: {known}")
+
+
+def _typed(path, key, value, kind):
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ScenarioError(path, key, f"expected a finite number, got {value!r}")
+        return float(value)
+    if kind is int and (isinstance(value, bool) or not isinstance(value, int)):
+        raise ScenarioError(path, key, f"expected an integer, got {value!r}")
+    if kind is not int and not isinstance(value, kind):
+        raise ScenarioError(path, key, f"expected a {kind.__name__}, got {value!r}")
+    return value
+
+
+def _check_structure(data: dict, path: Path) -> None:
+    for key, value in data.items():
+        if key not in TOP_KEYS:
+            raise ScenarioError(path, key, f"unknown key (known: {', '.join(sorted(TOP_KEYS))})")
+        data[key] = _typed(path, key, value, TOP_KEYS[key])
+    for key in ("stop_time", "instances"):
+        if key not in data:
+            raise ScenarioError(path, key, "missing")
+    if data["stop_time"] <= 0:
+        raise ScenarioError(path, "stop_time", "must be positive")
+    if data.get("algorithm", "gauss-seidel") not in ("gauss-seidel", "jacobi"):
+        raise ScenarioError(path, "algorithm", f"{data['algorithm']!r} is not 'gauss-seidel' or 'jacobi'")
+    if data.get("seed", 0) < 0:
+        raise ScenarioError(path, "seed", "must be >= 0")
+    if not data["instances"]:
+        raise ScenarioError(path, "instances", "no instances")
+    for name, inst in data["instances"].items():
+        where = f"instances.{name}"
+        if not isinstance(inst, dict):
+            raise ScenarioError(path, where, "expected a table")
+        for key, value in inst.items():
+            if key not in INSTANCE_KEYS:
+                raise ScenarioError(path, f"{where}.{key}", f"unknown key (known: {', '.join(INSTANCE_KEYS)})")
+            inst[key] = _typed(path, f"{where}.{key}", value, INSTANCE_KEYS[key])
+        for key in ("fmu", "step"):
+            if key not in inst:
+                raise ScenarioError(path, f"{where}.{key}", "missing")
+        if inst["step"] <= 0:
+            raise ScenarioError(path, f"{where}.step", "must be positive")
+    for i, c in enumerate(data.get("connections", [])):
+        if not isinstance(c, str) or c.count("->") != 1:
+            raise ScenarioError(path, f"connections[{i}]", f"expected 'instance.output -> instance.input', got {c!r}")
+
+
+def _fmu_path(ref: str, path: Path, key: str, fmu_dir: Path | None, built: dict) -> Path:
+    if ref.endswith(".fmu"):
+        p = Path(ref) if Path(ref).is_absolute() else (path.parent / ref)
+        if not p.is_file():
+            p = Path(ref)
+        if not p.is_file():
+            raise ScenarioError(path, key, f"FMU file {ref!r} not found")
+        return p.resolve()
+    if not built:
+        try:
+            built.update({b.name: b.path for b in build.build_all(fmu_dir)})
+        except build.BuildError as exc:
+            raise ScenarioError(path, key, f"building the component FMUs failed: {exc}") from None
+    if ref not in built:
+        raise ScenarioError(path, key, f"no component FMU named {ref!r} (built: {', '.join(built)})")
+    return built[ref]
+
+
+def _deg_key(key: str, params: dict) -> str | None:
+    if key.endswith("_deg") and key[:-4] in params and (params[key[:-4]].unit == "rad"):
+        return key[:-4]
+    return None
+
+
+def _tool_start_to_q0(value, scalar_params: dict, md: ModelDescription) -> list[float]:
+    """Inverse kinematics (elbow q2 > 0) of a tool position [x, y, z] m, for Plant's q0."""
+    start = {v.name: float(v.start) for v in md.modelVariables if v.causality == "parameter" and v.start}
+    l1, l2, h = (float(scalar_params.get(k, start[k])) for k in ("l1", "l2", "h"))
+    x, y, z = value
+    c2 = (x * x + y * y - l1 * l1 - l2 * l2) / (2 * l1 * l2)
+    if abs(c2) > 1:
+        raise ValueError(f"{list(value)} is out of reach of links {l1} m and {l2} m")
+    q2 = math.acos(c2)
+    q1 = math.atan2(y, x) - math.atan2(l2 * math.sin(q2), l1 + l2 * math.cos(q2))
+    return [q1, q2, z - h]
+
+
+def _parameters(name: str, raw: dict, md: ModelDescription, path: Path, seed: int) -> dict:
+    params = {v.name: v for v in md.modelVariables if v.causality == "parameter"}
+    arrays = {}
+    for v in params.values():
+        if "[" in v.name:
+            arrays.setdefault(v.name.split("[")[0], []).append(v.name)
+    out: dict[str, float | int | bool] = {}
+    deferred = {}
+    for key, value in raw.items():
+        where = f"instances.{name}.parameters.{key}"
+        if key == "tool_start" and "q0" in arrays:
+            deferred[key] = value
+            continue
+        target = _deg_key(key, params) or key
+        scale = math.pi / 180 if target != key else 1.0
+        if target in arrays:
+            if not isinstance(value, list) or len(value) != len(arrays[target]):
+                raise ScenarioError(path, where, f"expected a list of {len(arrays[target])} values")
+            items = list(zip(arrays[target], value))
+        elif target in params:
+            items = [(target, value)]
+        else:
+            known = ", ".join(sorted(set(arrays) | {p for p in params if "[" not in p}))
+            raise ScenarioError(path, where, f"{md.modelName} has no parameter {key!r} (parameters: {known})")
+        for scalar, v in items:
+            var = params[scalar]
+            if var.type == "Real":
+                v = _typed(path, where, v, float) * scale
+            elif var.type == "Integer":
+                v = _typed(path, where, v, int)
+            else:
+                v = _typed(path, where, v, bool)
+            if var.type != "Boolean":
+                lo, hi = var.min, var.max
+                if (lo is not None and v < float(lo)) or (hi is not None and v > float(hi)):
+                    raise ScenarioError(path, where, f"{v!r} is outside [{lo}, {hi}]")
+            out[scalar] = v
+    if "tool_start" in deferred:
+        where = f"instances.{name}.parameters.tool_start"
+        value = deferred["tool_start"]
+        if not (isinstance(value, list) and len(value) == 3):
+            raise ScenarioError(path, where, "expected [x, y, z] in m")
+        try:
+            q0 = _tool_start_to_q0([_typed(path, where, v, float) for v in value], out, md)
+        except ValueError as exc:
+            raise ScenarioError(path, where, str(exc)) from None
+        out.update({f"q0[{i + 1}]": q for i, q in enumerate(q0)})
+    if "seed" in params and "seed" not in out:
+        # every noisy instance gets its own stream, fixed by the scenario seed and its name
+        out["seed"] = zlib.crc32(f"{seed}:{name}".encode()) & 0x7FFFFFFF
+    return out
+
+
+def _connections(data: dict, mds: dict[str, ModelDescription], path: Path) -> list[Connection]:
+    out = []
+    for i, text in enumerate(data.get("connections", [])):
+        where = f"connections[{i}] ({text.strip()})"
+        left, right = (s.strip() for s in text.split("->"))
+        ends = []
+        for end, causality in ((left, "output"), (right, "input")):
+            if "." not in end:
+                raise ScenarioError(path, where, f"{end!r} is not 'instance.variable'")
+            inst, var = end.split(".", 1)
+            if inst not in mds:
+                raise ScenarioError(path, where, f"no instance named {inst!r}")
+            variables = {v.name: v for v in mds[inst].modelVariables}
+            if var in variables:
+                names = [var]
+            else:
+                names = sorted((n for n in variables if n.startswith(var + "[")),
+                               key=lambda n: int(n[len(var) + 1:-1]))
+            if not names:
+                raise ScenarioError(path, where, f"{inst} ({mds[inst].modelName}) has no variable {var!r}")
+            for n in names:
+                if variables[n].causality != causality:
+                    raise ScenarioError(path, where, f"{inst}.{n} is a {variables[n].causality}, not an {causality}")
+            ends.append((inst, [variables[n] for n in names]))
+        (src, outs), (dst, ins) = ends
+        if len(outs) != len(ins):
+            raise ScenarioError(path, where, f"sizes differ: {len(outs)} outputs to {len(ins)} inputs")
+        for o, v in zip(outs, ins):
+            if o.type != v.type or o.type != "Real":
+                raise ScenarioError(path, where, f"{src}.{o.name} ({o.type}) cannot drive {dst}.{v.name} ({v.type})")
+            out.append(Connection(src, o.name, dst, v.name))
+    return out
+
+
+def load_scenario(ref: str | Path, overrides: list[str] = (), fmu_dir: Path | None = None) -> Scenario:
+    """Read, merge, override and check a scenario; build missing component FMUs."""
+    path = _resolve(str(ref))
+    data = _read(path)
+    for text in overrides:
+        _apply_override(data, text, path)
+    data.setdefault("name", path.stem)
+    _check_structure(data, path)
+    seed = data.get("seed", 0)
+
+    built: dict[str, Path] = {}
+    fmu_paths, mds, md_cache = {}, {}, {}
+    for name, inst in data["instances"].items():
+        fmu_paths[name] = _fmu_path(inst["fmu"], path, f"instances.{name}.fmu", fmu_dir, built)
+        if fmu_paths[name] not in md_cache:
+            try:
+                md_cache[fmu_paths[name]] = read_model_description(str(fmu_paths[name]))
+            except Exception as exc:
+                raise ScenarioError(path, f"instances.{name}.fmu", f"unreadable FMU: {exc}") from None
+        mds[name] = md_cache[fmu_paths[name]]
+        if mds[name].coSimulation is None:
+            raise ScenarioError(path, f"instances.{name}.fmu", "not a co-simulation FMU")
+
+    parameters = {name: _parameters(name, inst.get("parameters", {}), mds[name], path, seed)
+                  for name, inst in data["instances"].items()}
+    connections = _connections(data, mds, path)
+
+    steps = {}
+    for name, inst in data["instances"].items():
+        ns = round(inst["step"] * NS_PER_S)
+        if ns <= 0 or abs(ns - inst["step"] * NS_PER_S) > 0.01:
+            raise ScenarioError(path, f"instances.{name}.step", f"{inst['step']!r} s is not a whole number of ns")
+        steps[name] = ns
+    if "base_step" in data:
+        base = round(data["base_step"] * NS_PER_S)
+        if base <= 0:
+            raise ScenarioError(path, "base_step", "must be positive")
+    else:
+        base = int(np.gcd.reduce(list(steps.values())))
+    for name, ns in steps.items():
+        if ns % base:
+            raise ScenarioError(path, f"instances.{name}.step",
+                                f"{ns / NS_PER_S!r} s is not a multiple of the base step {base / NS_PER_S!r} s")
+    stop = round(data["stop_time"] * NS_PER_S)
+    stop -= stop % base   # the last communication point at or before the stop time
+    if stop <= 0:
+        raise ScenarioError(path, "stop_time", f"shorter than the base step {base / NS_PER_S!r} s")
+    system = System(instances=[Instance(n, mds[n].modelName, steps[n], parameters[n]) for n in data["instances"]],
+                    connections=connections, base_step_ns=base, stop_ns=stop,
+                    algorithm=data.get("algorithm", "gauss-seidel"))
+    try:
+        system.check()
+    except ConfigError as exc:
+        raise ScenarioError(path, "system", str(exc)) from None
+    return Scenario(name=data["name"], path=path, data=data, system=system, fmu_paths=fmu_paths,
+                    model_descriptions=mds, parameters=parameters, overrides=list(overrides))

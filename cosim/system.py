@@ -1,0 +1,93 @@
+"""A co-simulation system: named instances, their rates and their connections.
+
+Plain data, checked once before anything runs. The master steps it; the scenario
+loader builds it from a TOML file. Time is integer nanoseconds throughout.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+__all__ = ["Instance", "Connection", "System", "ConfigError", "NS_PER_S", "seconds_to_ns"]
+
+NS_PER_S = 1_000_000_000
+
+
+class ConfigError(ValueError):
+    """A system or scenario that cannot run: the message names the cause."""
+
+
+def seconds_to_ns(seconds: float, what: str) -> int:
+    """Convert a time in s to integer ns; reject values that are not whole nanoseconds."""
+    ns = round(seconds * NS_PER_S)
+    # 0.01 ns is far above float round-off for any run shorter than a day
+    if abs(ns - seconds * NS_PER_S) > 0.01:
+        raise ConfigError(f"{what} = {seconds!r} s is not a whole number of nanoseconds")
+    return ns
+
+
+@dataclass
+class Instance:
+    """One FMU instance: which FMU, its parameters and its communication step (ns)."""
+
+    name: str
+    fmu: str                                 # model name, e.g. "Camera"
+    step_ns: int
+    parameters: dict[str, float | int | bool] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Connection:
+    """``source.output -> target.input`` between scalar variables."""
+
+    source: str
+    output: str
+    target: str
+    input: str
+
+    def __str__(self) -> str:
+        return f"{self.source}.{self.output} -> {self.target}.{self.input}"
+
+
+@dataclass
+class System:
+    instances: list[Instance]
+    connections: list[Connection]
+    base_step_ns: int
+    stop_ns: int
+    start_ns: int = 0
+    algorithm: str = "gauss-seidel"          # or "jacobi"
+
+    def instance(self, name: str) -> Instance:
+        for inst in self.instances:
+            if inst.name == name:
+                return inst
+        raise ConfigError(f"no instance named {name!r}")
+
+    def check(self) -> None:
+        """Rates and algorithm; variable-level checks need the model descriptions (master)."""
+        if self.algorithm not in ("gauss-seidel", "jacobi"):
+            raise ConfigError(f"algorithm {self.algorithm!r} is not 'gauss-seidel' or 'jacobi'")
+        if self.base_step_ns <= 0:
+            raise ConfigError(f"base step {self.base_step_ns} ns must be positive")
+        if self.stop_ns <= self.start_ns:
+            raise ConfigError("stop time must be after the start time")
+        names = [i.name for i in self.instances]
+        if len(set(names)) != len(names):
+            raise ConfigError(f"instance names are not unique: {names}")
+        for inst in self.instances:
+            if inst.step_ns <= 0 or inst.step_ns % self.base_step_ns:
+                raise ConfigError(
+                    f"instance {inst.name}: step {inst.step_ns / NS_PER_S!r} s is not a positive "
+                    f"multiple of the base step {self.base_step_ns / NS_PER_S!r} s")
+        for c in self.connections:
+            if c.source not in names:
+                raise ConfigError(f"connection {c}: no instance named {c.source!r}")
+            if c.target not in names:
+                raise ConfigError(f"connection {c}: no instance named {c.target!r}")
+        seen = {}
+        for c in self.connections:
+            key = (c.target, c.input)
+            if key in seen:
+                raise ConfigError(f"input {c.target}.{c.input} is driven twice: by {seen[key]} and by {c}")
+            seen[key] = c
