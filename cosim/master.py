@@ -62,7 +62,12 @@ class Component(Protocol):
 
 
 class Observer(Protocol):
-    """Receives what happens; never changes it."""
+    """Receives what happens; never changes it.
+
+    An observer may have an attribute ``instances`` (a set of instance indices):
+    then it only receives those instances' values, and instances no observer
+    wants are not read at all.
+    """
 
     def on_values(self, instance: int, t_ns: int, values: np.ndarray) -> None: ...
     def on_status(self, t_ns: int, level: str, message: str) -> None: ...
@@ -184,7 +189,8 @@ class Master:
         sysm = self.system
         start, stop, base = sysm.start_ns, sysm.stop_ns, sysm.base_step_ns
         steps = {c.name: 0 for c in self.components}
-        observe = bool(self.observers)
+        watchers = [[o for o in self.observers if i in getattr(o, "instances", range(len(self.components)))]
+                    for i in range(len(self.components))]
         result = RunResult("complete", start, steps=steps)
         t = start
         try:
@@ -195,10 +201,10 @@ class Master:
                 t = start + tick * base
                 due = [i for i, d in enumerate(self.decimation) if tick % d == 0]
                 self._exchange(due)
-                if observe:
-                    for i in due:
+                for i in due:
+                    if watchers[i]:
                         values = self.components[i].get_logged()
-                        for obs in self.observers:
+                        for obs in watchers[i]:
                             obs.on_values(i, t, values)
                         self._relay_messages(i, t)
                 for i in due:

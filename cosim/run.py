@@ -86,6 +86,7 @@ class ImageErrorStats:
                 self.instance = i
                 self.index = np.array([names.index(f"e[{k}]") for k in (1, 2, 3)])
                 break
+        self.instances = set() if self.instance is None else {self.instance}
         self.sum_sq, self.n, self.last, self.max = 0.0, 0, None, 0.0
 
     def on_values(self, instance, t_ns, values):
@@ -161,13 +162,12 @@ def run_scenario(scenario: Scenario, options: RunOptions = RunOptions(), progres
         components = [FMUSlave(i.name, scenario.model_descriptions[i.name], unzipped[scenario.fmu_paths[i.name]],
                                scenario.parameters[i.name], debug_logging=options.debug_logging)
                       for i in system.instances]
-        observers = []
-        stats = None
+        stats = ImageErrorStats(components)
+        observers = [stats]
         if options.log:
             path = Path(options.output) if options.output else default_log_path(scenario)
             log = McapLog(path, components, run_metadata(scenario), flush_every=options.flush_every)
-            stats = ImageErrorStats(components)
-            observers = [log, stats]
+            observers.append(log)
         master = Master(system, components, observers)
         start = time.perf_counter()
         result = master.run(progress=progress)
@@ -180,7 +180,6 @@ def run_scenario(scenario: Scenario, options: RunOptions = RunOptions(), progres
         shutil.rmtree(workdir, ignore_errors=True)
     return RunSummary(scenario=scenario.name, outcome=result.outcome,
                       sim_time_s=(result.end_ns - system.start_ns) / NS_PER_S, wall_time_s=wall,
-                      final_error_px=stats.last if stats else None, rms_error_px=stats.rms if stats else None,
-                      max_error_px=stats.max if stats else None,
+                      final_error_px=stats.last, rms_error_px=stats.rms, max_error_px=stats.max if stats.n else None,
                       log_path=getattr(log, "final_path", None), result=result,
                       counts=dict(log.counts) if log else {})

@@ -22,6 +22,8 @@ from fmpy import read_model_description
 from fmpy.model_description import ModelDescription
 
 from . import build
+from .master import data_flow_order
+from .slave import has_feedthrough
 from .system import NS_PER_S, ConfigError, Connection, Instance, System
 
 try:
@@ -257,8 +259,10 @@ def _parameters(name: str, raw: dict, md: ModelDescription, path: Path, seed: in
                 v = _typed(path, where, v, bool)
             if var.type != "Boolean":
                 lo, hi = var.min, var.max
-                if (lo is not None and v < float(lo)) or (hi is not None and v > float(hi)):
-                    raise ScenarioError(path, where, f"{v!r} is outside [{lo}, {hi}]")
+                if lo is not None and v < float(lo):
+                    raise ScenarioError(path, where, f"{v!r} is below the minimum {lo} of {scalar}")
+                if hi is not None and v > float(hi):
+                    raise ScenarioError(path, where, f"{v!r} is above the maximum {hi} of {scalar}")
             out[scalar] = v
     if "tool_start" in deferred:
         where = f"instances.{name}.parameters.tool_start"
@@ -362,7 +366,10 @@ def load_scenario(ref: str | Path, overrides: list[str] = (), fmu_dir: Path | No
                     algorithm=data.get("algorithm", "gauss-seidel"))
     try:
         system.check()
+        names = list(data["instances"])
+        data_flow_order(names, [has_feedthrough(mds[n]) for n in names],
+                        [(names.index(c.source), names.index(c.target)) for c in connections])
     except ConfigError as exc:
-        raise ScenarioError(path, "system", str(exc)) from None
+        raise ScenarioError(path, "connections", str(exc)) from None
     return Scenario(name=data["name"], path=path, data=data, system=system, fmu_paths=fmu_paths,
                     model_descriptions=mds, parameters=parameters, overrides=list(overrides))

@@ -18,34 +18,15 @@ from fmpy.model_description import ModelDescription
 
 from .master import ComponentError
 
-__all__ = ["FMUSlave", "STATUS_NAMES", "expand_parameters"]
+__all__ = ["FMUSlave", "STATUS_NAMES", "has_feedthrough"]
 
 STATUS_NAMES = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
 LEVELS = {0: "info", 1: "warning", 2: "warning", 3: "error", 4: "error", 5: "info"}
 
 
-def expand_parameters(md: ModelDescription, values: dict) -> dict[str, float | int | bool]:
-    """Turn ``{"lambda": [1, 2, 3], "alpha": 820}`` into scalar names ``lambda[1]`` ...
-
-    Raises KeyError naming the first parameter the FMU does not have, and
-    ValueError for a list whose length does not match the array.
-    """
-    params = {v.name: v for v in md.modelVariables if v.causality == "parameter"}
-    out = {}
-    for key, value in values.items():
-        if isinstance(value, (list, tuple)):
-            names = [f"{key}[{k + 1}]" for k in range(len(value))]
-            if f"{key}[{len(value) + 1}]" in params or any(n not in params for n in names):
-                size = sum(1 for p in params if p.startswith(f"{key}["))
-                if size == 0:
-                    raise KeyError(key)
-                raise ValueError(f"{key} has {size} elements, got {len(value)} values")
-            out.update(zip(names, value))
-        else:
-            if key not in params:
-                raise KeyError(key)
-            out[key] = value
-    return out
+def has_feedthrough(md: ModelDescription) -> bool:
+    """Does some output depend directly on some input (ModelStructure; no list means it may)?"""
+    return any(u.dependencies is None or len(u.dependencies) > 0 for u in md.outputs)
 
 
 class _Calls:
@@ -87,7 +68,7 @@ class FMUSlave:
         self.logged_names = [v.name for v in self.logged]
         self.logged_types = [v.type for v in self.logged]
         self.logged_units = [v.unit or v.declaredType and v.declaredType.unit or "" for v in self.logged]
-        self.feedthrough = any(u.dependencies is None or len(u.dependencies) > 0 for u in md.outputs)
+        self.feedthrough = has_feedthrough(md)
         self._params = {v.name: v for v in by_causality["parameter"]}
         self._out = self._reader(self.outputs)
         self._log = self._reader(self.logged)
@@ -138,11 +119,9 @@ class FMUSlave:
         callbacks.logger = self._logger
         callbacks.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmi2.calloc)
         callbacks.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(fmi2.free)
-        try:  # fmpy's C proxy formats printf-style messages of FMUs that pass arguments
-            from fmpy.logging import addLoggerProxy
-            addLoggerProxy(byref(callbacks))
-        except Exception:
-            pass
+        # No fmpy.logging.addLoggerProxy: it keeps one global logger, so with several
+        # instances every message would reach the last one's list. Messages arrive
+        # unformatted from FMUs that pass printf arguments (ours never do).
         self._callbacks = callbacks
         try:
             self._slave.instantiate(callbacks=callbacks, loggingOn=self.debug_logging)
