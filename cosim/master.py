@@ -131,6 +131,7 @@ class Master:
         edges = [(self.index[c.source], self.index[c.target]) for c in system.connections]
         self.order = data_flow_order(names, ft, edges)
         self.no_feedthrough = [i for i, f in enumerate(ft) if not f]
+        self.exception: Exception | None = None   # an unexpected error that ended the last run
 
     def _plan_connections(self) -> None:
         grouped: dict[tuple[int, int], tuple[list[int], list[int]]] = {}
@@ -222,6 +223,10 @@ class Master:
         except KeyboardInterrupt:
             result.outcome, result.error = "interrupted", "interrupted by the user (Ctrl-C)"
             result.end_ns = t
+        except Exception as exc:  # an observer or component bug: still close everything, finish the log
+            result.outcome, result.error = "failed", f"{type(exc).__name__}: {exc}"
+            result.end_ns = t
+            self.exception = exc
         finally:
             for c in self.components:
                 try:

@@ -121,12 +121,21 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
+def _start_value(v):
+    """A model description's start value (fmpy keeps it as text) as a number or bool."""
+    if v.type == "Real":
+        return float(v.start)
+    if v.type == "Integer":
+        return int(v.start)
+    return str(v.start).lower() in ("true", "1")
+
+
 def run_metadata(scenario: Scenario) -> dict[str, dict[str, str]]:
     """What the log records about the run, as MCAP metadata records (string maps)."""
     system = scenario.system
     params = {}
     for name, md in scenario.model_descriptions.items():
-        values = {v.name: v.start for v in md.modelVariables if v.causality == "parameter"}
+        values = {v.name: _start_value(v) for v in md.modelVariables if v.causality == "parameter"}
         values.update(scenario.parameters[name])
         params[name] = json.dumps(values)
     return {

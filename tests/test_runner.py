@@ -1,0 +1,189 @@
+"""The runner end to end: shipped scenarios, their logs, determinism, delay, failures."""
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy import read_model_description
+
+import oracle
+from cosim.run import RunOptions, run_scenario
+from cosim.scenario import load_scenario, shipped_scenarios
+from logread import read_log
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def run(name, tmp_path, overrides=(), fmu_dir=None, out="run.mcap"):
+    scenario = load_scenario(name, list(overrides), fmu_dir=fmu_dir)
+    return scenario, run_scenario(scenario, RunOptions(output=tmp_path / out))
+
+
+@pytest.fixture(scope="module")
+def paper_logs(fmu_dir, tmp_path_factory):
+    """Every shipped scenario run once, full length."""
+    out = tmp_path_factory.mktemp("logs")
+    logs = {}
+    for name in shipped_scenarios():
+        scenario, summary = run(name, out, fmu_dir=fmu_dir, out=f"{name}.mcap")
+        logs[name] = (scenario, summary, read_log(summary.log_path))
+    return logs
+
+
+@pytest.mark.parametrize("name", list(shipped_scenarios()))
+def test_shipped_scenario_completes_with_a_full_log(paper_logs, name):
+    scenario, summary, log = paper_logs[name]
+    assert summary.outcome == "complete"
+    assert summary.log_path.name == f"{name}.mcap" and summary.log_path.exists()
+    system = scenario.system
+    for inst in system.instances:
+        topic = f"/{inst.name}"
+        expected = (system.stop_ns - system.start_ns) // inst.step_ns + 1
+        assert log["counts"][topic] == expected, topic
+        times = [t for t, _ in log["messages"][topic]]
+        assert len(times) == expected
+        assert all(b > a for a, b in zip(times, times[1:])), f"{topic}: log times not increasing"
+        assert times[0] == 0 and times[-1] == (expected - 1) * inst.step_ns
+        # every output, input and local of the FMU appears in every message
+        md = scenario.model_descriptions[inst.name]
+        fields = log["messages"][topic][-1][1]
+        for v in md.modelVariables:
+            if v.causality in ("output", "input", "local"):
+                key, _, idx = v.name.partition("[")
+                assert key in fields, f"{topic} lacks {v.name}"
+                if idx:
+                    assert len(fields[key]) >= int(idx[:-1])
+    assert log["metadata"]["outcome"]["outcome"] == "complete"
+    for record in ("scenario", "parameters", "fmus", "run"):
+        assert record in log["metadata"]
+
+
+def test_metadata_records_the_run(paper_logs):
+    scenario, _, log = paper_logs["tracking-compensated"]
+    meta = log["metadata"]
+    assert meta["run"]["algorithm"] == "gauss-seidel"
+    assert int(meta["run"]["base_step_ns"]) == 1_000_000
+    params = json.loads(meta["parameters"]["visual_controller"])
+    assert params["lambda[2]"] == 610.0 and params["alpha_hat0"] == 902.0   # set and default values
+    assert json.loads(meta["scenario"]["as_run"])["name"] == "tracking-compensated"
+    assert all("sha256:" in v for v in meta["fmus"].values())
+
+
+def test_summary_error_matches_the_logged_error(paper_logs):
+    _, summary, log = paper_logs["tracking-kinematic"]
+    e = np.array([m["e"] for _, m in log["messages"]["/visual_controller"]])
+    norms = np.linalg.norm(e, axis=1)
+    assert summary.final_error_px == pytest.approx(norms[-1], rel=1e-12)
+    assert summary.rms_error_px == pytest.approx(math.sqrt(np.mean(norms ** 2)), rel=1e-9)
+
+
+def test_paper_ordering_of_tracking_errors(paper_logs):
+    """Compensation restores tracking that the kinematic controller alone loses (spec 5, claims 3-4)."""
+    final = {n: paper_logs[n][1].final_error_px for n in ("tracking-kinematic", "tracking-dynamic",
+                                                          "tracking-compensated")}
+    assert final["tracking-kinematic"] < 2.0
+    assert final["tracking-compensated"] < 2.0
+    assert final["tracking-dynamic"] > 20 * final["tracking-compensated"]
+
+
+def test_same_scenario_twice_gives_identical_payloads(fmu_dir, tmp_path):
+    overrides = ["stop_time=0.5", "camera.noise_std=0.3"]
+    _, a = run("tracking-kinematic", tmp_path, overrides, fmu_dir, "a.mcap")
+    _, b = run("tracking-kinematic", tmp_path, overrides, fmu_dir, "b.mcap")
+    assert a.outcome == b.outcome == "complete"
+    ra, rb = read_log(a.log_path)["raw"], read_log(b.log_path)["raw"]
+    assert len(ra) == 5 * 501 + 1 and ra == rb
+    # and the seed matters
+    _, c = run("tracking-kinematic", tmp_path, overrides + ["seed=7"], fmu_dir, "c.mcap")
+    assert read_log(c.log_path)["raw"] != ra
+
+
+@pytest.mark.parametrize("delay", [0, 1, 3])
+def test_camera_delay_is_exactly_n_frames_in_the_log(fmu_dir, tmp_path, delay):
+    _, summary = run("tracking-kinematic", tmp_path, ["stop_time=0.3", f"camera.delay_frames={delay}"], fmu_dir)
+    log = read_log(summary.log_path)
+    x = np.array([m["x"] for _, m in log["messages"]["/plant"]])
+    s = np.array([m["s"] for _, m in log["messages"]["/camera"]])
+    projected = np.array([oracle.project(p) for p in x])
+    for k in range(len(s)):
+        np.testing.assert_allclose(s[k], projected[max(k - delay, 0)], rtol=0, atol=1e-9)
+    if delay:   # and not one frame less
+        assert np.abs(s[delay + 5] - projected[6]).max() > 1e-3
+
+
+def test_fmu_failure_mid_run_leaves_a_readable_log_marked_failed(fmu_dir, tmp_path):
+    # a camera just above the tool's path: the tool passes behind it about 0.25 s in
+    _, summary = run("positioning-kinematic", tmp_path, ["camera.t_c=[0.5, -0.15, 0.42]"], fmu_dir)
+    assert summary.outcome == "failed"
+    assert summary.result.failed_instance == "camera"
+    assert 0 < summary.result.end_ns < 1_000_000_000
+    assert summary.log_path.name == "run.mcap.partial" and not (tmp_path / "run.mcap").exists()
+    log = read_log(summary.log_path)
+    outcome = log["metadata"]["outcome"]
+    assert outcome["outcome"] == "failed" and outcome["failed_instance"] == "camera"
+    assert any("depth" in m for m in json.loads(outcome["fmu_messages"]))
+    status = log["messages"]["/cosim/status"]
+    assert status[-1][1]["level"] == "error" and "camera" in status[-1][1]["message"]
+    # the failing tick is not logged: points 0 .. end - 1 ms are
+    assert log["counts"]["/plant"] == summary.result.end_ns // 1_000_000
+
+
+def _cli(*args, cwd=REPO, **kw):
+    return subprocess.run([sys.executable, "-m", "cosim", *args], cwd=cwd, capture_output=True, text=True,
+                          env={**os.environ, "SCARA_COSIM_FMU_DIR": str(kw.pop("fmu_dir"))}, **kw)
+
+
+def test_cli_run_prints_the_summary(fmu_dir, tmp_path):
+    out = tmp_path / "cli.mcap"
+    r = _cli("run", "positioning-kinematic", "--set", "stop_time=0.2", "--out", str(out), fmu_dir=fmu_dir)
+    assert r.returncode == 0, r.stderr
+    for label in ("simulated time", "wall time", "real-time factor", "final |e|", "RMS |e|", str(out)):
+        assert label in r.stdout
+    assert out.exists() and r.stderr == ""
+
+
+def test_cli_fmu_failure_exits_1_without_traceback(fmu_dir, tmp_path):
+    r = _cli("run", "positioning-kinematic", "--set", "camera.t_c=[0.5,-0.15,0.42]", "--out",
+             str(tmp_path / "f.mcap"), fmu_dir=fmu_dir)
+    assert r.returncode == 1
+    assert "Traceback" not in r.stderr and "depth" in r.stderr and "camera" in r.stderr
+
+
+def test_ctrl_c_finishes_the_log_as_partial(fmu_dir, tmp_path):
+    out = tmp_path / "int.mcap"
+    env = {**os.environ, "SCARA_COSIM_FMU_DIR": str(fmu_dir)}
+    proc = subprocess.Popen([sys.executable, "-m", "cosim", "run", "positioning-dynamic", "--out", str(out)],
+                            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    partial = tmp_path / "int.mcap.partial"
+    deadline = time.time() + 60
+    while not (partial.exists() and partial.stat().st_size > 50_000) and time.time() < deadline:
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr and not out.exists()
+    log = read_log(partial)
+    assert log["metadata"]["outcome"]["outcome"] == "interrupted"
+    assert 0 < log["counts"]["/plant"] < 60001
+
+
+def test_master_jacobi_runs_the_paper_system(fmu_dir, tmp_path):
+    """Jacobi adds one step per connection (positioning: the tracking gains do not survive that)."""
+    _, summary = run("positioning-kinematic", tmp_path, ["algorithm=jacobi", "stop_time=3"], fmu_dir)
+    log = read_log(summary.log_path)
+    assert log["metadata"]["run"]["algorithm"] == "jacobi"
+    x = np.array([m["x"] for _, m in log["messages"]["/plant"]])
+    cam_in = np.array([m["p"] for _, m in log["messages"]["/camera"]])
+    vc_s = np.array([m["s"] for _, m in log["messages"]["/visual_controller"]])
+    cam_s = np.array([m["s"] for _, m in log["messages"]["/camera"]])
+    # the plant has no feedthrough: the camera is set to x(t); the controller sees the camera's s(t - h)
+    np.testing.assert_array_equal(cam_in[1:], x[1:])
+    np.testing.assert_allclose(vc_s[2:], cam_s[1:-1], atol=1e-9)
+    assert summary.outcome == "complete" and summary.final_error_px < 1e-3
