@@ -1,0 +1,100 @@
+"""Scenario errors: one line naming the file, the key and the reason; exit 2; nothing loaded."""
+
+from pathlib import Path
+
+import pytest
+
+from cosim import cli, slave
+from cosim.scenario import SCENARIO_DIR, load_scenario
+
+BASE = f'extends = "{SCENARIO_DIR / "positioning-kinematic.toml"}"\n'
+
+
+@pytest.fixture(autouse=True)
+def no_fmu_loading(monkeypatch):
+    """Any attempt to load an FMU during these tests fails loudly."""
+    def refuse(self, *a, **k):
+        raise AssertionError("an FMU was loaded although the scenario is invalid")
+    monkeypatch.setattr(slave.FMUSlave, "initialize", refuse)
+
+
+def run_cli(tmp_path, text, capsys, *extra, fmu_dir):
+    path = tmp_path / "bad.toml"
+    path.write_text(BASE + text)
+    code = cli.main(["run", str(path), "--out", str(tmp_path / "x.mcap"), "--fmu-dir", str(fmu_dir), *extra])
+    err = capsys.readouterr().err.strip()
+    return code, err, path
+
+
+CASES = [
+    ("unknown top-level key", "stop_tme = 3\n", "stop_tme", "unknown key"),
+    ("wrong type", "stop_time = \"long\"\n", "stop_time", "expected a finite number"),
+    ("unknown instance key", "[instances.camera]\nrate = 3\n", "instances.camera.rate", "unknown key"),
+    ("unknown parameter", "[instances.camera.parameters]\nfocal = 3\n", "instances.camera.parameters.focal",
+     "has no parameter"),
+    ("parameter type", "[instances.plant.parameters]\nmode = 0.5\n", "instances.plant.parameters.mode",
+     "expected an integer"),
+    ("array length", "[instances.visual_controller.parameters]\nlambda = [1, 2]\n",
+     "instances.visual_controller.parameters.lambda", "list of 3"),
+    ("out of range", "[instances.camera.parameters]\ndelay_frames = 500\n",
+     "instances.camera.parameters.delay_frames", "maximum"),
+    ("missing instance in connection", 'connections = ["ghost.x -> camera.p"]\n', "connections[0]",
+     "no instance named 'ghost'"),
+    ("unknown variable", 'connections = ["plant.y -> camera.p"]\n', "connections[0]", "no variable 'y'"),
+    ("wrong direction", 'connections = ["camera.p -> plant.q_dot_ref"]\n', "connections[0]", "not an output"),
+    ("size mismatch", 'connections = ["camera.o -> plant.q_dot_ref"]\n', "connections[0]", "parameter"),
+    ("incompatible types", 'connections = ["camera.in_view -> plant.q_dot_ref[1]"]\n', "connections[0]",
+     "cannot drive"),
+    ("step not a multiple of the base step", "base_step = 0.001\n[instances.camera]\nstep = 0.0015\n",
+     "instances.camera.step", "not a multiple of the base step"),
+    ("missing FMU file", '[instances.camera]\nfmu = "nowhere/Camera.fmu"\n', "instances.camera.fmu", "not found"),
+    ("algebraic loop", 'connections = ["visual_controller.q_dot_d -> visual_controller.q"]\n', "connections",
+     "algebraic loop"),
+    ("bad algorithm", 'algorithm = "euler"\n', "algorithm", "not 'gauss-seidel' or 'jacobi'"),
+]
+
+
+@pytest.mark.parametrize("label,text,key,reason", CASES, ids=[c[0] for c in CASES])
+def test_bad_scenario_is_one_clear_line_and_exit_2(tmp_path, capsys, fmu_dir, label, text, key, reason):
+    code, err, path = run_cli(tmp_path, text, capsys, fmu_dir=fmu_dir)
+    assert code == 2, err
+    assert err.count("\n") == 0 and "Traceback" not in err
+    assert str(path) in err and key in err and reason in err, err
+    assert not list(tmp_path.glob("x.mcap*"))
+
+
+def test_bad_override_names_the_override(tmp_path, capsys, fmu_dir):
+    code, err, _ = run_cli(tmp_path, "", capsys, "--set", "nosuch.alpha=3", fmu_dir=fmu_dir)
+    assert code == 2 and "--set nosuch.alpha=3" in err and "INSTANCE.PARAMETER" in err
+    code, err, _ = run_cli(tmp_path, "", capsys, "--set", "camera.alpha", fmu_dir=fmu_dir)
+    assert code == 2 and "KEY=VALUE" in err
+
+
+def test_unknown_scenario_lists_the_shipped_ones(capsys):
+    assert cli.main(["run", "no-such-scenario"]) == 2
+    err = capsys.readouterr().err
+    assert "no-such-scenario" in err and "tracking-compensated" in err
+
+
+def test_overrides_reach_the_system(fmu_dir):
+    s = load_scenario("tracking-compensated", ["camera.delay_frames=2", "camera.step=0.005", "stop_time=1",
+                                               "visual_controller.theta_hat0_deg=15", "algorithm=jacobi"],
+                      fmu_dir=fmu_dir)
+    cam = s.system.instance("camera")
+    assert cam.parameters["delay_frames"] == 2 and cam.step_ns == 5_000_000
+    assert s.system.stop_ns == 1_000_000_000 and s.system.algorithm == "jacobi"
+    assert s.parameters["visual_controller"]["theta_hat0"] == pytest.approx(0.2617993877991494)
+
+
+def test_tool_start_is_inverse_kinematics(fmu_dir):
+    import numpy as np
+    import oracle
+    s = load_scenario("positioning-kinematic", fmu_dir=fmu_dir)
+    q0 = [s.parameters["plant"][f"q0[{i}]"] for i in (1, 2, 3)]
+    np.testing.assert_allclose(oracle.fk(np.array(q0)), [0.63, 0.22, 0.35], atol=1e-12)
+    assert q0[1] > 0
+
+
+def test_step_stop_time_is_cut_to_the_base_step(fmu_dir):
+    s = load_scenario("tracking-kinematic", fmu_dir=fmu_dir)
+    assert s.system.stop_ns == 12_566_000_000
