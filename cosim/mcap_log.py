@@ -60,6 +60,18 @@ def field_layout(names: Sequence[str]) -> list[tuple[str, list[int], bool]]:
     return [(key, [p for _, p in sorted(items)], key in arrays) for key, items in fields.items()]
 
 
+def _encoder(pos: list[int], is_array: bool, vtype: str):
+    """A function taking the list of logged values to this field's JSON value."""
+    cast = {"Real": None, "Integer": int, "Boolean": bool}[vtype]
+    if not is_array:
+        p = pos[0]
+        return (lambda v: v[p]) if cast is None else (lambda v: cast(v[p]))
+    if cast is None and pos == list(range(pos[0], pos[0] + len(pos))):
+        a, b = pos[0], pos[0] + len(pos)
+        return lambda v: v[a:b]
+    return lambda v: [v[p] if cast is None else cast(v[p]) for p in pos]
+
+
 def _schema(name: str, names, types, units, layout) -> dict:
     props = {"t": {"type": "number", "description": "simulation time, s"}}
     for key, positions, is_array in layout:
@@ -102,8 +114,8 @@ class McapLog:
                                                                 schema_id=sid))
             self.counts[topic] = 0
             self._layouts.append(layout)
-            self._converters.append([{"Real": float, "Integer": int, "Boolean": bool}[comp.logged_types[p[0]]]
-                                     for _, p, _ in layout])
+            self._converters.append([_encoder(pos, is_array, comp.logged_types[pos[0]])
+                                     for _, pos, is_array in layout])
             self._topics.append(topic)
         status_schema = {"title": "status", "type": "object",
                          "properties": {"t": {"type": "number"}, "level": {"type": "string"},
@@ -133,9 +145,10 @@ class McapLog:
             bad = [k for k, p, _ in self._layouts[instance] if not np.isfinite(values[p]).all()]
             raise ValueError(f"{self._topics[instance]}: {', '.join(bad)} not finite at t = {t_ns} ns "
                              "(NaN is not JSON)")
+        vals = values.tolist()
         msg = {"t": t_ns / 1e9}
-        for (key, pos, is_array), conv in zip(self._layouts[instance], self._converters[instance]):
-            msg[key] = [conv(values[p]) for p in pos] if is_array else conv(values[pos[0]])
+        for (key, _, _), encode in zip(self._layouts[instance], self._converters[instance]):
+            msg[key] = encode(vals)
         self._add(self._channels[instance], self._topics[instance], t_ns, _dumps(msg))
 
     def on_status(self, t_ns: int, level: str, message: str) -> None:
