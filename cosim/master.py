@@ -207,7 +207,7 @@ class Master:
                         values = self.components[i].get_logged()
                         for obs in watchers[i]:
                             obs.on_values(i, t, values)
-                        self._relay_messages(i, t)
+                    self._relay_messages(i, t)   # always drained: messages must not pile up
                 for i in due:
                     h = sysm.instances[i].step_ns
                     if t + h <= stop:
