@@ -75,6 +75,20 @@ def test_spiral_parameters(fmu_paths):
         np.testing.assert_allclose(xd[2], xd_ref[2], rtol=0, atol=TOL)
 
 
+def test_spiral_rates_and_height(fmu_paths):
+    """Scaling every rate by k and a_z by 2: x_d(t) = spiral(k t) with doubled z swing, and
+    x_d'(t) = k spiral'(k t) (z part doubled): the oracle spiral in rescaled time."""
+    k = 1.7
+    params = dict(omega_spin=24.0 * k, omega_mod=k, omega_z=k, z_amplitude=0.2)
+    for t, x, xd in walk(fmu_paths, 12, **params):
+        x_ref, xd_ref = o.spiral(k * t)
+        np.testing.assert_allclose(x[:2], x_ref[:2], rtol=0, atol=TOL)
+        np.testing.assert_allclose(x[2], CENTRE[2] + 2 * (x_ref[2] - CENTRE[2]), rtol=0, atol=TOL)
+        # k * spiral'(k t): the same products in another order, 1e-12 for values up to ~6 m/s
+        np.testing.assert_allclose(xd[:2], k * xd_ref[:2], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(xd[2], 2 * k * xd_ref[2], rtol=0, atol=1e-12)
+
+
 def test_fixed_point(fmu_paths):
     """shape = 0: x_d = centre and x_d' = 0 at every time."""
     c2 = [0.31, -0.61, 0.45]  # the positioning target of spec section 5
