@@ -9,7 +9,6 @@ returns a status worse than fmi2Warning; ``exc.status`` is the returned status.
 from __future__ import annotations
 
 import shutil
-from ctypes import byref
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -107,11 +106,14 @@ class FMUInstance:
 
     def step(self, t: float | None, h: float) -> None:
         """fmi2DoStep from t (s; None = the driver's current time) over h s."""
+        self._check_alive()
         t = self.time if t is None else t
         self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
         self.time = t + h
 
     def terminate(self) -> None:
+        """fmi2Terminate; afterwards the final values can still be read with get."""
+        self._check_alive()
         self.fmu.terminate()
         self.terminated = True
 
@@ -132,6 +134,10 @@ class FMUInstance:
         return False
 
     # ---- values
+    def _check_alive(self):
+        if not self._alive:
+            raise RuntimeError(f"{self.md.modelName} instance was freed")  # its library is unloaded
+
     def names(self, name: str) -> list[str]:
         """FMI names behind `name`: the elements of array 'q' (q[1..n]) or the scalar itself."""
         if name in self._arrays:
@@ -142,6 +148,7 @@ class FMUInstance:
 
     def set(self, name: str, values) -> None:
         """Set a scalar ('l1', 'q0[2]') to a number, or an array ('q') to a sequence of numbers."""
+        self._check_alive()
         names = self.names(name)
         values = list(np.atleast_1d(np.asarray(values, dtype=object)))
         if len(values) != len(names):
@@ -164,6 +171,7 @@ class FMUInstance:
 
     def get(self, name: str):
         """Array name -> np.array of its elements (float); scalar name -> float, int or bool."""
+        self._check_alive()
         getters = {"Real": (self.fmu.getReal, float), "Integer": (self.fmu.getInteger, int),
                    "Boolean": (self.fmu.getBoolean, bool)}
         out = {}
@@ -180,6 +188,7 @@ class FMUInstance:
 
     def raw_status(self, function: str, *args) -> int:
         """Call fmi2<function>(component, *args) and return its status instead of raising."""
+        self._check_alive()
         try:
             return int(self.fmu._call("fmi2" + function, self.fmu.component, *args))
         except FMICallException as exc:

@@ -308,7 +308,7 @@ def test_point_behind_camera(fmu_paths, z, via):
             c.get("s") if via == "get" else c.step(0.0, 1e-3)
         assert exc.value.status == ERROR
         assert any("depth" in m for m in c.texts(ERROR)), c.messages
-        assert c.raw_status("Terminate") == 0
+        assert c.raw_status("Terminate") in (0, ERROR)  # FMI forbids it after an error: no crash
     # the same point is fine for a camera placed higher
     with camera(fmu_paths, t_c=(0.5, -0.15, 3.0)) as c:
         c.set("p", [0.5, 0.0, z])

@@ -221,3 +221,30 @@ def test_builds_are_byte_identical(fmu_paths, tmp_path):
     stamp = first.path.stat().st_mtime_ns
     assert not build.build_component("camera", tmp_path / "a").rebuilt
     assert first.path.stat().st_mtime_ns == stamp and first.path.read_bytes() == camera_bytes
+
+
+LOGGER_PROBE = r"""
+import sys, fmpy
+from fmpy.fmi2 import FMU2Slave
+md = fmpy.read_model_description(sys.argv[1])
+fmu = FMU2Slave(guid="{bad-%d%%}", unzipDirectory=fmpy.extract(sys.argv[1], unzipdir=sys.argv[2]),
+                modelIdentifier=md.coSimulation.modelIdentifier, instanceName="probe")
+try:
+    fmu.instantiate()  # fmpy's default callbacks: a native logger that printf-formats the message
+except Exception as exc:
+    print("instantiate:", exc)
+"""
+
+
+def test_logger_message_is_not_a_format_string(fmu_paths, tmp_path):
+    """FMI 2.0's logger takes `message` as a printf format (plus arguments). Text the FMU already
+    formatted must not be re-interpreted by an importer that formats it: a '%' that came from the
+    importer (here in a wrong GUID) must reach the log literally. Run in a subprocess because a
+    '%s' there could crash the importer."""
+    import subprocess
+
+    r = subprocess.run([sys.executable, "-c", LOGGER_PROBE, str(fmu_paths["Target"]), str(tmp_path / "fmu")],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "instantiate: Failed to instantiate model" in r.stdout  # the wrong GUID is refused
+    assert "{bad-%d%%}" in r.stdout, r.stdout

@@ -253,19 +253,38 @@ def _error_then(fmu_paths, kind):
 @pytest.mark.parametrize("kind", ["bad parameter", "exitInitializationMode", "bad input",
                                   "bad step", "bad time"])
 def test_terminate_and_free_after_error(fmu_paths, kind):
-    """After an error fmi2Terminate returns (OK, or Error where FMI forbids it) and fmi2FreeInstance
+    """After an error fmi2Terminate returns (OK, or Error since FMI forbids it) and fmi2FreeInstance
     does not crash; a second instance of the same FMU keeps working."""
     with plant(fmu_paths, "healthy", mode=0) as other:
         p = _error_then(fmu_paths, kind)
+        # FMI 2.0 (2.1.6) does not allow fmi2Terminate after an fmi2Error, so the FMU may refuse it
+        # (Error, with a reason logged); what it must not do is crash or return Fatal/garbage.
+        n = len(p.messages)
         status = p.raw_status("Terminate")
+        assert status in (0, ERROR), status
+        if status == ERROR:
+            assert len(p.texts(ERROR)) > n, p.messages
         if kind == "bad parameter":
-            # still 'instantiated': FMI 2.0 does not allow fmi2Terminate there
+            # still 'instantiated', where fmi2Terminate is never allowed
             assert status == ERROR and any("not allowed" in m for m in p.texts(ERROR))
-        else:
-            assert status == 0, p.messages
         p.free()
         p.free()  # idempotent in the driver: no double fmi2FreeInstance
         other.set("q_dot_ref", [1.0, 2.0, 3.0])
         other.step(0.0, 0.5)
         np.testing.assert_array_equal(other.get("q_dot"), [1.0, 2.0, 3.0])
         assert other.messages == []
+
+
+def test_final_values_after_terminate(fmu_paths):
+    """FMI 2.0 (2.1.6): after fmi2Terminate "the final values of all variables can be inquired
+    with the fmi2GetXXX functions": x must be fk of the final q, not the value before the step."""
+    q0 = random_q()
+    with plant(fmu_paths, mode=0, q0=q0) as p:
+        u, h = np.array([1.0, -0.5, 0.1]), 0.2
+        p.set("q_dot_ref", u)
+        p.step(0.0, h)
+        p.terminate()
+        q, v = o.plant_step_kinematic(q0, u, h)
+        np.testing.assert_allclose(p.get("q"), q, rtol=0, atol=FK_TOL)
+        np.testing.assert_allclose(p.get("x"), o.fk(q), rtol=0, atol=FK_TOL)
+        np.testing.assert_allclose(p.get("x_dot"), o.fk_rate(q, v), rtol=0, atol=FK_TOL)

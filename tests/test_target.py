@@ -105,3 +105,13 @@ def test_bad_parameter_rejected(fmu_paths, name, value):
             tg.set(name, value)
         assert exc.value.status == ERROR
         assert any(m.startswith(name + " = ") for m in tg.texts(ERROR)), tg.messages
+
+
+def test_final_values_after_terminate(fmu_paths):
+    """FMI 2.0 (2.1.6): after fmi2Terminate the final values can be read: x_d(t_end)."""
+    with FMUInstance(fmu_paths["Target"], "target") as tg:
+        tg.step(0.0, 0.5)
+        tg.terminate()
+        x_ref, xd_ref = o.spiral(0.5)
+        np.testing.assert_allclose(tg.get("x_d"), x_ref, rtol=0, atol=TOL)
+        np.testing.assert_allclose(tg.get("x_d_dot"), xd_ref, rtol=0, atol=TOL)

@@ -272,6 +272,8 @@ fmi2Status fmi2Terminate(fmi2Component c)
 {
     ModelInstance *self = c;
     if (!allowed(self, "fmi2Terminate", ST_STEP_COMPLETE | ST_ERROR)) return fmi2Error;
+    /* importers read final values after terminating: bring them up to date first */
+    if (self->state == ST_STEP_COMPLETE && !refresh(self)) return fmi2Error;
     self->state = ST_TERMINATED;
     return fmi2OK;
 }
