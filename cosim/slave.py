@@ -14,6 +14,7 @@ from typing import Callable
 
 import numpy as np
 from fmpy import fmi2
+from fmpy.fmi1 import FMICallException
 from fmpy.model_description import ModelDescription
 
 from .master import ComponentError
@@ -96,7 +97,9 @@ class FMUSlave:
                                  [m for _, m in self._messages])
 
     def _on_log(self, env, instance_name, status, category, message):
-        self._messages.append((status, message.decode("utf-8", "replace") if message else ""))
+        # the message is a printf format (FMI): our FMUs escape '%' as '%%'
+        text = message.decode("utf-8", "replace").replace("%%", "%") if message else ""
+        self._messages.append((status, text))
 
     def drain_messages(self) -> list[tuple[str, str]]:
         out = [(LEVELS.get(s, "info"), m) for s, m in self._messages]
@@ -141,7 +144,7 @@ class FMUSlave:
     def _guarded(self, call: str, fn, *args, **kwargs):
         try:
             return fn(*args, **kwargs)
-        except fmi2.FMICallException as exc:
+        except FMICallException as exc:
             raise ComponentError(self.name, call, STATUS_NAMES[exc.status] if exc.status < 6 else str(exc.status),
                                  [m for _, m in self._messages]) from exc
 

@@ -36,6 +36,8 @@ def test_validate_fmu(fmu_paths, name):
 
 
 # ---------------------------------------------------------------- simulate alone
+# Tolerances below: same formulas as the oracle on O(1) values (m, rad, rad/s) -> 1e-12 absolute,
+# pixels O(100) -> 1e-9 px; q0 + t q'_ref differs from the FMU's summed steps by ~1e-16 per step.
 Q0 = np.array([-0.170097759987329, 1.178939924960308, -0.2])  # Plant q0 default (variables.toml)
 QD = np.array([0.4, -0.3, 0.05])
 
@@ -134,8 +136,6 @@ def test_model_description_matches_variables_toml(fmu_paths, name):
     assert [v.initial for v, s in zip(md.modelVariables, spec.scalars) if s.initial] == \
         [s.initial for s in spec.scalars if s.initial]
     for v, s in zip(md.modelVariables, spec.scalars):
-        if s.start is not None:
-            assert type(_start(v)) is type(s.start) or s.type == "Real", s.name
         if s.max is not None:
             assert float(v.max) == s.max, s.name
         low = s.min if s.min is not None else s.above

@@ -1,6 +1,5 @@
 """Plant FMU (spec section 1, section 6 row "plant") against the NumPy oracle."""
 
-import math
 import os
 import re
 import sys
@@ -255,8 +254,7 @@ def _error_then(fmu_paths, kind):
 def test_terminate_and_free_after_error(fmu_paths, kind):
     """After an error fmi2Terminate returns (OK, or Error since FMI forbids it) and fmi2FreeInstance
     does not crash; a second instance of the same FMU keeps working."""
-    with plant(fmu_paths, "healthy", mode=0) as other:
-        p = _error_then(fmu_paths, kind)
+    with plant(fmu_paths, "healthy", mode=0) as other, _error_then(fmu_paths, kind) as p:
         # FMI 2.0 (2.1.6) does not allow fmi2Terminate after an fmi2Error, so the FMU may refuse it
         # (Error, with a reason logged); what it must not do is crash or return Fatal/garbage.
         n = len(p.messages)
@@ -269,6 +267,8 @@ def test_terminate_and_free_after_error(fmu_paths, kind):
             assert status == ERROR and any("not allowed" in m for m in p.texts(ERROR))
         p.free()
         p.free()  # idempotent in the driver: no double fmi2FreeInstance
+        with pytest.raises(RuntimeError):
+            p.get("x")  # the driver refuses calls into the unloaded library
         other.set("q_dot_ref", [1.0, 2.0, 3.0])
         other.step(0.0, 0.5)
         np.testing.assert_array_equal(other.get("q_dot"), [1.0, 2.0, 3.0])

@@ -187,3 +187,12 @@ def test_master_jacobi_runs_the_paper_system(fmu_dir, tmp_path):
     np.testing.assert_array_equal(cam_in[1:], x[1:])
     np.testing.assert_allclose(vc_s[2:], cam_s[1:-1], atol=1e-9)
     assert summary.outcome == "complete" and summary.final_error_px < 1e-3
+
+
+def test_parameter_the_fmu_rejects_fails_cleanly_at_initialization(fmu_dir, tmp_path):
+    # alpha's lower bound is exclusive: the model description's min admits 0, the FMU does not
+    _, summary = run("positioning-kinematic", tmp_path, ["camera.alpha=0"], fmu_dir)
+    assert summary.outcome == "failed" and summary.result.failed_instance == "camera"
+    assert "setting parameter alpha" in summary.result.error
+    assert any("alpha" in m and "must be >" in m for m in summary.result.messages)
+    assert summary.result.end_ns == 0

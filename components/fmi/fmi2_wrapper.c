@@ -51,9 +51,16 @@ typedef struct {
 static void emit(ModelInstance *self, fmi2Status status, const char *category,
                  const char *format, va_list args)
 {
-    char message[1024];
+    char text[1024], message[2048];
+    size_t i, n = 0;
     if (!self || !self->callbacks.logger) return;
-    vsnprintf(message, sizeof message, format, args);
+    vsnprintf(text, sizeof text, format, args);
+    /* the logger's message is itself a printf format: escape '%' so importers that format it print it as is */
+    for (i = 0; text[i] && n + 2 < sizeof message; i++) {
+        if (text[i] == '%') message[n++] = '%';
+        message[n++] = text[i];
+    }
+    message[n] = '\0';
     self->callbacks.logger(self->callbacks.componentEnvironment, self->name, status, category, message);
 }
 
