@@ -59,11 +59,6 @@ class ScalarVariable:
     above: float | None       # exclusive lower bound, checked by the FMU on set
     depends_on: tuple[str, ...]
 
-    @property
-    def array(self) -> str:
-        """Name of the array (or scalar) this element belongs to."""
-        return self.field
-
 
 @dataclass(frozen=True)
 class Variable:

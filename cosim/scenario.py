@@ -24,7 +24,7 @@ from fmpy.model_description import ModelDescription
 from . import build
 from .master import data_flow_order
 from .slave import has_feedthrough
-from .system import NS_PER_S, ConfigError, Connection, Instance, System
+from .system import NS_PER_S, ConfigError, Connection, Instance, System, seconds_to_ns
 
 try:
     import tomllib
@@ -341,14 +341,15 @@ def load_scenario(ref: str | Path, overrides: list[str] = (), fmu_dir: Path | No
                   for name, inst in data["instances"].items()}
     connections = _connections(data, mds, path)
 
-    steps = {}
-    for name, inst in data["instances"].items():
-        ns = round(inst["step"] * NS_PER_S)
-        if ns <= 0 or abs(ns - inst["step"] * NS_PER_S) > 0.01:
-            raise ScenarioError(path, f"instances.{name}.step", f"{inst['step']!r} s is not a whole number of ns")
-        steps[name] = ns
+    def whole_ns(key: str, seconds: float) -> int:
+        try:
+            return seconds_to_ns(seconds, key)
+        except ConfigError as exc:
+            raise ScenarioError(path, key, str(exc)) from None
+
+    steps = {name: whole_ns(f"instances.{name}.step", inst["step"]) for name, inst in data["instances"].items()}
     if "base_step" in data:
-        base = round(data["base_step"] * NS_PER_S)
+        base = whole_ns("base_step", data["base_step"])
         if base <= 0:
             raise ScenarioError(path, "base_step", "must be positive")
     else:
