@@ -61,6 +61,39 @@ def _cmd_run(args) -> int:
     return EXIT_OK
 
 
+def _rules_for(log, args) -> dict:
+    """The log's own rules, then --rules files, then --set overrides, checked."""
+    from .scenario import parse_override
+    from .validate import RULES_FILE, RuleError, check_rules, load_rules_file
+
+    rules = dict(log.scenario.get("validation") or load_rules_file(RULES_FILE))
+    for path in args.rules or []:
+        for name, rule in load_rules_file(path).items():
+            rules[name] = {**rules.get(name, {}), **rule}
+    for text in args.set or []:
+        keys, value = parse_override(text)
+        if len(keys) != 2:
+            raise RuleError(f"--set {text}: expected RULE.PARAMETER=VALUE")
+        rules.setdefault(keys[0], {})[keys[1]] = value
+    return check_rules(rules)
+
+
+def _cmd_validate(args) -> int:
+    import json
+
+    from .log_reader import read_log
+    from .validate import validate_log
+
+    log = read_log(args.log)
+    compare = [read_log(p) for p in args.compare or []]
+    report = validate_log(log, _rules_for(log, args), compare)
+    print(report.table())
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report.as_dict(), indent=2) + "\n")
+    return EXIT_OK if report.passed else EXIT_FAILED
+
+
 def _cmd_list(args) -> int:
     from .scenario import _read, shipped_scenarios
 
@@ -122,6 +155,22 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--fmu-dir", type=Path, help="where built FMUs live (default: fmus/)")
     r.set_defaults(func=_cmd_run)
 
+    v = sub.add_parser("validate", help="check a log against its scenario's rules",
+                       description="Run every validation rule that applies to the run recorded in LOG "
+                                   "(integrity, co-simulation semantics, physics, the paper's claims) and "
+                                   "print a table. Exit 0 if all pass, 1 if any fails, 2 if the log or a "
+                                   "rule cannot be read.")
+    v.add_argument("log", type=Path, help="an .mcap log (a .partial one too)")
+    v.add_argument("--compare", action="append", type=Path, metavar="LOG",
+                   help="another run's log for the rules across logs (e.g. tracking-dynamic vs "
+                        "tracking-compensated); repeatable")
+    v.add_argument("--rules", action="append", type=Path, metavar="FILE",
+                   help="a TOML file of [validation.NAME] tables adding or replacing rules by name; repeatable")
+    v.add_argument("--set", action="append", metavar="RULE.PARAM=VALUE",
+                   help="change one rule parameter (e.g. rms_error.max_px=2), or RULE.enabled=false")
+    v.add_argument("--json", type=Path, metavar="REPORT", help="also write the report as JSON")
+    v.set_defaults(func=_cmd_validate)
+
     s = sub.add_parser("list", help="list the shipped scenarios")
     s.set_defaults(func=_cmd_list)
 
@@ -139,12 +188,14 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     from .build import BuildError
+    from .log_reader import LogError
     from .system import ConfigError
+    from .validate import RuleError
 
     args = _parser().parse_args(argv)
     try:
         return args.func(args)
-    except ConfigError as exc:
+    except (ConfigError, LogError, RuleError) as exc:
         return _error(str(exc), EXIT_CONFIG)
     except BuildError as exc:
         return _error(str(exc), EXIT_FAILED)

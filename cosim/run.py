@@ -26,10 +26,10 @@ from . import __version__
 from .master import Master, RunResult
 from .mcap_log import McapLog
 from .scenario import Scenario
-from .slave import FMUSlave
+from .slave import FMUSlave, has_feedthrough
 from .system import NS_PER_S
 
-__all__ = ["RunOptions", "RunSummary", "ImageErrorStats", "run_scenario", "run_metadata", "default_log_path"]
+__all__ = ["RunOptions", "RunSummary", "ImageErrorStats", "run_scenario", "run_metadata", "instance_parameters", "default_log_path"]
 
 
 @dataclass
@@ -130,14 +130,18 @@ def _start_value(v):
     return str(v.start).lower() in ("true", "1")
 
 
+def instance_parameters(scenario: Scenario, instance: str) -> dict:
+    """Every parameter of `instance` as it runs: the FMU's start values overridden by the scenario's."""
+    md = scenario.model_descriptions[instance]
+    values = {v.name: _start_value(v) for v in md.modelVariables if v.causality == "parameter"}
+    values.update(scenario.parameters[instance])
+    return values
+
+
 def run_metadata(scenario: Scenario) -> dict[str, dict[str, str]]:
     """What the log records about the run, as MCAP metadata records (string maps)."""
     system = scenario.system
-    params = {}
-    for name, md in scenario.model_descriptions.items():
-        values = {v.name: _start_value(v) for v in md.modelVariables if v.causality == "parameter"}
-        values.update(scenario.parameters[name])
-        params[name] = json.dumps(values)
+    params = {name: json.dumps(instance_parameters(scenario, name)) for name in scenario.model_descriptions}
     return {
         "scenario": {"name": scenario.name, "file": str(scenario.path),
                      "overrides": json.dumps(scenario.overrides), "as_run": json.dumps(scenario.data)},
@@ -147,7 +151,8 @@ def run_metadata(scenario: Scenario) -> dict[str, dict[str, str]]:
                 "algorithm": system.algorithm, "base_step_ns": str(system.base_step_ns),
                 "start_ns": str(system.start_ns), "stop_ns": str(system.stop_ns), "epoch_ns": "0",
                 "seed": str(scenario.data.get("seed", 0)),
-                "instances": json.dumps([{"name": i.name, "fmu": i.fmu, "step_ns": i.step_ns}
+                "instances": json.dumps([{"name": i.name, "fmu": i.fmu, "step_ns": i.step_ns,
+                                          "feedthrough": has_feedthrough(scenario.model_descriptions[i.name])}
                                          for i in system.instances]),
                 "connections": json.dumps([str(c) for c in system.connections]),
                 "created_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")},

@@ -25,6 +25,7 @@ from . import build
 from .master import data_flow_order
 from .slave import has_feedthrough
 from .system import NS_PER_S, ConfigError, Connection, Instance, System, seconds_to_ns
+from .validate import RuleError, check_rules
 
 try:
     import tomllib
@@ -107,6 +108,11 @@ def _read(path: Path, chain: tuple = ()) -> dict:
     return data
 
 
+def read_toml(path: Path) -> dict:
+    """A scenario (or rules) file with its `extends` chain merged in, unchecked."""
+    return _read(Path(path).resolve())
+
+
 def parse_override(text: str) -> tuple[list[str], object]:
     """``camera.delay_frames=2`` -> (["camera", "delay_frames"], 2); the value is TOML (strings may be bare)."""
     if "=" not in text:
@@ -130,6 +136,8 @@ def _apply_override(data: dict, text: str, path: Path) -> None:
         if keys[0] not in TOP_KEYS or keys[0] in ("instances", "connections", "extends"):
             raise ScenarioError(path, f"--set {text}", f"{keys[0]!r} is not a top-level scenario key")
         data[keys[0]] = value
+    elif len(keys) == 3 and keys[0] == "validation":
+        data.setdefault("validation", {}).setdefault(keys[1], {})[keys[2]] = value
     elif len(keys) == 2 and keys[0] in instances:
         inst = instances[keys[0]]
         if keys[1] in INSTANCE_KEYS and keys[1] != "parameters":
@@ -139,7 +147,8 @@ def _apply_override(data: dict, text: str, path: Path) -> None:
     else:
         known = ", ".join(instances)
         raise ScenarioError(path, f"--set {text}",
-                            f"expected KEY or INSTANCE.PARAMETER with INSTANCE one of: {known}")
+                            f"expected KEY, validation.RULE.PARAMETER or INSTANCE.PARAMETER with INSTANCE one of: "
+                            f"{known}")
 
 
 def _typed(path, key, value, kind):
@@ -183,6 +192,11 @@ def _check_structure(data: dict, path: Path) -> None:
                 raise ScenarioError(path, f"{where}.{key}", "missing")
         if inst["step"] <= 0:
             raise ScenarioError(path, f"{where}.step", "must be positive")
+    try:
+        check_rules(data.get("validation", {}))
+    except RuleError as exc:
+        key, _, reason = str(exc).partition(": ")
+        raise ScenarioError(path, key, reason) from None
     for i, c in enumerate(data.get("connections", [])):
         if not isinstance(c, str) or c.count("->") != 1:
             raise ScenarioError(path, f"connections[{i}]", f"expected 'instance.output -> instance.input', got {c!r}")

@@ -1,0 +1,203 @@
+"""Read a run's MCAP log back into arrays: what validation, figures and analysis start from.
+
+Only the file is read, never the scenario or the FMUs: a log written by this
+runner, or by another tool with the same channels and metadata, is all that is
+needed. A damaged file is read as far as it goes and the damage is recorded in
+`Log.problems` instead of raising, so that validation can report it.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+from mcap.reader import make_reader
+from mcap.records import Channel as ChannelRecord, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+
+try:
+    from orjson import loads as _loads
+except ImportError:  # pragma: no cover
+    _loads = json.loads
+
+__all__ = ["Channel", "Log", "LogError", "read_log"]
+
+
+class LogError(Exception):
+    """The file cannot be read as an MCAP log at all."""
+
+
+@dataclass
+class Channel:
+    """One topic's messages in log order: integer-ns log times and decoded JSON bodies."""
+
+    topic: str
+    schema: dict | None
+    log_times: list[int] = field(default_factory=list)
+    messages: list[dict] = field(default_factory=list)
+
+    @cached_property
+    def times_ns(self) -> np.ndarray:
+        return np.array(self.log_times, dtype=np.int64)
+
+    def array(self, name: str) -> np.ndarray:
+        """Field `name` of every message as an array (n,) or (n, k); KeyError if a message lacks it."""
+        return np.array([m[name] for m in self.messages], dtype=float)
+
+    def __len__(self) -> int:
+        return len(self.messages)
+
+
+@dataclass
+class Log:
+    path: Path
+    channels: dict[str, Channel]
+    metadata: dict[str, dict[str, str]]
+    summary_counts: dict[str, int] | None      # from the summary section; None if it is missing
+    problems: list[str]                        # damage found while reading
+
+    @property
+    def partial(self) -> bool:
+        return self.path.name.endswith(".partial")
+
+    def meta_json(self, record: str, key: str, default=None):
+        """A JSON-encoded metadata value, decoded."""
+        value = self.metadata.get(record, {}).get(key)
+        return default if value is None else json.loads(value)
+
+    @cached_property
+    def instances(self) -> list[dict]:
+        """[{name, fmu, step_ns, ...}] as the run recorded them."""
+        return self.meta_json("run", "instances", [])
+
+    def instance(self, name: str) -> dict | None:
+        return next((i for i in self.instances if i["name"] == name), None)
+
+    def instances_of(self, fmu: str) -> list[str]:
+        """Names of the instances of model `fmu` (e.g. "Camera")."""
+        return [i["name"] for i in self.instances if i["fmu"] == fmu]
+
+    def parameters(self, instance: str) -> dict:
+        """Every parameter value the instance ran with (defaults included)."""
+        return self.meta_json("parameters", instance, {})
+
+    def parameter(self, instance: str, name: str):
+        """One parameter: a number, or an array for an indexed one ("o" gathers "o[1]", "o[2]")."""
+        params = self.parameters(instance)
+        if name in params:
+            return params[name]
+        values, k = [], 1
+        while f"{name}[{k}]" in params:
+            values.append(params[f"{name}[{k}]"])
+            k += 1
+        if not values:
+            raise KeyError(f"{instance} has no parameter {name!r} in the log's metadata")
+        return np.array(values, dtype=float)
+
+    @cached_property
+    def scenario(self) -> dict:
+        """The scenario as run (after extends and overrides), or {} if not recorded."""
+        return self.meta_json("scenario", "as_run", {})
+
+    @cached_property
+    def connections(self) -> list[tuple[str, str, str, str]]:
+        """(source, output, target, input) per scalar connection, e.g. ("plant", "x[1]", "camera", "p[1]")."""
+        out = []
+        for text in self.meta_json("run", "connections", []):
+            src, dst = (s.strip() for s in text.split("->"))
+            a, _, o = src.partition(".")
+            b, _, i = dst.partition(".")
+            out.append((a, o, b, i))
+        return out
+
+    @property
+    def name(self) -> str:
+        return self.metadata.get("scenario", {}).get("name", self.path.stem)
+
+    @property
+    def outcome(self) -> str:
+        return self.metadata.get("outcome", {}).get("outcome", "unknown (no outcome record)")
+
+    def channel(self, instance: str) -> Channel | None:
+        return self.channels.get(f"/{instance}")
+
+
+def _decode_schema(schema) -> dict | None:
+    if schema is None or schema.encoding != "jsonschema":
+        return None
+    try:
+        return json.loads(schema.data)
+    except ValueError:
+        return None
+
+
+def _add(channels, topic, schema, message, problems):
+    ch = channels.setdefault(topic, Channel(topic, schema))
+    try:
+        body = _loads(message.data)
+    except ValueError as exc:
+        problems.append(f"{topic}: message at {message.log_time} ns is not JSON ({exc})")
+        return
+    ch.log_times.append(message.log_time)
+    ch.messages.append(body)
+
+
+def _read_indexed(f, channels, metadata, problems):
+    reader = make_reader(f, validate_crcs=True)
+    summary = reader.get_summary()
+    counts = None
+    if summary is None:
+        problems.append("no summary section (the writer did not finish)")
+    elif summary.statistics is not None:
+        counts = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
+    for schema, channel, message in reader.iter_messages(log_time_order=False):
+        _add(channels, channel.topic, _decode_schema(schema), message, problems)
+    for md in reader.iter_metadata():
+        metadata[md.name] = dict(md.metadata)
+    return counts
+
+
+def _read_stream(f, channels, metadata, problems):
+    """Record by record, up to the first damaged one (a file whose writer died)."""
+    schemas, topics = {}, {}
+    try:
+        for record in StreamReader(f, skip_magic=False).records:
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, ChannelRecord):
+                topics[record.id] = (record.topic, _decode_schema(schemas.get(record.schema_id)))
+            elif isinstance(record, Message) and record.channel_id in topics:
+                topic, schema = topics[record.channel_id]
+                _add(channels, topic, schema, record, problems)
+            elif isinstance(record, Metadata):
+                metadata[record.name] = dict(record.metadata)
+    except Exception as exc:  # the torn end of the file: keep what came before
+        problems.append(f"file ends in a damaged record after {sum(len(c) for c in channels.values())} "
+                        f"messages ({type(exc).__name__}: {exc})")
+
+
+def read_log(path: str | Path) -> Log:
+    """Read every message and metadata record of the MCAP file at `path`."""
+    path = Path(path)
+    if not path.is_file():
+        raise LogError(f"{path}: no such log file")
+    problems: list[str] = []
+    channels: dict[str, Channel] = {}
+    metadata: dict[str, dict[str, str]] = {}
+    counts = None
+    with open(path, "rb") as f:
+        if f.read(8) != b"\x89MCAP0\r\n":
+            raise LogError(f"{path}: not an MCAP file (bad magic)")
+        f.seek(0)
+        try:
+            counts = _read_indexed(f, channels, metadata, problems)
+        except Exception as exc:
+            problems.append(f"indexed read failed ({type(exc).__name__}: {exc}); read record by record instead")
+            channels.clear()
+            metadata.clear()
+            f.seek(0)
+            _read_stream(f, channels, metadata, problems)
+    return Log(path, channels, metadata, counts, problems)
