@@ -52,6 +52,15 @@ def _cmd_run(args) -> int:
     summary = run_scenario(scenario, options, progress=progress)
     progress.done()
     print("\n".join(summary.lines()))
+    if args.validate and summary.log_path is not None:
+        from .log_reader import read_log
+        from .validate import check_rules, validate_log
+        log = read_log(summary.log_path)
+        report = validate_log(log, check_rules(log.scenario.get("validation", {})))
+        print()
+        print(report.table())
+        if summary.outcome == "complete" and not report.passed:
+            return _error("the run completed but failed validation", EXIT_FAILED)
     if summary.outcome == "interrupted":
         return EXIT_INTERRUPTED
     if summary.outcome != "complete":
@@ -92,6 +101,36 @@ def _cmd_validate(args) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report.as_dict(), indent=2) + "\n")
     return EXIT_OK if report.passed else EXIT_FAILED
+
+
+def _cmd_plot(args) -> int:
+    from .log_reader import read_log
+    from .plot import compare_figures, log_figures
+
+    log = read_log(args.log)
+    out = args.out or args.log.with_name(args.log.name.split(".")[0] + "-figures")
+    try:
+        paths = log_figures(log, out)
+        if args.compare:
+            paths += compare_figures([log] + [read_log(p) for p in args.compare], out)
+    except (KeyError, ValueError) as exc:
+        return _error(f"cannot plot: {exc}", EXIT_CONFIG)
+    for p in paths:
+        print(p)
+    return EXIT_OK
+
+
+def _cmd_analyze(args) -> int:
+    from .analyze import analyze_scenario
+    from .scenario import load_scenario
+
+    scenario = load_scenario(args.scenario, args.set or [], fmu_dir=args.fmu_dir)
+    try:
+        analysis = analyze_scenario(scenario)
+    except ValueError as exc:
+        return _error(str(exc), EXIT_CONFIG)
+    print("\n".join(analysis.lines()))
+    return EXIT_OK
 
 
 def _cmd_list(args) -> int:
@@ -150,6 +189,7 @@ def _parser() -> argparse.ArgumentParser:
                         "INSTANCE.step=SECONDS, or a top-level key (stop_time=5, algorithm=jacobi); repeatable")
     r.add_argument("--out", type=Path, help="log file (default: logs/<scenario>-<UTC time>.mcap)")
     r.add_argument("--no-log", action="store_true", help="do not write a log (timing runs)")
+    r.add_argument("--validate", action="store_true", help="validate the log afterwards (as 'validate' does)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--debug-logging", action="store_true", help="turn on the FMUs' debug logging")
     r.add_argument("--fmu-dir", type=Path, help="where built FMUs live (default: fmus/)")
@@ -170,6 +210,23 @@ def _parser() -> argparse.ArgumentParser:
                    help="change one rule parameter (e.g. rms_error.max_px=2), or RULE.enabled=false")
     v.add_argument("--json", type=Path, metavar="REPORT", help="also write the report as JSON")
     v.set_defaults(func=_cmd_validate)
+
+    f = sub.add_parser("plot", help="write PNG figures of a log (like the paper's figures 3-10)")
+    f.add_argument("log", type=Path, help="an .mcap log")
+    f.add_argument("--compare", action="append", type=Path, metavar="LOG",
+                   help="overlay this log's error norm and image path too; repeatable")
+    f.add_argument("--out", type=Path, metavar="DIR", help="folder for the PNGs (default: <log>-figures/)")
+    f.set_defaults(func=_cmd_plot)
+
+    a = sub.add_parser("analyze", help="stability limit, margins and convergence rate of the vision loop",
+                       description="Model each image axis as the discrete loop the co-simulation runs "
+                                   "(controller period, frame delay, ideal velocity tracking) and report, "
+                                   "with python-control, the largest stable lambda, the margins of the "
+                                   "scenario's gains and the predicted convergence rate.")
+    a.add_argument("scenario", help="shipped scenario name or path to a scenario .toml")
+    a.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key, as for run")
+    a.add_argument("--fmu-dir", type=Path, help="where built FMUs live (default: fmus/)")
+    a.set_defaults(func=_cmd_analyze)
 
     s = sub.add_parser("list", help="list the shipped scenarios")
     s.set_defaults(func=_cmd_list)

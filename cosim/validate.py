@@ -534,14 +534,15 @@ def _vision_estimates(log: Log):
 
 @check("estimates_settled", window_s=REQUIRED, limit_rel=REQUIRED)
 def check_estimates_settled(log: Log, p: dict, ctx: dict):
-    """theta_hat and alpha_hat vary by at most limit_rel (of their true values) over the last window_s."""
+    """theta_hat and alpha_hat each vary by at most limit_rel of their final value over the last window_s."""
     vc, truth, th, al = _vision_estimates(log)
     sel = _window(_times_s(log, vc), p["window_s"])
-    drift_th = float(np.ptp(th[sel])) / abs(truth["theta"])
-    drift_al = float(np.ptp(al[sel])) / truth["alpha"]
+    drift_th = float(np.ptp(th[sel])) / max(abs(th[-1]), 1e-300)
+    drift_al = float(np.ptp(al[sel])) / max(abs(al[-1]), 1e-300)
     m = max(drift_th, drift_al)
     return m <= p["limit_rel"], f"{drift_th:.3g} (theta), {drift_al:.3g} (alpha)", \
-        f"<= {p['limit_rel']:g} over the last {p['window_s']:g} s", ""
+        f"<= {p['limit_rel']:g} over the last {p['window_s']:g} s", \
+        f"final theta_hat {math.degrees(th[-1]):.4g} deg, alpha_hat {al[-1]:.4g} px"
 
 
 @check("estimates_converge", max_fraction=REQUIRED)

@@ -26,17 +26,6 @@ def run(name, tmp_path, overrides=(), fmu_dir=None, out="run.mcap"):
     return scenario, run_scenario(scenario, RunOptions(output=tmp_path / out))
 
 
-@pytest.fixture(scope="module")
-def paper_logs(fmu_dir, tmp_path_factory):
-    """Every shipped scenario run once, full length."""
-    out = tmp_path_factory.mktemp("logs")
-    logs = {}
-    for name in shipped_scenarios():
-        scenario, summary = run(name, out, fmu_dir=fmu_dir, out=f"{name}.mcap")
-        logs[name] = (scenario, summary, read_log(summary.log_path))
-    return logs
-
-
 @pytest.mark.parametrize("name", list(shipped_scenarios()))
 def test_shipped_scenario_completes_with_a_full_log(paper_logs, name):
     scenario, summary, log = paper_logs[name]

@@ -1,0 +1,65 @@
+"""Figures: every shipped log gives its PNGs, and they show the logged data."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from matplotlib.image import imread
+
+from cosim import log_reader
+from cosim.plot import compare_figures, log_figures
+from cosim.scenario import shipped_scenarios
+
+REPO = Path(__file__).resolve().parent.parent
+BASIC = {"features.png", "error.png", "vision_estimates.png", "image_plane.png"}
+WITH_COMPENSATOR = BASIC | {"velocity_error.png", "robot_estimates.png"}
+
+
+def _is_picture(path):
+    img = imread(path)
+    return img.ndim == 3 and img.shape[0] > 300 and img.shape[1] > 500 and float(img[..., :3].std()) > 0.05
+
+
+@pytest.mark.parametrize("name", list(shipped_scenarios()))
+def test_every_shipped_log_gives_its_figures(paper_logs, tmp_path, name):
+    scenario, summary, _ = paper_logs[name]
+    paths = log_figures(log_reader.read_log(summary.log_path), tmp_path)
+    expected = WITH_COMPENSATOR if "compensator" in scenario.data["instances"] else BASIC
+    assert {p.name for p in paths} == expected
+    for p in paths:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and _is_picture(p), p
+
+
+def test_figures_change_with_the_data(paper_logs, tmp_path):
+    a = log_figures(log_reader.read_log(paper_logs["tracking-kinematic"][1].log_path), tmp_path / "a")
+    b = log_figures(log_reader.read_log(paper_logs["tracking-dynamic"][1].log_path), tmp_path / "b")
+    for pa, pb in zip(a, b):
+        ia, ib = imread(pa), imread(pb)
+        assert ia.shape != ib.shape or np.abs(ia - ib).mean() > 1e-3, pa.name
+
+
+def test_compare_overlays_several_logs(paper_logs, tmp_path):
+    logs = [log_reader.read_log(paper_logs[n][1].log_path)
+            for n in ("tracking-kinematic", "tracking-dynamic", "tracking-compensated")]
+    paths = compare_figures(logs, tmp_path)
+    assert {p.name for p in paths} == {"compare_error.png", "compare_image_plane.png"}
+    single = compare_figures(logs[:1], tmp_path / "one")
+    # three curves draw more ink than one
+    ink = lambda p: float((imread(p)[..., :3].mean(axis=2) < 0.9).mean())  # noqa: E731
+    assert ink(paths[0]) > 1.2 * ink(single[0])
+
+
+def test_cli_plot(paper_logs, tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    log = paper_logs["tracking-compensated"][1].log_path
+    r = subprocess.run([sys.executable, "-m", "cosim", "plot", str(log), "--compare",
+                        str(paper_logs["tracking-dynamic"][1].log_path), "--out", str(tmp_path / "fig")],
+                       capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr
+    assert len(r.stdout.split()) == 8 and all(Path(p).is_file() for p in r.stdout.split())
+    bad = subprocess.run([sys.executable, "-m", "cosim", "plot", str(tmp_path / "missing.mcap")],
+                         capture_output=True, text=True, env=env)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr

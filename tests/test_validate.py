@@ -1,0 +1,294 @@
+"""Validation from the log alone: every shipped log passes, and every rule fails on a log broken for it."""
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim import log_reader
+from cosim.scenario import ScenarioError, load_scenario, shipped_scenarios
+from cosim.validate import CHECKS, RuleError, check_rules, settling_metrics, validate_log
+from logedit import chain, on, rewrite
+
+REPO = Path(__file__).resolve().parent.parent
+COMPARED = ("tracking-dynamic", "tracking-kinematic")
+
+
+def path_of(paper_logs, name) -> Path:
+    return paper_logs[name][1].log_path
+
+
+def report_for(path, compare=(), overrides=None):
+    log = log_reader.read_log(path)
+    rules = dict(log.scenario["validation"])
+    for name, changes in (overrides or {}).items():
+        rules[name] = {**rules.get(name, {}), **changes}
+    return validate_log(log, check_rules(rules), [log_reader.read_log(p) for p in compare])
+
+
+def statuses(report) -> dict[str, str]:
+    return {f.rule: f.status for f in report.findings}
+
+
+def failed(report) -> set[str]:
+    return {f.rule for f in report.findings if f.status == "fail"}
+
+
+@pytest.mark.parametrize("name", list(shipped_scenarios()))
+def test_every_shipped_log_passes_all_its_rules(paper_logs, name):
+    compare = [path_of(paper_logs, n) for n in COMPARED]
+    report = report_for(path_of(paper_logs, name), compare)
+    assert report.passed, report.table()
+    # with both comparison logs given, every declared rule applies; the only skip is law B's Lyapunov rule
+    skipped = {f.rule for f in report.findings if f.status == "skip"}
+    assert skipped <= {"lyapunov"} and ("lyapunov" not in skipped or name != "positioning-law-b"), report.table()
+    assert len(report.findings) >= 12
+
+
+def test_every_check_is_used_by_some_shipped_scenario(paper_logs):
+    used = set()
+    for name in shipped_scenarios():
+        used |= {r["check"] for r in paper_logs[name][0].data["validation"].values()}
+    assert used == set(CHECKS)
+
+
+def test_paper_comparison_kinematic_dynamic_compensated(paper_logs):
+    comp = report_for(path_of(paper_logs, "tracking-compensated"), [path_of(paper_logs, n) for n in COMPARED])
+    st = statuses(comp)
+    assert st["better_than_uncompensated"] == "pass" and st["close_to_kinematic"] == "pass"
+    # swap the roles: the uncompensated log posing as the compensated one fails the comparison
+    rules = {"x": {"check": "compare_rms", "against": "tracking-compensated", "factor": 10.0, "window_s": 4.0}}
+    log = log_reader.read_log(path_of(paper_logs, "tracking-dynamic"))
+    report = validate_log(log, check_rules(rules), [log_reader.read_log(path_of(paper_logs, "tracking-compensated"))])
+    assert failed(report) == {"x"}
+    # without the other log the rule cannot apply, and says why
+    alone = report_for(path_of(paper_logs, "tracking-compensated"))
+    finding = next(f for f in alone.findings if f.rule == "better_than_uncompensated")
+    assert finding.status == "skip" and "--compare" in finding.detail
+
+
+# -- each rule fails on a log broken for it ------------------------------------------------------------
+
+
+def shift_one_frame(field):
+    """The camera's `field` one frame late, as the camera and the controller see it: s[k] := s[k - 1]."""
+    prev = {}
+
+    def edit(topic, k, log_time, msg):
+        if topic in ("/camera", "/visual_controller"):
+            current = msg[field]
+            if k:
+                msg[field] = prev.get(topic, current)
+            prev[topic] = current
+        return log_time, msg
+    return edit
+
+
+
+def add(field, index, delta):
+    def change(msg):
+        msg[field][index] += delta
+    return change
+
+
+BROKEN = {
+    # name: (source scenario, edit, metadata edit, rules that must fail)
+    "dropped message": ("positioning-kinematic", lambda t, k, lt, m: None if (t, k) == ("/camera", 500) else (lt, m),
+                        None, {"message_counts", "step_rate", "held_inputs"}),
+    "wrong delay": ("tracking-kinematic", shift_one_frame("s"), None, {"camera_delay"}),
+    "delay recorded wrong": ("tracking-kinematic", None,
+                             lambda r: r["parameters"].update(camera=json.dumps(
+                                 {**json.loads(r["parameters"]["camera"]), "delay_frames": 1})),
+                             {"camera_delay", "image_jacobian"}),
+    "perturbed feature": ("positioning-kinematic", chain(on("/camera", 700, add("s", 0, 1e-4)),
+                                                         on("/visual_controller", 700, add("s", 0, 1e-4))),
+                          None, {"camera_delay"}),
+    "feature not passed on": ("positioning-kinematic", on("/camera", 700, add("s", 0, 1e-4)), None,
+                              {"camera_delay", "held_inputs"}),
+    "input not held": ("tracking-compensated", on("/plant", 3000, add("q_dot_ref", 1, 1e-12)), None,
+                       {"held_inputs"}),
+    "tool off its kinematics": ("positioning-dynamic", on("/plant", range(100, 110), add("x", 2, 1e-7)), None,
+                                {"forward_kinematics", "camera_delay", "held_inputs"}),
+    "rate off the Jacobian": ("tracking-dynamic", on("/camera", 4000, add("s_dot", 1, 1e-3)), None,
+                              {"image_jacobian", "held_inputs"}),
+    "time running backwards": ("positioning-kinematic",
+                               lambda t, k, lt, m: (lt - 2_000_000, m) if (t, k) == ("/plant", 300) else (lt, m),
+                               None, {"monotonic_time", "step_rate",
+                                      # the rules that sample by time are thrown off too
+                                      "camera_delay", "held_inputs", "image_jacobian"}),
+    "missing field": ("positioning-kinematic", on("/visual_controller", 10, lambda m: m.pop("rho")), None,
+                      {"fields"}),
+    "not a number": ("positioning-kinematic", on("/target", 10, lambda m: m.update(x_d=[0.31, "NaN", 0.45])),
+                     None, {"fields"}),
+    "run did not finish": ("positioning-kinematic", None,
+                           lambda r: r["outcome"].update(outcome="failed", end_ns="5000000000"), {"complete"}),
+    "error not converged": ("positioning-kinematic", on("/visual_controller", 9000, add("e", 0, 0.5)), None,
+                            {"converged"}),
+    "overshoot": ("positioning-kinematic", on("/visual_controller", range(200, 400), add("s", 0, 100.0)), None,
+                  {"settling", "held_inputs"}),
+    "estimates not settled": ("positioning-dynamic",
+                              on("/visual_controller", 59_000, lambda m: m.update(alpha_hat=m["alpha_hat"] * 1.05)),
+                              None, {"estimates_settled"}),
+    "estimates not converging": ("tracking-kinematic",
+                                 on("/visual_controller", 12_566, lambda m: m.update(theta_hat=math.radians(12.5))),
+                                 None, {"estimates_converge"}),
+    "estimate unbounded": ("tracking-compensated", on("/compensator", 5000, lambda m: m["X_hat"].__setitem__(4, 20.0)),
+                           None, {"estimates_bounded"}),
+    "velocity error large": ("tracking-compensated",
+                             on("/compensator", range(10_000, 12_567), add("q_dot_err", 0, 1.0)), None,
+                             {"velocity_error"}),
+    "tracking poor": ("tracking-kinematic", on("/visual_controller", range(10_000, 12_567), add("e", 1, 2.0)), None,
+                      {"tracking"}),
+    "tracking too good": ("tracking-dynamic",
+                          on("/visual_controller", lambda k: k >= 8_000, lambda m: m.update(e=[0.0, 0.0, 0.0])), None,
+                          {"poor_tracking"}),
+    "Lyapunov function rises": ("positioning-law-b", on("/visual_controller", 1500, add("e", 0, 5.0)), None,
+                                {"lyapunov"}),
+}
+
+
+@pytest.mark.parametrize("case", list(BROKEN))
+def test_rule_fails_on_a_log_broken_for_it(paper_logs, tmp_path, case):
+    source, edit, meta, expected = BROKEN[case]
+    good = report_for(path_of(paper_logs, source))
+    assert good.passed, good.table()
+    broken = rewrite(path_of(paper_logs, source), tmp_path / "broken.mcap", edit, meta)
+    report = report_for(broken)
+    # the rule made for the damage fails, and nothing unrelated does
+    assert expected <= failed(report) and failed(report) <= expected | {"readable"}, report.table()
+
+
+def test_damaged_bytes_fail_the_readable_rule(paper_logs, tmp_path):
+    data = bytearray(path_of(paper_logs, "positioning-kinematic").read_bytes())
+    k = len(data) // 3
+    data[k:k + 16] = bytes(b ^ 0xFF for b in data[k:k + 16])
+    bad = tmp_path / "flipped.mcap"
+    bad.write_bytes(bytes(data))
+    log = log_reader.read_log(bad)
+    assert log.problems
+    rules = check_rules({"readable": {"check": "readable"}, "counts": {"check": "message_counts"}})
+    report = validate_log(log, rules)
+    assert statuses(report)["readable"] == "fail"
+
+
+def test_truncated_log_is_read_as_far_as_it_goes(paper_logs, tmp_path):
+    data = path_of(paper_logs, "tracking-kinematic").read_bytes()
+    cut = tmp_path / "cut.mcap.partial"
+    cut.write_bytes(data[: len(data) // 2])
+    log = log_reader.read_log(cut)
+    assert log.problems and log.partial
+    assert 0 < len(log.channel("plant")) < 12_567
+    rules = check_rules({k: {"check": k} for k in ("readable", "complete", "message_counts")})
+    st = statuses(validate_log(log, rules))
+    assert st == {"readable": "fail", "complete": "fail", "message_counts": "fail"}
+
+
+def test_failed_run_log_reports_how_far_it_got(fmu_dir, tmp_path):
+    from cosim.run import RunOptions, run_scenario
+    scenario = load_scenario("positioning-kinematic", ["camera.t_c=[0.5, -0.15, 0.42]"], fmu_dir=fmu_dir)
+    summary = run_scenario(scenario, RunOptions(output=tmp_path / "run.mcap"))
+    assert summary.outcome == "failed"
+    report = report_for(summary.log_path)
+    complete = next(f for f in report.findings if f.rule == "complete")
+    end_s = summary.result.end_ns / 1e9
+    assert complete.status == "fail" and ".partial" in complete.detail and f"{end_s:.6g} of 10 s" in complete.detail
+    assert "message_counts" in failed(report)
+    # the part that ran still obeys the semantic and physical rules
+    for rule in ("readable", "step_rate", "camera_delay", "held_inputs", "forward_kinematics", "image_jacobian"):
+        assert statuses(report)[rule] == "pass", rule
+
+
+# -- independent checks of what the rules compute ----------------------------------------------------------
+
+
+def test_settling_metrics_agree_with_a_direct_computation(paper_logs):
+    log = log_reader.read_log(path_of(paper_logs, "positioning-dynamic"))
+    metrics = settling_metrics(log)
+    ch = log.channel("visual_controller")
+    t, s, s_d = ch.array("t"), ch.array("s"), ch.array("s_d")
+    for k, axis in enumerate(("x1", "y1")):
+        y = (s[:, k] - s[0, k]) / (s_d[-1, k] - s[0, k])
+        outside = np.nonzero(np.abs(y - 1.0) > 0.02)[0]
+        settling = t[outside[-1] + 1]
+        overshoot = max(0.0, (y.max() - 1.0) * 100.0)
+        rise = t[np.argmax(y >= 0.9)] - t[np.argmax(y >= 0.1)]
+        m = metrics[axis]
+        assert abs(m["SettlingTime"] - settling) <= 1.5e-3, axis
+        assert m["Overshoot"] == pytest.approx(overshoot, rel=1e-6), axis
+        assert abs(m["RiseTime"] - rise) <= 1.5e-3, axis
+    assert "d_I" not in metrics   # d_I moves by under 5 px: no step to measure
+
+
+def test_lyapunov_function_recomputed_from_the_spec(paper_logs):
+    log = log_reader.read_log(path_of(paper_logs, "positioning-law-b"))
+    vc = log.channel("visual_controller")
+    theta, alpha = log.parameter("camera", "theta"), log.parameter("camera", "alpha")
+    gamma = np.array([log.parameters("visual_controller")[f"gamma[{k}]"] for k in (1, 2, 3)])
+    p = np.array([math.cos(theta) / alpha, math.sin(theta) / alpha, 1.0 / alpha])
+    e, p_hat = vc.array("e"), vc.array("p_hat")
+    V = np.array([0.5 * (p[0] * (ek[0] ** 2 + ek[1] ** 2) + p[2] * ek[2] ** 2) + 0.5 * np.sum(gamma * (ph - p) ** 2)
+                  for ek, ph in zip(e, p_hat)])
+    assert V[-1] < 0.01 * V[0]
+    assert np.diff(V).max() <= 1e-9 * V[0]
+    finding = next(f for f in report_for(path_of(paper_logs, "positioning-law-b")).findings if f.rule == "lyapunov")
+    assert finding.status == "pass" and f"{V[0]:.4g}" in finding.detail
+
+
+def test_lyapunov_rule_skips_law_a(paper_logs):
+    rules = check_rules({"v": {"check": "lyapunov", "tolerance_rel": 1e-9}})
+    report = validate_log(log_reader.read_log(path_of(paper_logs, "positioning-kinematic")), rules)
+    assert report.findings[0].status == "skip" and "law A" in report.findings[0].detail
+
+
+# -- rules as data --------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("rules, message", [
+    ({"r": {"check": "no_such"}}, "unknown check"),
+    ({"r": {"check": "error_below", "limit_px": 1.0}}, "needs after_s"),
+    ({"r": {"check": "error_below", "limit_px": "one", "after_s": 1}}, "expected a finite number"),
+    ({"r": {"check": "readable", "limit": 3}}, "unknown parameter"),
+    ({"r": {"check": "compare_rms", "against": 3, "factor": 1, "window_s": 1}}, "expected a string"),
+    ({"r": "error_below"}, "must be a table"),
+])
+def test_malformed_rules_are_rejected_with_the_reason(rules, message):
+    with pytest.raises(RuleError, match=message):
+        check_rules(rules)
+
+
+def test_a_scenario_with_a_bad_rule_fails_to_load(tmp_path, fmu_dir):
+    f = tmp_path / "s.toml"
+    f.write_text('extends = "positioning-kinematic"\n[validation.converged]\nlimit_pix = 2\n')
+    with pytest.raises(ScenarioError, match=r"validation.converged.*limit_pix"):
+        load_scenario(f, fmu_dir=fmu_dir)
+
+
+def cli(*args):
+    return subprocess.run([sys.executable, "-m", "cosim", *map(str, args)], cwd=REPO, capture_output=True,
+                          text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
+
+
+def test_cli_validate_table_json_and_exit_codes(paper_logs, tmp_path):
+    log = path_of(paper_logs, "tracking-compensated")
+    ok = cli("validate", log, "--compare", path_of(paper_logs, "tracking-dynamic"),
+             "--compare", path_of(paper_logs, "tracking-kinematic"), "--json", tmp_path / "r.json")
+    assert ok.returncode == 0, ok.stdout + ok.stderr
+    assert "better_than_uncompensated" in ok.stdout and "PASS" in ok.stdout and "FAIL" not in ok.stdout
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["passed"] and {f["status"] for f in report["findings"]} == {"pass"}
+    # tightening a limit from the command line, without Python, makes it fail with exit 1
+    tight = cli("validate", log, "--set", "tracking.max_px=0.5")
+    assert tight.returncode == 1 and "FAIL" in tight.stdout and "Traceback" not in tight.stderr
+    # a rules file adds a rule by name
+    extra = tmp_path / "rules.toml"
+    extra.write_text('[validation.strict]\ncheck = "error_below"\nlimit_px = 0.01\nafter_s = 1.0\n')
+    added = cli("validate", log, "--rules", extra)
+    assert added.returncode == 1 and "strict" in added.stdout
+    for bad in (("validate", tmp_path / "none.mcap"), ("validate", extra), ("validate", log, "--set", "x=1")):
+        r = cli(*bad)
+        assert r.returncode == 2 and "Traceback" not in r.stderr and r.stderr.count("\n") == 1, r.stderr
