@@ -1,10 +1,12 @@
 """Build the component FMUs: generate, compile, package.
 
 Each component folder holds ``variables.toml``, ``config.h`` and ``model.c``; the
-shared FMI layer lives in ``components/fmi``. A build writes
-``fmus/<Model>.fmu`` holding modelDescription.xml, ``binaries/linux64/<Model>.so``
-and ``sources/`` (with buildDescription.xml) so other platforms can compile the
-same FMU. A component is rebuilt only when a hash of everything that goes into
+shared FMI layers live in ``components/fmi``. Every component builds twice from
+the same sources: FMI 2.0 into ``fmus/<Model>.fmu`` and FMI 3.0 into
+``fmus/fmi3/<Model>.fmu`` (same file and model identifier, so a scenario names
+the component the same way for either version). Each FMU holds
+modelDescription.xml, ``binaries/linux64/<Model>.so`` and ``sources/`` (with
+buildDescription.xml) so other platforms can compile the same FMU. A component is rebuilt only when a hash of everything that goes into
 it changed; zip entries carry fixed timestamps, so an unchanged FMU is
 byte-identical and its checksum (recorded in run logs) is stable.
 """
@@ -28,15 +30,19 @@ from . import __version__, codegen
 from .fmu_spec import COMPONENT_FOLDERS, COMPONENTS_DIR, ComponentSpec, load_component
 
 __all__ = ["BuildError", "BuiltFMU", "build_component", "build_all", "default_fmu_dir",
-           "fmu_file", "FRAMEWORK_SOURCES", "CFLAGS"]
+           "fmu_file", "version_dir", "PLATFORMS", "FRAMEWORK_SOURCES", "CFLAGS", "FMI_VERSIONS"]
 
 FRAMEWORK_DIR = COMPONENTS_DIR / "fmi"
-FRAMEWORK_SOURCES = ("fmi_model.h", "fmi2_wrapper.c")
+FMI_VERSIONS = (2, 3)
+_CORE = ("fmi_model.h", "fmi_instance.h", "fmi_instance.c")
+FRAMEWORK_SOURCES = {2: _CORE + ("fmi2_wrapper.c",), 3: _CORE + ("fmi3_wrapper.c",)}
+"""The shared FMI layer's files, by FMI version: the version-independent core plus one wrapper."""
 MODEL_SOURCES = ("config.h", "model.c")
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra",
           "-Wpedantic", "-Werror")
 FMI_HEADERS = Path(fmpy.__file__).parent / "c-code"
-PLATFORM = "linux64"
+PLATFORMS = {2: "linux64", 3: "x86_64-linux"}
+"""binaries/ folder names of this platform: FMI 2.0 and FMI 3.0 name it differently."""
 
 
 class BuildError(RuntimeError):
@@ -56,8 +62,16 @@ def default_fmu_dir() -> Path:
     return Path(env) if env else COMPONENTS_DIR.parent / "fmus"
 
 
-def fmu_file(model_name: str, fmu_dir: Path | None = None) -> Path:
-    return (fmu_dir or default_fmu_dir()) / f"{model_name}.fmu"
+def version_dir(fmu_dir: Path | None = None, fmi_version: int = 2) -> Path:
+    """Where FMUs of `fmi_version` go: ``fmu_dir`` itself for FMI 2.0, ``fmu_dir/fmi3`` for 3.0."""
+    if fmi_version not in FMI_VERSIONS:
+        raise BuildError(f"FMI version {fmi_version!r} is not one of {FMI_VERSIONS}")
+    base = Path(fmu_dir or default_fmu_dir())
+    return base if fmi_version == 2 else base / f"fmi{fmi_version}"
+
+
+def fmu_file(model_name: str, fmu_dir: Path | None = None, fmi_version: int = 2) -> Path:
+    return version_dir(fmu_dir, fmi_version) / f"{model_name}.fmu"
 
 
 def _build_description(spec: ComponentSpec, c_files: list[str]) -> str:
@@ -72,9 +86,9 @@ def _build_description(spec: ComponentSpec, c_files: list[str]) -> str:
             "</fmiBuildDescription>\n")
 
 
-def _sources(spec: ComponentSpec) -> dict[str, bytes]:
+def _sources(spec: ComponentSpec, fmi_version: int) -> dict[str, bytes]:
     """Every file that goes into sources/, by name."""
-    files = {name: (FRAMEWORK_DIR / name).read_bytes() for name in FRAMEWORK_SOURCES}
+    files = {name: (FRAMEWORK_DIR / name).read_bytes() for name in FRAMEWORK_SOURCES[fmi_version]}
     for name in MODEL_SOURCES:
         path = spec.folder / name
         if not path.exists():
@@ -103,17 +117,18 @@ def _write_zip(path: Path, entries: dict[str, bytes]) -> None:
     os.replace(tmp, path)
 
 
-def build_component(folder: str | Path, fmu_dir: Path | None = None, force: bool = False) -> BuiltFMU:
-    """Build one component folder into ``fmu_dir/<Model>.fmu`` unless it is up to date."""
+def build_component(folder: str | Path, fmu_dir: Path | None = None, force: bool = False,
+                    fmi_version: int = 2) -> BuiltFMU:
+    """Build one component folder into ``fmu_file(<Model>, fmu_dir, fmi_version)`` unless it is up to date."""
     folder = Path(folder)
     if not folder.is_absolute():
         folder = COMPONENTS_DIR / folder
     spec = load_component(folder)
-    fmu_dir = Path(fmu_dir or default_fmu_dir())
+    fmu_dir = version_dir(fmu_dir, fmi_version)
     fmu_dir.mkdir(parents=True, exist_ok=True)
-    sources = _sources(spec)
+    sources = _sources(spec, fmi_version)
     c_files = sorted(n for n in sources if n.endswith(".c"))
-    xml = codegen.model_description(spec, c_files).encode()
+    xml = codegen.model_description(spec, c_files, fmi_version=fmi_version).encode()
     build_xml = _build_description(spec, c_files).encode()
     cc = _compiler()
 
@@ -139,7 +154,7 @@ def build_component(folder: str | Path, fmu_dir: Path | None = None, force: bool
         if result.returncode != 0:
             raise BuildError(f"compiling {spec.name} failed:\n{result.stderr.strip()}")
         entries = {"modelDescription.xml": xml,
-                   f"binaries/{PLATFORM}/{spec.name}.so": library.read_bytes(),
+                   f"binaries/{PLATFORMS[fmi_version]}/{spec.name}.so": library.read_bytes(),
                    "sources/buildDescription.xml": build_xml}
         entries.update({f"sources/{n}": d for n, d in sources.items()})
         _write_zip(target, entries)
@@ -147,6 +162,7 @@ def build_component(folder: str | Path, fmu_dir: Path | None = None, force: bool
     return BuiltFMU(spec.name, target, rebuilt=True)
 
 
-def build_all(fmu_dir: Path | None = None, force: bool = False) -> list[BuiltFMU]:
-    """Build every component (only what changed, unless `force`)."""
-    return [build_component(COMPONENTS_DIR / f, fmu_dir, force) for f in COMPONENT_FOLDERS]
+def build_all(fmu_dir: Path | None = None, force: bool = False,
+              fmi_versions: tuple[int, ...] = (2,)) -> list[BuiltFMU]:
+    """Build every component for each of `fmi_versions` (only what changed, unless `force`)."""
+    return [build_component(COMPONENTS_DIR / f, fmu_dir, force, v) for v in fmi_versions for f in COMPONENT_FOLDERS]

@@ -22,7 +22,7 @@ from . import __version__
 from .fmu_spec import ComponentSpec
 
 __all__ = ["instantiation_token", "variables_header", "variables_source", "model_description",
-           "UNITS"]
+           "UNITS", "FMI3_TYPES"]
 
 # Units used by the components: name -> (SI base-unit exponents, display units).
 UNITS = {
@@ -119,8 +119,8 @@ def _xml_value(value) -> str:
     return repr(float(value))
 
 
-def _unit_definitions(spec: ComponentSpec) -> list[str]:
-    used = sorted({s.unit for s in spec.scalars if s.unit is not None})
+def _unit_definitions(spec: ComponentSpec, extra: tuple[str, ...] = ()) -> list[str]:
+    used = sorted({s.unit for s in spec.scalars if s.unit is not None} | set(extra))
     unknown = [u for u in used if u not in UNITS]
     if unknown:
         raise ValueError(f"{spec.name}: units {unknown} are not defined in codegen.UNITS")
@@ -138,8 +138,61 @@ def _unit_definitions(spec: ComponentSpec) -> list[str]:
     return lines
 
 
-def model_description(spec: ComponentSpec, source_files: list[str], step_size: float = 1e-3) -> str:
-    """modelDescription.xml (FMI 2.0 co-simulation) for `spec`."""
+LOG_CATEGORIES = [
+    '  <LogCategories>',
+    '    <Category name="logStatusError" description="errors: bad input, bad parameter, failed step"/>',
+    '    <Category name="logStatusWarning" description="warnings, e.g. the damped solve near a singularity"/>',
+    '    <Category name="logEvents" description="informational messages (only with debug logging on)"/>',
+    "  </LogCategories>"]
+
+FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean"}
+
+
+def _variable_attrs(s) -> list[str]:
+    """Name, value reference, description, causality, variability, initial: the same in FMI 2 and 3."""
+    attrs = [f'name="{s.name}"', f'valueReference="{s.value_reference}"',
+             f"description={quoteattr(s.description)}", f'causality="{s.causality}"',
+             f'variability="{s.variability}"']
+    if s.initial:
+        attrs.append(f'initial="{s.initial}"')
+    return attrs
+
+
+def _type_attrs(s) -> list[str]:
+    """start, unit, displayUnit, min, max of a scalar (FMI 2's type element, FMI 3's variable element)."""
+    attrs = []
+    if s.start is not None:
+        attrs.append(f'start="{_xml_value(s.start)}"')
+    if s.unit is not None and s.type == "Real":
+        attrs.append(f'unit="{s.unit}"')
+        if s.display_unit:
+            attrs.append(f'displayUnit="{s.display_unit}"')
+    if s.type != "Boolean":
+        low = s.min if s.min is not None else s.above
+        if low is not None:
+            attrs.append(f'min="{_xml_value(int(low) if s.type == "Integer" else low)}"')
+        if s.max is not None:
+            attrs.append(f'max="{_xml_value(int(s.max) if s.type == "Integer" else s.max)}"')
+    return attrs
+
+
+def _output_dependencies(spec: ComponentSpec) -> list[tuple[object, list[object]]]:
+    """Each output scalar with the input scalars it depends on directly (depends_on)."""
+    inputs = spec.by_causality("input")
+    return [(s, [i for i in inputs if i.field in s.depends_on]) for s in spec.by_causality("output")]
+
+
+def model_description(spec: ComponentSpec, source_files: list[str], step_size: float = 1e-3,
+                      fmi_version: int = 2) -> str:
+    """modelDescription.xml (FMI 2.0 or 3.0 co-simulation) for `spec`."""
+    if fmi_version == 2:
+        return _fmi2_model_description(spec, source_files, step_size)
+    if fmi_version == 3:
+        return _fmi3_model_description(spec, step_size)
+    raise ValueError(f"FMI version {fmi_version!r} is not 2 or 3")
+
+
+def _fmi2_model_description(spec: ComponentSpec, source_files: list[str], step_size: float) -> str:
     token = instantiation_token(spec)
     out = ['<?xml version="1.0" encoding="UTF-8"?>',
            f'<fmiModelDescription fmiVersion="2.0" modelName="{spec.name}" guid="{token}"',
@@ -152,49 +205,54 @@ def model_description(spec: ComponentSpec, source_files: list[str], step_size: f
     out += [f'      <File name="{f}"/>' for f in source_files]
     out += ["    </SourceFiles>", "  </CoSimulation>"]
     out += _unit_definitions(spec)
-    out += ["  <LogCategories>",
-            '    <Category name="logStatusError" description="errors: bad input, bad parameter, failed step"/>',
-            '    <Category name="logStatusWarning" description="warnings, e.g. the damped solve near a singularity"/>',
-            '    <Category name="logEvents" description="informational messages (only with debug logging on)"/>',
-            "  </LogCategories>",
-            f'  <DefaultExperiment startTime="0.0" stepSize="{step_size!r}"/>',
-            "  <ModelVariables>"]
+    out += LOG_CATEGORIES
+    out += [f'  <DefaultExperiment startTime="0.0" stepSize="{step_size!r}"/>', "  <ModelVariables>"]
     index = {}
     for i, s in enumerate(spec.scalars, start=1):
         index[s.name] = i
-        attrs = [f'name="{s.name}"', f'valueReference="{s.value_reference}"',
-                 f"description={quoteattr(s.description)}", f'causality="{s.causality}"',
-                 f'variability="{s.variability}"']
-        if s.initial:
-            attrs.append(f'initial="{s.initial}"')
-        type_attrs = []
-        if s.start is not None:
-            type_attrs.append(f'start="{_xml_value(s.start)}"')
-        if s.unit is not None and s.type == "Real":
-            type_attrs.append(f'unit="{s.unit}"')
-            if s.display_unit:
-                type_attrs.append(f'displayUnit="{s.display_unit}"')
-        if s.type != "Boolean":
-            low = s.min if s.min is not None else s.above
-            if low is not None:
-                type_attrs.append(f'min="{_xml_value(int(low) if s.type == "Integer" else low)}"')
-            if s.max is not None:
-                type_attrs.append(f'max="{_xml_value(int(s.max) if s.type == "Integer" else s.max)}"')
-        out.append(f"    <!-- {i} --><ScalarVariable {' '.join(attrs)}>")
-        out.append(f"      <{s.type} {' '.join(type_attrs)}/>".replace(" />", "/>"))
+        out.append(f"    <!-- {i} --><ScalarVariable {' '.join(_variable_attrs(s))}>")
+        out.append(f"      <{s.type} {' '.join(_type_attrs(s))}/>".replace(" />", "/>"))
         out.append("    </ScalarVariable>")
     out += ["  </ModelVariables>", "  <ModelStructure>"]
-    outputs = spec.by_causality("output")
-    inputs = spec.by_causality("input")
+    outputs = _output_dependencies(spec)
     if outputs:
         out.append("    <Outputs>")
-        for s in outputs:
-            deps = [str(index[i.name]) for i in inputs if i.field in s.depends_on]
-            out.append(f'      <Unknown index="{index[s.name]}" dependencies="{" ".join(deps)}"/>')
+        for s, deps in outputs:
+            out.append(f'      <Unknown index="{index[s.name]}" dependencies="{" ".join(str(index[d.name]) for d in deps)}"/>')
         out.append("    </Outputs>")
         out.append("    <InitialUnknowns>")
-        for s in outputs:
+        for s, _ in outputs:
             out.append(f'      <Unknown index="{index[s.name]}"/>')
         out.append("    </InitialUnknowns>")
+    out += ["  </ModelStructure>", "</fmiModelDescription>", ""]
+    return "\n".join(out)
+
+
+def _fmi3_model_description(spec: ComponentSpec, step_size: float) -> str:
+    """FMI 3.0: the same scalars and value references as FMI 2.0 plus the independent variable
+    `time` at value reference 0; dependencies are listed by value reference."""
+    token = instantiation_token(spec)
+    out = ['<?xml version="1.0" encoding="UTF-8"?>',
+           f'<fmiModelDescription fmiVersion="3.0" modelName="{spec.name}" instantiationToken="{token}"',
+           f"  description={quoteattr(spec.description)}",
+           f'  generationTool="scara-cosim {__version__}" variableNamingConvention="structured">',
+           f'  <CoSimulation modelIdentifier="{spec.name}" canHandleVariableCommunicationStepSize="true"',
+           '    canGetAndSetFMUState="true" canSerializeFMUState="true" hasEventMode="false"',
+           '    providesIntermediateUpdate="false" mightReturnEarlyFromDoStep="false"/>']
+    out += _unit_definitions(spec, extra=("s",))
+    out += LOG_CATEGORIES
+    out += [f'  <DefaultExperiment startTime="0.0" stepSize="{step_size!r}"/>', "  <ModelVariables>",
+            '    <Float64 name="time" valueReference="0" causality="independent" variability="continuous"'
+            ' description="simulation time" unit="s"/>']
+    for s in spec.scalars:
+        attrs = _variable_attrs(s) + _type_attrs(s)
+        out.append(f"    <{FMI3_TYPES[s.type]} {' '.join(attrs)}/>")
+    out += ["  </ModelVariables>", "  <ModelStructure>"]
+    outputs = _output_dependencies(spec)
+    for s, deps in outputs:
+        refs = " ".join(str(d.value_reference) for d in deps)
+        out.append(f'    <Output valueReference="{s.value_reference}" dependencies="{refs}"/>')
+    for s, _ in outputs:
+        out.append(f'    <InitialUnknown valueReference="{s.value_reference}"/>')
     out += ["  </ModelStructure>", "</fmiModelDescription>", ""]
     return "\n".join(out)

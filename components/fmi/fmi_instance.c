@@ -1,0 +1,378 @@
+/* The FMI-version-independent core of an instance: see fmi_instance.h. */
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "fmi_instance.h"
+
+/* An FMU state: the whole instance but its name and callbacks. */
+#define SNAPSHOT_MAGIC 0x53434152u /* "SCAR" */
+typedef struct {
+    unsigned int magic;
+    size_t size;
+    State state;
+    double time;
+    int outputs_stale;
+    ModelData m;
+} Snapshot;
+
+/* ---- logging ------------------------------------------------------------ */
+
+static void emit(ModelInstance *self, int status, const char *category, const char *format, va_list args)
+{
+    char text[1024];
+    if (!self || !self->sink) return;
+    vsnprintf(text, sizeof text, format, args);
+    self->sink(self, status, category, text);
+}
+
+void instance_log(ModelInstance *self, int status, const char *category, const char *format, ...)
+{
+    va_list args;
+    va_start(args, format);
+    emit(self, status, category, format, args);
+    va_end(args);
+}
+
+void model_error(ModelInstance *self, const char *format, ...)
+{
+    va_list args;
+    va_start(args, format);
+    emit(self, LOG_ERROR, "logStatusError", format, args);
+    va_end(args);
+}
+
+void model_warning(ModelInstance *self, const char *format, ...)
+{
+    va_list args;
+    va_start(args, format);
+    emit(self, LOG_WARNING, "logStatusWarning", format, args);
+    va_end(args);
+}
+
+static const char *state_name(State s)
+{
+    switch (s) {
+    case ST_INSTANTIATED: return "instantiated";
+    case ST_INIT_MODE: return "initialization mode";
+    case ST_STEP_COMPLETE: return "step complete";
+    case ST_TERMINATED: return "terminated";
+    default: return "error";
+    }
+}
+
+int instance_allowed(ModelInstance *self, const char *function, int mask)
+{
+    if (!self) return 0;
+    if (self->state & mask) return 1;
+    model_error(self, "%s is not allowed in state '%s'", function, state_name(self->state));
+    return 0;
+}
+
+void instance_refuse(ModelInstance *self, const char *function, const char *reason)
+{
+    model_error(self, "%s: %s", function, reason);
+}
+
+/* ---- instance life cycle ---------------------------------------------------- */
+
+ModelInstance *instance_new(const char *name, const char *const *type_names, LogSink sink,
+                            AnyFunction importer_logger, void *environment, int logging_on)
+{
+    ModelInstance *self;
+    size_t n;
+    if (!name) return NULL;
+    self = calloc(1, sizeof *self);
+    if (!self) return NULL;
+    n = strlen(name);
+    self->name = malloc(n + 1);   /* not strdup: undeclared under -std=c99 */
+    if (!self->name) {
+        free(self);
+        return NULL;
+    }
+    memcpy(self->name, name, n + 1);
+    self->type_names = type_names;
+    self->sink = sink;
+    self->importer_logger = importer_logger;
+    self->environment = environment;
+    self->logging_on = logging_on;
+    return self;
+}
+
+int instance_start(ModelInstance *self, const char *token)
+{
+    if (!token || strcmp(token, INSTANTIATION_TOKEN) != 0) {
+        model_error(self, "instantiation token %s does not match this binary's %s", token ? token : "(null)",
+                    INSTANTIATION_TOKEN);
+        instance_free(self);
+        return 0;
+    }
+    model_set_start_values(&self->m);
+    self->state = ST_INSTANTIATED;
+    self->outputs_stale = 1;
+    return 1;
+}
+
+void instance_free(ModelInstance *self)
+{
+    if (!self) return;
+    free(self->name);
+    free(self);
+}
+
+int instance_setup(ModelInstance *self, const char *function, double start, int stop_defined, double stop)
+{
+    if (!isfinite(start) || (stop_defined && !(stop >= start))) {
+        model_error(self, "%s: start time %g / stop time %g are not valid", function, start, stop);
+        return 0;
+    }
+    self->time = start;
+    return 1;
+}
+
+int instance_enter_initialization(ModelInstance *self, const char *function)
+{
+    if (!instance_allowed(self, function, ST_INSTANTIATED)) return 0;
+    self->state = ST_INIT_MODE;
+    self->outputs_stale = 1;
+    return 1;
+}
+
+int instance_exit_initialization(ModelInstance *self, const char *function)
+{
+    if (!instance_allowed(self, function, ST_INIT_MODE)) return 0;
+    if (model_initialize(self, &self->m, self->time)) {
+        self->state = ST_ERROR;
+        return 0;
+    }
+    self->state = ST_STEP_COMPLETE;
+    self->outputs_stale = 1;
+    return 1;
+}
+
+/* ---- variable table ------------------------------------------------------- */
+
+const VariableInfo *instance_variable(ModelInstance *self, unsigned int vr, VariableType type,
+                                      const char *function)
+{
+    const VariableInfo *v;
+    if (vr < 1 || vr > MODEL_N_VARIABLES) {
+        model_error(self, "%s: unknown value reference %u", function, vr);
+        return NULL;
+    }
+    v = &MODEL_VARIABLE_TABLE[vr - 1];
+    if (v->type != type) {
+        model_error(self, "%s: variable %s (value reference %u) is of type %s", function, v->name, vr,
+                    self->type_names[v->type]);
+        return NULL;
+    }
+    return v;
+}
+
+void *instance_value(ModelInstance *self, const VariableInfo *v)
+{
+    return (char *)&self->m + v->offset;
+}
+
+int instance_settable(ModelInstance *self, const VariableInfo *v, double value)
+{
+    if (v->causality == CAUSALITY_OUTPUT || v->causality == CAUSALITY_LOCAL) {
+        model_error(self, "%s is calculated by the FMU and cannot be set", v->name);
+        return 0;
+    }
+    if (v->causality == CAUSALITY_PARAMETER && !(self->state & (ST_INSTANTIATED | ST_INIT_MODE))) {
+        model_error(self, "parameter %s is fixed after initialization", v->name);
+        return 0;
+    }
+    if (!isfinite(value)) {
+        model_error(self, "%s = %g is not a finite number", v->name, value);
+        return 0;
+    }
+    if ((v->low_kind == BOUND_INCLUSIVE && value < v->low) ||
+        (v->low_kind == BOUND_EXCLUSIVE && value <= v->low)) {
+        model_error(self, "%s = %.17g is out of range: it must be %s %.17g", v->name, value,
+                    v->low_kind == BOUND_INCLUSIVE ? ">=" : ">", v->low);
+        return 0;
+    }
+    if (v->high_kind != BOUND_NONE && value > v->high) {
+        model_error(self, "%s = %.17g is out of range: it must be <= %.17g", v->name, value, v->high);
+        return 0;
+    }
+    return 1;
+}
+
+void instance_touched(ModelInstance *self)
+{
+    self->outputs_stale = 1;
+}
+
+/* Bring outputs and locals up to date; on failure the instance enters the error state. */
+static int refresh(ModelInstance *self)
+{
+    size_t i;
+    int failed = 0;
+    if (!self->outputs_stale || !(self->state & (ST_INIT_MODE | ST_STEP_COMPLETE))) return 1;
+    if (self->state == ST_INIT_MODE) failed = model_initialize(self, &self->m, self->time);
+    if (!failed) failed = model_outputs(self, &self->m, self->time);
+    for (i = 0; !failed && i < MODEL_N_VARIABLES; i++) {
+        const VariableInfo *v = &MODEL_VARIABLE_TABLE[i];
+        if (v->type == VAR_REAL && (v->causality == CAUSALITY_OUTPUT || v->causality == CAUSALITY_LOCAL)) {
+            double value = *(double *)instance_value(self, v);
+            if (!isfinite(value)) {
+                model_error(self, "%s = %g is not finite at t = %.9g s", v->name, value, self->time);
+                failed = 1;
+            }
+        }
+    }
+    if (failed) {
+        self->state = ST_ERROR;
+        return 0;
+    }
+    self->outputs_stale = 0;
+    return 1;
+}
+
+int instance_begin_get(ModelInstance *self, const char *function, size_t nvr, const void *vr, const void *values)
+{
+    if (!instance_allowed(self, function, ST_READABLE)) return 0;
+    if (nvr > 0 && (!vr || !values)) {
+        model_error(self, "%s: null value-reference or value array", function);
+        return 0;
+    }
+    return refresh(self);
+}
+
+int instance_begin_set(ModelInstance *self, const char *function, size_t nvr, const void *vr, const void *values)
+{
+    if (!instance_allowed(self, function, ST_SETTABLE)) return 0;
+    if (nvr > 0 && (!vr || !values)) {
+        model_error(self, "%s: null value-reference or value array", function);
+        return 0;
+    }
+    return 1;
+}
+
+int instance_terminate(ModelInstance *self, const char *function)
+{
+    if (!instance_allowed(self, function, ST_STEP_COMPLETE | ST_ERROR)) return 0;
+    /* importers read final values after terminating: bring them up to date first */
+    if (self->state == ST_STEP_COMPLETE && !refresh(self)) return 0;
+    self->state = ST_TERMINATED;
+    return 1;
+}
+
+int instance_reset(ModelInstance *self, const char *function)
+{
+    if (!instance_allowed(self, function, ST_ANY)) return 0;
+    memset(&self->m, 0, sizeof self->m);
+    model_set_start_values(&self->m);
+    self->time = 0.0;
+    self->state = ST_INSTANTIATED;
+    self->outputs_stale = 1;
+    return 1;
+}
+
+/* ---- stepping ----------------------------------------------------------------- */
+
+int instance_do_step(ModelInstance *self, const char *function, double t, double h)
+{
+    if (!instance_allowed(self, function, ST_STEP_COMPLETE)) return 0;
+    if (!isfinite(h) || h <= 0.0) {
+        model_error(self, "%s: communication step size %g must be positive", function, h);
+        return 0;
+    }
+    /* Masters that count time in integer ticks and ones that add floats must both pass. */
+    if (!isfinite(t) || fabs(t - self->time) > 1e-9 * fmax(1.0, fabs(t))) {
+        model_error(self, "%s: communication point %.17g s does not match the FMU time %.17g s", function, t,
+                    self->time);
+        return 0;
+    }
+    self->time = t;
+    if (!refresh(self)) return 0;
+    if (model_step(self, &self->m, t, h)) {
+        self->state = ST_ERROR;
+        return 0;
+    }
+    self->time = t + h;
+    self->outputs_stale = 1;
+    return 1;
+}
+
+/* ---- FMU state ------------------------------------------------------------------ */
+
+int instance_get_state(ModelInstance *self, const char *function, void **state)
+{
+    Snapshot *snap;
+    if (!instance_allowed(self, function, ST_ANY) || !state) return 0;
+    snap = *state ? (Snapshot *)*state : malloc(sizeof *snap);
+    if (!snap) return 0;
+    snap->magic = SNAPSHOT_MAGIC;
+    snap->size = sizeof *snap;
+    snap->state = self->state;
+    snap->time = self->time;
+    snap->outputs_stale = self->outputs_stale;
+    snap->m = self->m;
+    *state = snap;
+    return 1;
+}
+
+int instance_set_state(ModelInstance *self, const char *function, const void *state)
+{
+    const Snapshot *snap = state;
+    if (!instance_allowed(self, function, ST_ANY)) return 0;
+    if (!snap || snap->magic != SNAPSHOT_MAGIC || snap->size != sizeof *snap) {
+        model_error(self, "%s: not a state of this FMU", function);
+        return 0;
+    }
+    self->state = snap->state;
+    self->time = snap->time;
+    self->outputs_stale = snap->outputs_stale;
+    self->m = snap->m;
+    return 1;
+}
+
+void instance_free_state(void **state)
+{
+    if (state) {
+        free(*state);
+        *state = NULL;
+    }
+}
+
+size_t instance_state_size(void)
+{
+    return sizeof(Snapshot);
+}
+
+int instance_serialize_state(ModelInstance *self, const char *function, const void *state, void *bytes,
+                             size_t size)
+{
+    if (!self || !state || !bytes || size < sizeof(Snapshot)) {
+        model_error(self, "%s: buffer of %lu bytes is too small", function, (unsigned long)size);
+        return 0;
+    }
+    memcpy(bytes, state, sizeof(Snapshot));
+    return 1;
+}
+
+int instance_deserialize_state(ModelInstance *self, const char *function, const void *bytes, size_t size,
+                               void **state)
+{
+    Snapshot *snap;
+    if (!self || !state || !bytes || size != sizeof(Snapshot)) {
+        model_error(self, "%s: %lu bytes is not a state of this FMU", function, (unsigned long)size);
+        return 0;
+    }
+    snap = malloc(sizeof *snap);
+    if (!snap) return 0;
+    memcpy(snap, bytes, sizeof *snap);
+    if (snap->magic != SNAPSHOT_MAGIC || snap->size != sizeof *snap) {
+        free(snap);
+        model_error(self, "%s: not a state of this FMU", function);
+        return 0;
+    }
+    *state = snap;
+    return 1;
+}
