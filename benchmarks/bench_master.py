@@ -26,20 +26,20 @@ from cosim.slave import FMUSlave
 
 
 class WrappedSlave(FMUSlave):
-    """The same component, but every call through fmpy's convenience wrappers."""
+    """The same component, but every call through fmpy's convenience wrappers (FMI 2.0)."""
 
     def input_setter(self, index):
         vrs = [self.inputs[k].valueReference for k in index]
-        return lambda values: self._slave.setReal(vrs, list(values))
+        return lambda values: self._fmi.fmu.setReal(vrs, list(values))
 
     def get_outputs(self):
         real = [v.valueReference for v in self.outputs if v.type == "Real"]
-        out = np.array(self._slave.getReal(real))
+        out = np.array(self._fmi.fmu.getReal(real))
         rest = [v.valueReference for v in self.outputs if v.type != "Real"]
-        return np.concatenate([out, np.array(self._slave.getBoolean(rest), dtype=float)]) if rest else out
+        return np.concatenate([out, np.array(self._fmi.fmu.getBoolean(rest), dtype=float)]) if rest else out
 
     def do_step(self, t, h):
-        self._slave.doStep(t, h)
+        self._fmi.fmu.doStep(t, h)
 
 
 def run_wrapped(scenario) -> float:

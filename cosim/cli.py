@@ -45,7 +45,8 @@ def _cmd_run(args) -> int:
     from .run import RunOptions, run_scenario
     from .scenario import load_scenario
 
-    scenario = load_scenario(args.scenario, args.set or [], fmu_dir=args.fmu_dir)
+    overrides = (args.set or []) + ([f"fmi_version={args.fmi}"] if args.fmi else [])
+    scenario = load_scenario(args.scenario, overrides, fmu_dir=args.fmu_dir)
     interactive = sys.stderr.isatty() and not os.environ.get("CI") and not args.quiet
     progress = _Progress(scenario.system.stop_ns, interactive)
     options = RunOptions(output=args.out, log=not args.no_log, debug_logging=args.debug_logging)
@@ -73,24 +74,26 @@ def _cmd_list(args) -> int:
 def _cmd_build(args) -> int:
     from . import build
 
-    for b in build.build_all(args.fmu_dir, force=args.force):
+    versions = (args.fmi,) if args.fmi else build.FMI_VERSIONS
+    for b in build.build_all(args.fmu_dir, force=args.force, fmi_versions=versions):
         print(f"{'built  ' if b.rebuilt else 'current'} {b.path}")
     return EXIT_OK
 
 
 def _cmd_info(args) -> int:
-    from fmpy import read_model_description
-
-    from . import build
+    from . import build, model_description
 
     path = Path(args.fmu)
     if not path.is_file():
-        built = {b.name: b.path for b in build.build_all(args.fmu_dir)}
+        built = {b.name: b.path for b in build.build_all(args.fmu_dir, fmi_versions=(args.fmi or 2,))}
         if args.fmu not in built:
             return _error(f"{args.fmu}: no such FMU file or component (components: {', '.join(built)})",
                           EXIT_CONFIG)
         path = built[args.fmu]
-    md = read_model_description(str(path))
+    try:
+        md = model_description.read(path)
+    except Exception as exc:   # fmpy raises plain exceptions for files that are not FMUs
+        return _error(f"{path}: not a readable FMU: {exc}", EXIT_CONFIG)
     print(f"{md.modelName} (FMI {md.fmiVersion}, co-simulation): {md.description or ''}")
     print(f"{'name':16s} {'causality':10s} {'type':8s} {'start':>22s} {'unit':8s} description")
     for v in md.modelVariables:
@@ -120,19 +123,24 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--debug-logging", action="store_true", help="turn on the FMUs' debug logging")
     r.add_argument("--fmu-dir", type=Path, help="where built FMUs live (default: fmus/)")
+    r.add_argument("--fmi", type=int, choices=(2, 3),
+                   help="run the components' FMI 2.0 or 3.0 build (the scenario's fmi_version, default 2)")
     r.set_defaults(func=_cmd_run)
 
     s = sub.add_parser("list", help="list the shipped scenarios")
     s.set_defaults(func=_cmd_list)
 
-    b = sub.add_parser("build", help="build the component FMUs (only what changed)")
+    b = sub.add_parser("build", help="build the component FMUs (only what changed)",
+                       description="Build FMI 2.0 FMUs into fmus/ and FMI 3.0 FMUs into fmus/fmi3/.")
     b.add_argument("--force", action="store_true", help="rebuild everything")
+    b.add_argument("--fmi", type=int, choices=(2, 3), help="build only this FMI version (default: both)")
     b.add_argument("--fmu-dir", type=Path, help="output folder (default: fmus/)")
     b.set_defaults(func=_cmd_build)
 
     i = sub.add_parser("info", help="list an FMU's variables, units and causality")
     i.add_argument("fmu", help="an .fmu file or a component name (Plant, Camera, Target, ...)")
     i.add_argument("--fmu-dir", type=Path, help="where built FMUs live (default: fmus/)")
+    i.add_argument("--fmi", type=int, choices=(2, 3), help="for a component name: its FMI 2.0 or 3.0 build")
     i.set_defaults(func=_cmd_info)
     return p
 

@@ -145,6 +145,7 @@ def run_metadata(scenario: Scenario) -> dict[str, dict[str, str]]:
         "fmus": {name: f"{Path(p).name} sha256:{_sha256(p)}" for name, p in scenario.fmu_paths.items()},
         "run": {"package": "scara-cosim", "version": __version__, "git_commit": _git_commit(),
                 "algorithm": system.algorithm, "base_step_ns": str(system.base_step_ns),
+                "fmi_version": str(scenario.data.get("fmi_version", 2)),
                 "start_ns": str(system.start_ns), "stop_ns": str(system.stop_ns), "epoch_ns": "0",
                 "seed": str(scenario.data.get("seed", 0)),
                 "instances": json.dumps([{"name": i.name, "fmu": i.fmu, "step_ns": i.step_ns}

@@ -2,7 +2,9 @@
 
 A scenario names FMU instances (``[instances.<name>]`` with ``fmu``, ``step`` and
 ``parameters``), connections (``"plant.x -> camera.p"``; array names connect
-element-wise), the stop time, base step, algorithm, seed and output path.
+element-wise), the stop time, base step, algorithm, seed, output path and
+``fmi_version`` (2 or 3: which build of the project's components to run; an
+instance given as an ``.fmu`` file runs in whatever version that file is).
 ``extends = "<scenario>"`` starts from another file and overrides it key by key.
 Everything is checked against the FMUs' model descriptions before any FMU is
 loaded; each problem is one ScenarioError naming the file, the key and the reason.
@@ -18,10 +20,9 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
-from fmpy import read_model_description
 from fmpy.model_description import ModelDescription
 
-from . import build
+from . import build, model_description
 from .master import data_flow_order
 from .slave import has_feedthrough
 from .system import NS_PER_S, ConfigError, Connection, Instance, System, seconds_to_ns
@@ -36,8 +37,8 @@ __all__ = ["Scenario", "ScenarioError", "load_scenario", "shipped_scenarios", "p
 
 SCENARIO_DIR = Path(str(resources.files("cosim") / "scenarios"))
 TOP_KEYS = {"extends": str, "name": str, "description": str, "paper": str, "stop_time": float,
-            "base_step": float, "algorithm": str, "seed": int, "output": str, "instances": dict,
-            "connections": list, "validation": dict}
+            "base_step": float, "algorithm": str, "seed": int, "output": str, "fmi_version": int,
+            "instances": dict, "connections": list, "validation": dict}
 INSTANCE_KEYS = {"fmu": str, "step": float, "parameters": dict}
 
 
@@ -166,6 +167,9 @@ def _check_structure(data: dict, path: Path) -> None:
         raise ScenarioError(path, "stop_time", "must be positive")
     if data.get("algorithm", "gauss-seidel") not in ("gauss-seidel", "jacobi"):
         raise ScenarioError(path, "algorithm", f"{data['algorithm']!r} is not 'gauss-seidel' or 'jacobi'")
+    if data.get("fmi_version", 2) not in build.FMI_VERSIONS:
+        raise ScenarioError(path, "fmi_version", f"{data['fmi_version']!r} is not one of "
+                            f"{', '.join(map(str, build.FMI_VERSIONS))}")
     if data.get("seed", 0) < 0:
         raise ScenarioError(path, "seed", "must be >= 0")
     if not data["instances"]:
@@ -188,7 +192,7 @@ def _check_structure(data: dict, path: Path) -> None:
             raise ScenarioError(path, f"connections[{i}]", f"expected 'instance.output -> instance.input', got {c!r}")
 
 
-def _fmu_path(ref: str, path: Path, key: str, fmu_dir: Path | None, built: dict) -> Path:
+def _fmu_path(ref: str, path: Path, key: str, fmu_dir: Path | None, built: dict, fmi_version: int) -> Path:
     if ref.endswith(".fmu"):
         p = Path(ref) if Path(ref).is_absolute() else (path.parent / ref)
         if not p.is_file():
@@ -198,7 +202,7 @@ def _fmu_path(ref: str, path: Path, key: str, fmu_dir: Path | None, built: dict)
         return p.resolve()
     if not built:
         try:
-            built.update({b.name: b.path for b in build.build_all(fmu_dir)})
+            built.update({b.name: b.path for b in build.build_all(fmu_dir, fmi_versions=(fmi_version,))})
         except build.BuildError as exc:
             raise ScenarioError(path, key, f"building the component FMUs failed: {exc}") from None
     if ref not in built:
@@ -327,10 +331,11 @@ def load_scenario(ref: str | Path, overrides: list[str] = (), fmu_dir: Path | No
     built: dict[str, Path] = {}
     fmu_paths, mds, md_cache = {}, {}, {}
     for name, inst in data["instances"].items():
-        fmu_paths[name] = _fmu_path(inst["fmu"], path, f"instances.{name}.fmu", fmu_dir, built)
+        fmu_paths[name] = _fmu_path(inst["fmu"], path, f"instances.{name}.fmu", fmu_dir, built,
+                                    data.get("fmi_version", 2))
         if fmu_paths[name] not in md_cache:
             try:
-                md_cache[fmu_paths[name]] = read_model_description(str(fmu_paths[name]))
+                md_cache[fmu_paths[name]] = model_description.read(fmu_paths[name])
             except Exception as exc:
                 raise ScenarioError(path, f"instances.{name}.fmu", f"unreadable FMU: {exc}") from None
         mds[name] = md_cache[fmu_paths[name]]

@@ -1,19 +1,21 @@
 """One FMU instance as the master sees it, on fmpy.
 
 fmpy parses the model description, extracts the FMU and loads the library; the
-hot loop then calls the raw FMI 2.0 functions with value-reference and value
-arrays allocated once (about half the cost of fmpy's convenience wrappers, see
-benchmarks/). Any status worse than fmi2Warning becomes a ComponentError that
-carries the FMU's logger messages.
+hot loop then calls the raw FMI functions with value-reference and value arrays
+allocated once (about half the cost of fmpy's convenience wrappers, see
+benchmarks/). FMI 2.0 and FMI 3.0 FMUs are both supported: the FMU's
+modelDescription selects a binding (`_Fmi2` or `_Fmi3`) once, when the slave is
+made, so the loop itself has no version branches. Any status worse than Warning
+becomes a ComponentError that carries the FMU's logger messages.
 """
 
 from __future__ import annotations
 
-from ctypes import POINTER, byref, c_double, c_int, c_uint
+from ctypes import POINTER, byref, c_bool, c_double, c_int, c_uint
 from typing import Callable
 
 import numpy as np
-from fmpy import fmi2
+from fmpy import fmi2, fmi3
 from fmpy.fmi1 import FMICallException
 from fmpy.model_description import ModelDescription
 
@@ -30,21 +32,107 @@ def has_feedthrough(md: ModelDescription) -> bool:
     return any(u.dependencies is None or len(u.dependencies) > 0 for u in md.outputs)
 
 
-class _Calls:
-    """The raw FMI functions of one loaded library, with their C signatures."""
+class _Fmi2:
+    """FMI 2.0: fmpy's FMU2Slave, and the raw calls of the loop with their C signatures."""
 
-    def __init__(self, slave: fmi2.FMU2Slave):
-        f = slave._functions
+    version = 2
+    names = {"Real": "fmi2GetReal", "Integer": "fmi2GetInteger", "Boolean": "fmi2GetBoolean",
+             "set": "fmi2SetReal", "step": "fmi2DoStep", "instantiate": "fmi2Instantiate"}
+    value_ctypes = {"Real": c_double, "Integer": c_int, "Boolean": c_int}
+
+    def __init__(self, md: ModelDescription, unzip_dir: str, name: str):
+        self.fmu = fmi2.FMU2Slave(guid=md.guid, unzipDirectory=unzip_dir,
+                                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+        f = self.fmu._functions
         self.set_real = f["fmi2SetReal"]
-        self.get_real = f["fmi2GetReal"]
-        self.get_integer = f["fmi2GetInteger"]
-        self.get_boolean = f["fmi2GetBoolean"]
-        self.do_step = f["fmi2DoStep"]
+        self.get = {"Real": f["fmi2GetReal"], "Integer": f["fmi2GetInteger"], "Boolean": f["fmi2GetBoolean"]}
+        do_step = f["fmi2DoStep"]
+        self.do_step = lambda comp, t, h: do_step(comp, t, h, 1)
+        self.setters = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger, "Boolean": self.fmu.setBoolean}
+
+    def instantiate(self, on_log: Callable[[int, str], None], logging_on: bool) -> None:
+        def logger(env, instance_name, status, category, message):
+            # the message is a printf format (FMI 2.0): our FMUs escape '%' as '%%'
+            on_log(status, message.decode("utf-8", "replace").replace("%%", "%") if message else "")
+
+        callbacks = fmi2.fmi2CallbackFunctions()
+        self._logger = fmi2.fmi2CallbackLoggerTYPE(logger)  # kept alive with self
+        callbacks.logger = self._logger
+        callbacks.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmi2.calloc)
+        callbacks.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(fmi2.free)
+        # No fmpy.logging.addLoggerProxy: it keeps one global logger, so with several
+        # instances every message would reach the last one's list. Messages arrive
+        # unformatted from FMUs that pass printf arguments (ours never do).
+        self._callbacks = callbacks
+        self.fmu.instantiate(callbacks=callbacks, loggingOn=logging_on)
+
+    def initialization_steps(self, start: float, stop: float):
+        """(FMI call name, callable) before parameters are set, then the two around initialization."""
+        before = [("fmi2SetupExperiment", lambda: self.fmu.setupExperiment(startTime=start, stopTime=stop))]
+        return before, [("fmi2EnterInitializationMode", self.fmu.enterInitializationMode),
+                        ("fmi2ExitInitializationMode", self.fmu.exitInitializationMode)]
+
+    def free(self, instantiated: bool) -> None:
+        f = self.fmu._functions
+        if instantiated:
+            f["fmi2Terminate"](self.fmu.component)
+            f["fmi2FreeInstance"](self.fmu.component)
+        self.fmu.freeLibrary()
+
+
+class _Fmi3:
+    """FMI 3.0: fmpy's FMU3Slave; the raw calls are wrapped to FMI 2.0's argument shape
+    (fmi3's extra nValues and doStep's output flags), which costs a Python call each."""
+
+    version = 3
+    names = {"Real": "fmi3GetFloat64", "Integer": "fmi3GetInt32", "Boolean": "fmi3GetBoolean",
+             "set": "fmi3SetFloat64", "step": "fmi3DoStep", "instantiate": "fmi3InstantiateCoSimulation"}
+    value_ctypes = {"Real": c_double, "Integer": c_int, "Boolean": c_bool}
+
+    def __init__(self, md: ModelDescription, unzip_dir: str, name: str):
+        self.fmu = fmi3.FMU3Slave(guid=md.guid, unzipDirectory=unzip_dir,
+                                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+        f = self.fmu._functions
+        set_float64 = f["fmi3SetFloat64"]
+        self.set_real = lambda comp, vrs, n, values: set_float64(comp, vrs, n, values, n)
+        self.get = {t: self._counted(f[self.names[t]]) for t in ("Real", "Integer", "Boolean")}
+        flags = [fmi3.fmi3Boolean() for _ in range(3)]
+        last = fmi3.fmi3Float64()
+        out = [byref(b) for b in flags] + [byref(last)]
+        do_step = f["fmi3DoStep"]
+        self.do_step = lambda comp, t, h: do_step(comp, t, h, True, *out)
+        self.setters = {"Real": self.fmu.setFloat64, "Integer": self.fmu.setInt32, "Boolean": self.fmu.setBoolean}
+
+    @staticmethod
+    def _counted(fn):
+        return lambda comp, vrs, n, values: fn(comp, vrs, n, values, n)
+
+    def instantiate(self, on_log: Callable[[int, str], None], logging_on: bool) -> None:
+        def log_message(env, status, category, message):
+            on_log(status, message.decode("utf-8", "replace") if message else "")  # plain text in FMI 3.0
+
+        self.fmu.instantiate(loggingOn=logging_on, logMessage=log_message)  # fmpy keeps the callback alive
+
+    def initialization_steps(self, start: float, stop: float):
+        return [], [("fmi3EnterInitializationMode",
+                     lambda: self.fmu.enterInitializationMode(startTime=start, stopTime=stop)),
+                    ("fmi3ExitInitializationMode", self.fmu.exitInitializationMode)]
+
+    def free(self, instantiated: bool) -> None:
+        f = self.fmu._functions
+        if instantiated:
+            f["fmi3Terminate"](self.fmu.component)
+            f["fmi3FreeInstance"](self.fmu.component)
+        self.fmu.freeLibrary()
+
+
+BINDINGS = {"2.0": _Fmi2, "3.0": _Fmi3}
 
 
 class FMUSlave:
-    """A `master.Component` backed by an FMI 2.0 co-simulation FMU.
+    """A `master.Component` backed by an FMI 2.0 or 3.0 co-simulation FMU.
 
+    `md` comes from `model_description.read` (FMI 2.0 type names for either version);
     `unzip_dir` is the extracted FMU (several instances may share one);
     `parameters` maps scalar parameter names to values (see expand_parameters).
     """
@@ -56,8 +144,9 @@ class FMUSlave:
         self.unzip_dir = unzip_dir
         self.parameters = dict(parameters)
         self.debug_logging = debug_logging
+        self._binding_type = BINDINGS[md.fmiVersion]
         self._messages: list[tuple[int, str]] = []
-        self._slave: fmi2.FMU2Slave | None = None
+        self._fmi: _Fmi2 | _Fmi3 | None = None
         self._instantiated = False
         by_causality = {c: [v for v in md.modelVariables if v.causality == c]
                         for c in ("input", "output", "local", "parameter")}
@@ -74,6 +163,10 @@ class FMUSlave:
         self._out = self._reader(self.outputs)
         self._log = self._reader(self.logged)
 
+    @property
+    def fmi_version(self) -> int:
+        return self._binding_type.version
+
     # -- plumbing -----------------------------------------------------------------------------
 
     def _reader(self, variables):
@@ -85,20 +178,17 @@ class FMUSlave:
             groups[v.type][1].append(pos)
         plan = []
         for vtype, (vrs, pos) in groups.items():
-            ctype = c_double if vtype == "Real" else c_int
-            buf = (ctype * len(vrs))()
+            buf = (self._binding_type.value_ctypes[vtype] * len(vrs))()
             plan.append((vtype, (c_uint * len(vrs))(*vrs), len(vrs), buf, np.ctypeslib.as_array(buf),
                          np.array(pos, dtype=np.intp)))
         return plan, np.zeros(len(variables))
 
     def _check(self, status: int, call: str) -> None:
-        if status > fmi2.fmi2Warning:
+        if status > 1:   # worse than Warning, numbered alike in FMI 2.0 and 3.0
             raise ComponentError(self.name, call, STATUS_NAMES[status] if status < 6 else str(status),
                                  [m for _, m in self._messages])
 
-    def _on_log(self, env, instance_name, status, category, message):
-        # the message is a printf format (FMI): our FMUs escape '%' as '%%'
-        text = message.decode("utf-8", "replace").replace("%%", "%") if message else ""
+    def _on_log(self, status: int, text: str) -> None:
         self._messages.append((status, text))
 
     def drain_messages(self) -> list[tuple[str, str]]:
@@ -109,37 +199,27 @@ class FMUSlave:
     # -- Component interface ----------------------------------------------------------------
 
     def initialize(self, start: float, stop: float) -> None:
-        md = self.md
+        binding = self._binding_type
         try:
-            self._slave = fmi2.FMU2Slave(guid=md.guid, unzipDirectory=self.unzip_dir,
-                                         modelIdentifier=md.coSimulation.modelIdentifier,
-                                         instanceName=self.name)
+            self._fmi = binding(self.md, self.unzip_dir, self.name)
         except Exception as exc:
             raise ComponentError(self.name, "loading the shared library", "Error", [str(exc)]) from exc
-        self._calls = _Calls(self._slave)
-        callbacks = fmi2.fmi2CallbackFunctions()
-        self._logger = fmi2.fmi2CallbackLoggerTYPE(self._on_log)  # kept alive with self
-        callbacks.logger = self._logger
-        callbacks.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmi2.calloc)
-        callbacks.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(fmi2.free)
-        # No fmpy.logging.addLoggerProxy: it keeps one global logger, so with several
-        # instances every message would reach the last one's list. Messages arrive
-        # unformatted from FMUs that pass printf arguments (ours never do).
-        self._callbacks = callbacks
+        fmi = self._fmi
         try:
-            self._slave.instantiate(callbacks=callbacks, loggingOn=self.debug_logging)
+            fmi.instantiate(self._on_log, self.debug_logging)
         except Exception as exc:
-            raise ComponentError(self.name, "fmi2Instantiate", "Error",
+            raise ComponentError(self.name, binding.names["instantiate"], "Error",
                                  [m for _, m in self._messages] or [str(exc)]) from exc
         self._instantiated = True
-        self._guarded("fmi2SetupExperiment", self._slave.setupExperiment, startTime=start, stopTime=stop)
+        before, around = fmi.initialization_steps(start, stop)
+        for call, fn in before:
+            self._guarded(call, fn)
         for name, value in self.parameters.items():
             var = self._params[name]
-            setter = {"Real": self._slave.setReal, "Integer": self._slave.setInteger,
-                      "Boolean": self._slave.setBoolean}[var.type]
-            self._guarded(f"setting parameter {name} = {value!r}", setter, [var.valueReference], [value])
-        self._guarded("fmi2EnterInitializationMode", self._slave.enterInitializationMode)
-        self._guarded("fmi2ExitInitializationMode", self._slave.exitInitializationMode)
+            self._guarded(f"setting parameter {name} = {value!r}", fmi.setters[var.type], [var.valueReference],
+                          [value])
+        for call, fn in around:
+            self._guarded(call, fn)
 
     def _guarded(self, call: str, fn, *args, **kwargs):
         try:
@@ -154,25 +234,25 @@ class FMUSlave:
         buf = np.zeros(n)
         ptr = buf.ctypes.data_as(POINTER(c_double))
         name = self.name
+        call = self._binding_type.names["set"]
 
         def set_inputs(values: np.ndarray) -> None:
             buf[:] = values
-            status = self._calls.set_real(self._slave.component, vrs, n, ptr)
+            status = self._fmi.set_real(self._fmi.fmu.component, vrs, n, ptr)
             if status > 1:
-                self._check(status, f"fmi2SetReal({', '.join(self.inputs[k].name for k in index)})")
+                self._check(status, f"{call}({', '.join(self.inputs[k].name for k in index)})")
 
         set_inputs.__qualname__ = f"{name}.set_inputs"
         return set_inputs
 
     def _read(self, reader) -> np.ndarray:
         plan, out = reader
-        comp = self._slave.component
+        comp = self._fmi.fmu.component
+        get = self._fmi.get
         for vtype, vrs, n, buf, view, pos in plan:
-            fn = self._calls.get_real if vtype == "Real" else (
-                self._calls.get_integer if vtype == "Integer" else self._calls.get_boolean)
-            status = fn(comp, vrs, n, buf)
+            status = get[vtype](comp, vrs, n, buf)
             if status > 1:
-                self._check(status, f"fmi2Get{vtype}")
+                self._check(status, self._binding_type.names[vtype])
             out[pos] = view
         return out
 
@@ -183,18 +263,14 @@ class FMUSlave:
         return self._read(self._log)
 
     def do_step(self, t: float, h: float) -> None:
-        status = self._calls.do_step(self._slave.component, t, h, 1)
+        status = self._fmi.do_step(self._fmi.fmu.component, t, h)
         if status > 1:
-            self._check(status, f"fmi2DoStep(t = {t:.9g} s, h = {h:.9g} s)")
+            self._check(status, f"{self._binding_type.names['step']}(t = {t:.9g} s, h = {h:.9g} s)")
 
     def close(self) -> None:
         """Terminate and free, whatever state the instance is in; safe to call twice."""
-        slave, self._slave = self._slave, None
-        if slave is None:
+        fmi, self._fmi = self._fmi, None
+        if fmi is None:
             return
-        if self._instantiated:
-            f = slave._functions
-            f["fmi2Terminate"](slave.component)
-            f["fmi2FreeInstance"](slave.component)
-            self._instantiated = False
-        slave.freeLibrary()
+        fmi.free(self._instantiated)
+        self._instantiated = False

@@ -9,7 +9,7 @@ from cosim import build
 
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory) -> Path:
-    """A folder holding freshly built FMUs of every component."""
+    """A folder holding freshly built FMI 2.0 FMUs of every component."""
     out = tmp_path_factory.mktemp("fmus")
     build.build_all(out)
     return out
@@ -17,5 +17,17 @@ def fmu_dir(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def fmu_paths(fmu_dir) -> dict[str, Path]:
-    """Model name -> FMU path, e.g. fmu_paths['Camera']."""
+    """Model name -> FMI 2.0 FMU path, e.g. fmu_paths['Camera']."""
     return {p.stem: p for p in fmu_dir.glob("*.fmu")}
+
+
+@pytest.fixture(scope="session")
+def fmi3_fmu_paths(fmu_dir) -> dict[str, Path]:
+    """Model name -> FMI 3.0 FMU path (built into fmu_dir/fmi3 from the same sources)."""
+    return {b.name: b.path for b in build.build_all(fmu_dir, fmi_versions=(3,))}
+
+
+@pytest.fixture(params=[2, 3], ids=["fmi2", "fmi3"])
+def any_fmu_paths(request, fmu_paths, fmi3_fmu_paths) -> dict[str, Path]:
+    """The FMI 2.0 and then the FMI 3.0 builds: a test using it runs against both."""
+    return fmu_paths if request.param == 2 else fmi3_fmu_paths

@@ -1,9 +1,12 @@
-"""Minimal FMI 2.0 co-simulation driver for the unit tests (fmpy 0.3.32 underneath).
+"""Minimal FMI 2.0 / FMI 3.0 co-simulation driver for the unit tests (fmpy 0.3.32 underneath).
 
-Units are whatever the FMU declares (SI inside components: m, rad, s; image
-quantities in px): the driver passes numbers through unchanged. Time is in s.
-fmpy raises ``fmpy.fmi1.FMICallException`` (not in ``fmpy.fmi2``) when a call
-returns a status worse than fmi2Warning; ``exc.status`` is the returned status.
+The FMU's modelDescription picks the version; the driver's methods are the same
+for both, so a test written against it runs unchanged on either build. Units are
+whatever the FMU declares (SI inside components: m, rad, s; image quantities in
+px): the driver passes numbers through unchanged. Time is in s. fmpy raises
+``fmpy.fmi1.FMICallException`` (not in ``fmpy.fmi2``/``fmi3``) when a call
+returns a status worse than Warning; ``exc.status`` is the returned status
+(numbered alike in FMI 2.0 and 3.0).
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from fmpy import calloc, extract, free, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+from fmpy.fmi3 import FMU3Slave
 
 __all__ = ["FMUInstance", "LogMessage", "FMICallException",
            "OK", "WARNING", "DISCARD", "ERROR", "FATAL"]
@@ -29,7 +33,7 @@ class LogMessage:
     """One call of the FMU's logger callback."""
 
     instance: str
-    status: int      # fmi2Status of the message (OK=0 ... Fatal=4)
+    status: int      # status of the message (OK=0 ... Fatal=4)
     category: str
     text: str
 
@@ -41,8 +45,8 @@ class FMUInstance:
     instance_name: the FMI instance name
     params:        start values set by FMI name ('l1', 'q0[2]') or array name ('q0' -> sequence),
                    in the FMU's units (see its modelDescription), before initialization mode
-    initialize:    False stops after fmi2Instantiate so a test can call ``initialize`` itself
-    start_time:    fmi2SetupExperiment start time, s
+    initialize:    False stops after instantiation so a test can call ``initialize`` itself
+    start_time:    start time of the experiment, s
     unzipdir:      an already extracted FMU folder to load from (shared between instances);
                    None extracts the FMU into a private temp folder that ``free`` removes
     """
@@ -61,19 +65,22 @@ class FMUInstance:
         self.messages: list[LogMessage] = []
         self.time = start_time
         self.terminated = False
-        # The logger gets the FMU's already formatted text: no fmpy logger proxy (which would
-        # re-run vsnprintf on it). Callbacks are kept on self so ctypes does not collect them.
-        self._logger = fmi2CallbackLoggerTYPE(self._log)
-        self._callbacks = fmi2CallbackFunctions()
-        self._callbacks.logger = self._logger
-        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier,
-                             instanceName=instance_name)
+        self.version = int(self.md.fmiVersion[0])
+        self.prefix = f"fmi{self.version}"
+        self.instance_name = instance_name
+        slave = FMU2Slave if self.version == 2 else FMU3Slave
+        self.fmu = slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
+                         modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=instance_name)
+        fmu = self.fmu
+        if self.version == 2:
+            self._setters = {"Real": fmu.setReal, "Integer": fmu.setInteger, "Boolean": fmu.setBoolean}
+            self._getters = {"Real": fmu.getReal, "Integer": fmu.getInteger, "Boolean": fmu.getBoolean}
+        else:
+            self._setters = {"Float64": fmu.setFloat64, "Int32": fmu.setInt32, "Boolean": fmu.setBoolean}
+            self._getters = {"Float64": fmu.getFloat64, "Int32": fmu.getInt32, "Boolean": fmu.getBoolean}
         self._alive = False
         try:
-            self.fmu.instantiate(callbacks=self._callbacks)
+            self._instantiate()
             self._alive = True
             if initialize:
                 self.initialize(params or {}, start_time)
@@ -84,6 +91,20 @@ class FMUInstance:
                 self.fmu.freeLibrary()
                 self.free()
             raise
+
+    def _instantiate(self) -> None:
+        # The logger gets the FMU's already formatted text: no fmpy logger proxy (which would
+        # re-run vsnprintf on it). Callbacks are kept on self so ctypes does not collect them.
+        if self.version == 2:
+            self._logger = fmi2CallbackLoggerTYPE(self._log)
+            self._callbacks = fmi2CallbackFunctions()
+            self._callbacks.logger = self._logger
+            self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+            self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+            self.fmu.instantiate(callbacks=self._callbacks)
+        else:  # FMI 3.0's callback has no instance name: it is this instance's
+            self.fmu.instantiate(logMessage=lambda env, status, category, message:
+                                 self._log(env, self.instance_name.encode(), status, category, message))
 
     # ---- logging
     def _log(self, env, instance, status, category, message):
@@ -96,32 +117,37 @@ class FMUInstance:
 
     # ---- life cycle
     def initialize(self, params: dict | None = None, start_time: float = 0.0) -> None:
-        """setupExperiment(start_time s), set `params`, enter and exit initialization mode."""
+        """Set the start time (s) and `params`, enter and exit initialization mode (FMI 2.0:
+        setupExperiment first; FMI 3.0: the start time goes with enterInitializationMode)."""
         self.time = start_time
-        self.fmu.setupExperiment(startTime=start_time)
+        if self.version == 2:
+            self.fmu.setupExperiment(startTime=start_time)
         for name, value in (params or {}).items():
             self.set(name, value)
-        self.fmu.enterInitializationMode()
+        if self.version == 2:
+            self.fmu.enterInitializationMode()
+        else:
+            self.fmu.enterInitializationMode(startTime=start_time)
         self.fmu.exitInitializationMode()
 
     def step(self, t: float | None, h: float) -> None:
-        """fmi2DoStep from t (s; None = the driver's current time) over h s."""
+        """doStep from t (s; None = the driver's current time) over h s."""
         self._check_alive()
         t = self.time if t is None else t
         self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
         self.time = t + h
 
     def terminate(self) -> None:
-        """fmi2Terminate; afterwards the final values can still be read with get."""
+        """terminate; afterwards the final values can still be read with get."""
         self._check_alive()
         self.fmu.terminate()
         self.terminated = True
 
     def free(self) -> None:
-        """fmi2FreeInstance (idempotent), unload the library, remove a private extraction."""
+        """freeInstance (idempotent), unload the library, remove a private extraction."""
         if self._alive:
             self._alive = False
-            self.fmu.freeInstance()
+            self.fmu.freeInstance()  # fmpy's FMI 3.0 slave also unloads the library here
         if self._own_dir and self.unzipdir:
             shutil.rmtree(self.unzipdir, ignore_errors=True)
             self.unzipdir = None
@@ -159,37 +185,31 @@ class FMUInstance:
             vrs, vals = by_type.setdefault(var.type, ([], []))
             vrs.append(var.valueReference)
             vals.append(v)
+        casts = {"Real": float, "Float64": float, "Integer": int, "Int32": int, "Boolean": bool}
         for vtype, (vrs, vals) in by_type.items():
-            if vtype == "Real":
-                self.fmu.setReal(vrs, [float(v) for v in vals])
-            elif vtype == "Integer":
-                self.fmu.setInteger(vrs, [int(v) for v in vals])
-            elif vtype == "Boolean":
-                self.fmu.setBoolean(vrs, [bool(v) for v in vals])
-            else:
+            if vtype not in self._setters:
                 raise TypeError(f"{name}: type {vtype} is not supported")
+            self._setters[vtype](vrs, [casts[vtype](v) for v in vals])
 
     def get(self, name: str):
         """Array name -> np.array of its elements (float); scalar name -> float, int or bool."""
         self._check_alive()
-        getters = {"Real": (self.fmu.getReal, float), "Integer": (self.fmu.getInteger, int),
-                   "Boolean": (self.fmu.getBoolean, bool)}
+        casts = {"Real": float, "Float64": float, "Integer": int, "Int32": int, "Boolean": bool}
         out = {}
         by_type: dict[str, list] = {}
         for n in self.names(name):
             by_type.setdefault(self.variables[n].type, []).append(n)
         for vtype, names in by_type.items():
-            getter, cast = getters[vtype]
-            values = getter([self.variables[n].valueReference for n in names])
-            out.update({n: cast(v) for n, v in zip(names, values)})
+            values = self._getters[vtype]([self.variables[n].valueReference for n in names])
+            out.update({n: casts[vtype](v) for n, v in zip(names, values)})
         if name in self._arrays:
             return np.array([out[n] for n in self._arrays[name]])
         return out[name]
 
     def raw_status(self, function: str, *args) -> int:
-        """Call fmi2<function>(component, *args) and return its status instead of raising."""
+        """Call fmi2<function> or fmi3<function> (component, *args) and return its status instead of raising."""
         self._check_alive()
         try:
-            return int(self.fmu._call("fmi2" + function, self.fmu.component, *args))
+            return int(self.fmu._call(self.prefix + function, self.fmu.component, *args))
         except FMICallException as exc:
             return int(exc.status)

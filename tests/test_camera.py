@@ -290,8 +290,8 @@ def test_two_instances_are_independent(fmu_paths, tmp_path, shared):
     ("d_x", 0.0, r"\bd_x = 0\b"),
     ("width", 0, r"\bwidth = 0\b"),
 ])
-def test_bad_parameter_rejected(fmu_paths, name, value, pattern):
-    with FMUInstance(fmu_paths["Camera"], "camera", initialize=False) as c:
+def test_bad_parameter_rejected(any_fmu_paths, name, value, pattern):
+    with FMUInstance(any_fmu_paths["Camera"], "camera", initialize=False) as c:
         with pytest.raises(FMICallException) as exc:
             c.set(name, value)
         assert exc.value.status == ERROR
@@ -300,9 +300,9 @@ def test_bad_parameter_rejected(fmu_paths, name, value, pattern):
 
 @pytest.mark.parametrize("z", [2.5, 2.0])
 @pytest.mark.parametrize("via", ["get", "step"])
-def test_point_behind_camera(fmu_paths, z, via):
+def test_point_behind_camera(any_fmu_paths, z, via):
     """p[3] >= t_c[3] (depth Z <= 0) is an error naming the depth, at get or at doStep."""
-    with camera(fmu_paths) as c:
+    with camera(any_fmu_paths) as c:
         c.set("p", [0.5, 0.0, z])
         with pytest.raises(FMICallException) as exc:
             c.get("s") if via == "get" else c.step(0.0, 1e-3)
@@ -310,14 +310,14 @@ def test_point_behind_camera(fmu_paths, z, via):
         assert any("depth" in m for m in c.texts(ERROR)), c.messages
         assert c.raw_status("Terminate") in (0, ERROR)  # FMI forbids it after an error: no crash
     # the same point is fine for a camera placed higher
-    with camera(fmu_paths, t_c=(0.5, -0.15, 3.0)) as c:
+    with camera(any_fmu_paths, t_c=(0.5, -0.15, 3.0)) as c:
         c.set("p", [0.5, 0.0, z])
         np.testing.assert_allclose(c.get("s"), o.project([0.5, 0.0, z], t_c=(0.5, -0.15, 3.0)),
                                    rtol=0, atol=S_TOL)
 
 
-def test_non_finite_input_rejected(fmu_paths):
-    with camera(fmu_paths) as c:
+def test_non_finite_input_rejected(any_fmu_paths):
+    with camera(any_fmu_paths) as c:
         with pytest.raises(FMICallException) as exc:
             c.set("p_dot", [0.0, 0.0, float("nan")])
         assert exc.value.status == ERROR

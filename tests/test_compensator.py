@@ -123,8 +123,8 @@ def test_regressor_identity(fmu_paths):
     ("gamma_dyn_inv[4]", -1e-5, r"gamma_dyn_inv\[4\] = -1"),
     ("X_hat0[1]", float("inf"), r"X_hat0\[1\] = inf"),
 ])
-def test_bad_parameter_rejected(fmu_paths, name, value, pattern):
-    with FMUInstance(fmu_paths["Compensator"], "comp", initialize=False) as c:
+def test_bad_parameter_rejected(any_fmu_paths, name, value, pattern):
+    with FMUInstance(any_fmu_paths["Compensator"], "comp", initialize=False) as c:
         with pytest.raises(FMICallException) as exc:
             c.set(name, value)
         assert exc.value.status == ERROR
@@ -134,8 +134,8 @@ def test_bad_parameter_rejected(fmu_paths, name, value, pattern):
             assert c.get("tau_f") == 1e-3  # unchanged by the rejected call
 
 
-def test_non_finite_input_rejected(fmu_paths):
-    with comp(fmu_paths) as c:
+def test_non_finite_input_rejected(any_fmu_paths):
+    with comp(any_fmu_paths) as c:
         with pytest.raises(FMICallException) as exc:
             c.set("q_dot", [0.0, float("nan"), 0.0])
         assert exc.value.status == ERROR

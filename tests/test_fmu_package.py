@@ -18,7 +18,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import oracle as o  # noqa: E402
 from fmu_driver import FMUInstance  # noqa: E402
 
-from cosim import build  # noqa: E402
+from cosim import build, model_description  # noqa: E402
 from cosim.fmu_spec import COMPONENTS_DIR, load_component  # noqa: E402
 
 FOLDERS = {"Plant": "plant", "Camera": "camera", "Target": "target",
@@ -26,13 +26,14 @@ FOLDERS = {"Plant": "plant", "Camera": "camera", "Target": "target",
 NAMES = list(FOLDERS)
 
 
-def test_every_component_is_built(fmu_paths):
-    assert set(fmu_paths) == set(NAMES)
+def test_every_component_is_built(any_fmu_paths):
+    assert set(any_fmu_paths) == set(NAMES)
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_validate_fmu(fmu_paths, name):
-    assert fmpy.validation.validate_fmu(str(fmu_paths[name])) == []
+def test_validate_fmu(any_fmu_paths, name):
+    """fmpy's validation (schema, structure) of the FMI 2.0 and the FMI 3.0 build."""
+    assert fmpy.validation.validate_fmu(str(any_fmu_paths[name])) == []
 
 
 # ---------------------------------------------------------------- simulate alone
@@ -94,19 +95,20 @@ SIMULATIONS = {
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_simulates_alone(fmu_paths, name):
-    """fmpy.simulate_fmu runs each FMU on its own (with fmpy's validation) and the recorded
-    outputs agree with the oracle."""
+def test_simulates_alone(any_fmu_paths, name):
+    """fmpy.simulate_fmu runs each FMU (FMI 2.0 and 3.0) on its own, with fmpy's validation, and
+    the recorded outputs agree with the oracle."""
     start_values, check = SIMULATIONS[name]
     messages = []
-    result = fmpy.simulate_fmu(str(fmu_paths[name]), start_time=0.0, stop_time=0.05, step_size=1e-3,
+    status_arg = 2 if fmpy.read_model_description(str(any_fmu_paths[name])).fmiVersion == "2.0" else 1
+    result = fmpy.simulate_fmu(str(any_fmu_paths[name]), start_time=0.0, stop_time=0.05, step_size=1e-3,
                                output_interval=1e-3, start_values=start_values,
                                logger=lambda *args: messages.append(args))
     assert len(result) == 51 and result["time"][-1] == pytest.approx(0.05)
     for field in result.dtype.names:
         assert np.all(np.isfinite(result[field].astype(float))), field
     check(result)
-    assert not [m for m in messages if m[2] >= 2], messages  # no error logged
+    assert not [m for m in messages if m[status_arg] >= 2], messages  # no error logged
 
 
 # ---------------------------------------------------------------- modelDescription
@@ -122,11 +124,14 @@ def _start(var):
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_model_description_matches_variables_toml(fmu_paths, name):
+def test_model_description_matches_variables_toml(any_fmu_paths, name):
     spec = load_component(COMPONENTS_DIR / FOLDERS[name])
-    md = fmpy.read_model_description(str(fmu_paths[name]))
+    md = model_description.read(any_fmu_paths[name])  # FMI 3.0 type names mapped to FMI 2.0's
     assert md.modelName == spec.name == name
     assert md.coSimulation.modelIdentifier == name
+    if md.fmiVersion == "3.0":
+        time = md.modelVariables.pop(0)   # FMI 3.0's independent variable, not in variables.toml
+        assert (time.name, time.valueReference, time.causality) == ("time", 0, "independent")
     got = [(v.name, v.valueReference, v.causality, v.type, v.variability, _start(v), v.unit)
            for v in md.modelVariables]
     want = [(s.name, s.value_reference, s.causality, s.type, s.variability, s.start,
@@ -157,40 +162,43 @@ def test_camera_max_delay_matches_variables_toml():
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_fmu_zip_contents(fmu_paths, name):
-    with zipfile.ZipFile(fmu_paths[name]) as z:
+def test_fmu_zip_contents(any_fmu_paths, name):
+    with zipfile.ZipFile(any_fmu_paths[name]) as z:
         files = set(z.namelist())
         assert z.testzip() is None
-        assert {"modelDescription.xml", "sources/buildDescription.xml",
-                f"binaries/linux64/{name}.so"} <= files
-        build_desc = ET.fromstring(z.read("sources/buildDescription.xml"))
         md = ET.fromstring(z.read("modelDescription.xml"))
+        version = int(md.get("fmiVersion")[0])
+        platform = {2: "linux64", 3: "x86_64-linux"}[version]   # FMI 3.0 names platforms by tuple
+        assert {"modelDescription.xml", "sources/buildDescription.xml",
+                f"binaries/{platform}/{name}.so"} <= files
+        build_desc = ET.fromstring(z.read("sources/buildDescription.xml"))
     config = build_desc.find("BuildConfiguration")
     assert config.get("modelIdentifier") == name
     listed = {f.get("name") for f in build_desc.iter("SourceFile")}
-    listed_md = {f.get("name") for f in md.iter("File")}
-    assert listed == listed_md and listed
+    assert listed == {"fmi_instance.c", f"fmi{version}_wrapper.c", "model.c", "variables.c"}
+    if version == 2:   # FMI 3.0 lists sources in buildDescription.xml only
+        assert {f.get("name") for f in md.iter("File")} == listed
     assert {f"sources/{f}" for f in listed} <= files
     # every header the sources include is shipped too
-    assert {"sources/fmi_model.h", "sources/config.h", "sources/variables.h"} <= files
+    assert {"sources/fmi_model.h", "sources/fmi_instance.h", "sources/config.h", "sources/variables.h"} <= files
 
 
 @pytest.mark.skipif(shutil.which("cmake") is None, reason="cmake is not installed")
-def test_source_fmu_builds_with_fmpy(fmu_paths, tmp_path):
-    """fmpy.build.build_platform_binary compiles the shipped sources of the Camera; the rebuilt
-    binary gives the oracle's outputs. One component only (cmake costs ~2 s a build): every FMU
-    ships the same file set, which test_fmu_zip_contents checks for all five."""
+def test_source_fmu_builds_with_fmpy(any_fmu_paths, tmp_path):
+    """fmpy.build.build_platform_binary compiles the shipped sources of the Camera (FMI 2.0 and
+    3.0); the rebuilt binary gives the oracle's outputs. One component only (cmake costs ~2 s a
+    build): every FMU ships the same file set, which test_fmu_zip_contents checks for all five."""
     import fmpy.build
 
     unzipdir, build_dir = tmp_path / "fmu", tmp_path / "build"
     build_dir.mkdir()
-    fmpy.extract(str(fmu_paths["Camera"]), unzipdir=str(unzipdir))
-    lib = unzipdir / "binaries" / "linux64" / "Camera.so"
+    fmpy.extract(str(any_fmu_paths["Camera"]), unzipdir=str(unzipdir))
+    lib, = (unzipdir / "binaries").glob("*/Camera.so")
     lib.unlink()
     fmpy.build.build_platform_binary(str(unzipdir), build_dir=str(build_dir))
     assert lib.is_file()
     p, pd = np.array([0.6, 0.1, 0.3]), np.array([0.1, -0.2, 0.3])
-    with FMUInstance(fmu_paths["Camera"], "rebuilt", {"theta": 0.3, "delay_frames": 1},
+    with FMUInstance(any_fmu_paths["Camera"], "rebuilt", {"theta": 0.3, "delay_frames": 1},
                      unzipdir=unzipdir) as c:
         c.set("p", p)
         c.set("p_dot", pd)

@@ -134,13 +134,13 @@ def test_rk4_is_fourth_order(fmu_paths, h):
 
 
 @pytest.mark.parametrize("a2", [0.27, 0.28])
-def test_positive_definiteness_check_matches_inertia(fmu_paths, a2):
+def test_positive_definiteness_check_matches_inertia(any_fmu_paths, a2):
     """exitInitializationMode accepts X iff M(q) (oracle) is positive definite for every q2."""
     X = o.X_TRUE.copy()
     X[1] = a2
     pd = all(np.linalg.eigvalsh(o.inertia([0.0, q2, 0.0], X)).min() > 0
              for q2 in np.linspace(-np.pi, np.pi, 721))
-    with FMUInstance(fmu_paths["Plant"], "plant", initialize=False) as p:
+    with FMUInstance(any_fmu_paths["Plant"], "plant", initialize=False) as p:
         if pd:
             p.initialize(params_X(X))
             assert p.get("a2") == a2
@@ -162,9 +162,9 @@ def test_positive_definiteness_check_matches_inertia(fmu_paths, a2):
     ("m3", 0.0, r"\bm3 = 0\b"),
     ("q0[2]", float("nan"), r"q0\[2\] = nan"),
 ])
-def test_bad_parameter_rejected_on_set(fmu_paths, name, value, pattern):
+def test_bad_parameter_rejected_on_set(any_fmu_paths, name, value, pattern):
     """Out-of-range parameters fail at fmi2Set* with a message naming variable and value."""
-    with FMUInstance(fmu_paths["Plant"], "plant", initialize=False) as p:
+    with FMUInstance(any_fmu_paths["Plant"], "plant", initialize=False) as p:
         with pytest.raises(FMICallException) as exc:
             p.set(name, value)
         assert exc.value.status == ERROR
@@ -177,10 +177,10 @@ def test_bad_parameter_rejected_on_set(fmu_paths, name, value, pattern):
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
-def test_non_finite_input_rejected(fmu_paths, bad):
+def test_non_finite_input_rejected(any_fmu_paths, bad):
     """A non-finite q'_ref element is rejected, named, and the whole call changes nothing."""
     q0 = random_q()
-    with plant(fmu_paths, mode=0, q0=q0) as p:
+    with plant(any_fmu_paths, mode=0, q0=q0) as p:
         good = np.array([0.1, 0.2, 0.3])
         p.set("q_dot_ref", good)
         with pytest.raises(FMICallException) as exc:
@@ -191,8 +191,8 @@ def test_non_finite_input_rejected(fmu_paths, bad):
         np.testing.assert_array_equal(p.get("q_dot"), good)
 
 
-def test_doStep_communication_point_mismatch(fmu_paths):
-    with plant(fmu_paths) as p:
+def test_doStep_communication_point_mismatch(any_fmu_paths):
+    with plant(any_fmu_paths) as p:
         p.step(0.0, 0.1)
         p.step(0.1, 0.2)  # FMU time is now 0.1 + 0.2 = 0.30000000000000004 s
         p.step(0.3, 1e-3)  # a master counting ticks passes 0.3: accepted (float rounding)
@@ -207,8 +207,8 @@ def test_doStep_communication_point_mismatch(fmu_paths):
 
 
 @pytest.mark.parametrize("h", [0.0, -1e-3, float("nan")])
-def test_doStep_non_positive_step(fmu_paths, h):
-    with plant(fmu_paths) as p:
+def test_doStep_non_positive_step(any_fmu_paths, h):
+    with plant(any_fmu_paths) as p:
         with pytest.raises(FMICallException) as exc:
             p.step(0.0, h)
         assert exc.value.status == ERROR
@@ -216,9 +216,9 @@ def test_doStep_non_positive_step(fmu_paths, h):
         np.testing.assert_allclose(p.get("x"), [0.63, 0.22, 0.35], atol=1e-12)  # state untouched
 
 
-def test_non_finite_state_reported(fmu_paths):
+def test_non_finite_state_reported(any_fmu_paths):
     """A step that overflows q makes the next get fail, naming the non-finite output."""
-    with plant(fmu_paths, mode=0) as p:
+    with plant(any_fmu_paths, mode=0) as p:
         p.set("q_dot_ref", [1e308, 0.0, 0.0])
         p.step(0.0, 10.0)
         with pytest.raises(FMICallException) as exc:
@@ -227,10 +227,10 @@ def test_non_finite_state_reported(fmu_paths):
         assert any(re.search(r"q\[1\] = inf.*not finite", m) for m in p.texts(ERROR)), p.messages
 
 
-def _error_then(fmu_paths, kind):
+def _error_then(any_fmu_paths, kind):
     """Create a plant and drive it into error `kind`; returns the instance."""
     init = kind != "bad parameter" and kind != "exitInitializationMode"
-    p = FMUInstance(fmu_paths["Plant"], "broken", {} if init else None, initialize=init)
+    p = FMUInstance(any_fmu_paths["Plant"], "broken", {} if init else None, initialize=init)
     try:
         if kind == "bad parameter":
             p.set("l1", 0.0)
@@ -251,10 +251,10 @@ def _error_then(fmu_paths, kind):
 
 @pytest.mark.parametrize("kind", ["bad parameter", "exitInitializationMode", "bad input",
                                   "bad step", "bad time"])
-def test_terminate_and_free_after_error(fmu_paths, kind):
+def test_terminate_and_free_after_error(any_fmu_paths, kind):
     """After an error fmi2Terminate returns (OK, or Error since FMI forbids it) and fmi2FreeInstance
     does not crash; a second instance of the same FMU keeps working."""
-    with plant(fmu_paths, "healthy", mode=0) as other, _error_then(fmu_paths, kind) as p:
+    with plant(any_fmu_paths, "healthy", mode=0) as other, _error_then(any_fmu_paths, kind) as p:
         # FMI 2.0 (2.1.6) does not allow fmi2Terminate after an fmi2Error, so the FMU may refuse it
         # (Error, with a reason logged); what it must not do is crash or return Fatal/garbage.
         n = len(p.messages)
@@ -275,11 +275,11 @@ def test_terminate_and_free_after_error(fmu_paths, kind):
         assert other.messages == []
 
 
-def test_final_values_after_terminate(fmu_paths):
+def test_final_values_after_terminate(any_fmu_paths):
     """FMI 2.0 (2.1.6): after fmi2Terminate "the final values of all variables can be inquired
     with the fmi2GetXXX functions": x must be fk of the final q, not the value before the step."""
     q0 = random_q()
-    with plant(fmu_paths, mode=0, q0=q0) as p:
+    with plant(any_fmu_paths, mode=0, q0=q0) as p:
         u, h = np.array([1.0, -0.5, 0.1]), 0.2
         p.set("q_dot_ref", u)
         p.step(0.0, h)

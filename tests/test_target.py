@@ -99,17 +99,17 @@ def test_fixed_point(fmu_paths):
 
 @pytest.mark.parametrize("name,value", [("shape", 2), ("shape", -1), ("radius", -0.1),
                                         ("centre[1]", float("nan"))])
-def test_bad_parameter_rejected(fmu_paths, name, value):
-    with FMUInstance(fmu_paths["Target"], "target", initialize=False) as tg:
+def test_bad_parameter_rejected(any_fmu_paths, name, value):
+    with FMUInstance(any_fmu_paths["Target"], "target", initialize=False) as tg:
         with pytest.raises(FMICallException) as exc:
             tg.set(name, value)
         assert exc.value.status == ERROR
         assert any(m.startswith(name + " = ") for m in tg.texts(ERROR)), tg.messages
 
 
-def test_final_values_after_terminate(fmu_paths):
+def test_final_values_after_terminate(any_fmu_paths):
     """FMI 2.0 (2.1.6): after fmi2Terminate the final values can be read: x_d(t_end)."""
-    with FMUInstance(fmu_paths["Target"], "target") as tg:
+    with FMUInstance(any_fmu_paths["Target"], "target") as tg:
         tg.step(0.0, 0.5)
         tg.terminate()
         x_ref, xd_ref = o.spiral(0.5)

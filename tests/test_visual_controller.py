@@ -147,13 +147,13 @@ def test_singular_flag_threshold(fmu_paths):
             assert v.get("singular") is singular
 
 
-def test_singularity(fmu_paths):
+def test_singularity(any_fmu_paths):
     """At q2 = 1e-6 rad: flag set, q'_d finite, bounded by |u_c| / (2 mu) (damped least squares),
     equal to A^T (A A^T + mu^2 I)^-1 u_c with A = R_ideal J, and a warning at the step."""
     inputs = random_inputs()
     inputs["q"][1] = 1e-6
     mu = 1e-2
-    with vc(fmu_paths, damping=mu) as v:
+    with vc(any_fmu_paths, damping=mu) as v:
         set_inputs(v, inputs)
         assert v.get("singular") is True
         assert v.get("abs_det_J") == pytest.approx(abs(np.linalg.det(o.image_jacobian(inputs["q"]))), rel=1e-6)
@@ -179,8 +179,8 @@ def test_singularity(fmu_paths):
 
 @pytest.mark.parametrize("name,index", [("s", 2), ("s_dot", 1), ("s_d", 3), ("s_d_dot", 2), ("q", 2)])
 @pytest.mark.parametrize("bad", [float("nan"), float("inf")])
-def test_non_finite_input_rejected(fmu_paths, name, index, bad):
-    with vc(fmu_paths) as v:
+def test_non_finite_input_rejected(any_fmu_paths, name, index, bad):
+    with vc(any_fmu_paths) as v:
         value = np.zeros(3)
         value[index - 1] = bad
         with pytest.raises(FMICallException) as exc:
@@ -192,8 +192,8 @@ def test_non_finite_input_rejected(fmu_paths, name, index, bad):
 
 @pytest.mark.parametrize("name,value", [("lambda[1]", 0.0), ("gamma[3]", -1.0), ("alpha_hat0", 0.0),
                                         ("law", 2), ("damping", 0.0), ("det_min", -1e-6)])
-def test_bad_parameter_rejected(fmu_paths, name, value):
-    with FMUInstance(fmu_paths["VisualController"], "vc", initialize=False) as v:
+def test_bad_parameter_rejected(any_fmu_paths, name, value):
+    with FMUInstance(any_fmu_paths["VisualController"], "vc", initialize=False) as v:
         with pytest.raises(FMICallException) as exc:
             v.set(name, value)
         assert exc.value.status == ERROR

@@ -1,0 +1,40 @@
+"""Read an FMU's model description, FMI 2.0 or 3.0, with one naming of value types.
+
+fmpy names a variable's type as its FMI version does: ``Real``/``Integer`` in
+FMI 2.0, ``Float64``/``Int32`` in FMI 3.0. The rest of the package (scenario
+checks, the slave's readers, the log's JSON schemas) speaks FMI 2.0's names, so
+FMI 3.0 names are mapped once here; `fmiVersion` still tells the versions apart.
+FMI 3.0's independent variable (``time``, causality ``independent``) stays in
+the list and is ignored by everything that filters on causality.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import fmpy
+from fmpy.model_description import ModelDescription
+
+__all__ = ["read", "FMI3_TO_FMI2_TYPES", "SUPPORTED_VERSIONS"]
+
+FMI3_TO_FMI2_TYPES = {"Float64": "Real", "Int32": "Integer", "Boolean": "Boolean"}
+SUPPORTED_VERSIONS = ("2.0", "3.0")
+
+
+def read(path: str | Path) -> ModelDescription:
+    """fmpy's model description of the FMU at `path`, FMI 3.0 types renamed as in FMI 2.0.
+
+    Raises ValueError for an FMI version other than 2.0 or 3.0, or an FMI 3.0 type this
+    package cannot exchange (e.g. Float32, String)."""
+    md = fmpy.read_model_description(str(path))
+    if md.fmiVersion not in SUPPORTED_VERSIONS:
+        raise ValueError(f"FMI {md.fmiVersion} is not supported (supported: {', '.join(SUPPORTED_VERSIONS)})")
+    if md.fmiVersion == "3.0":
+        for v in md.modelVariables:
+            if v.causality == "independent":
+                continue
+            if v.type not in FMI3_TO_FMI2_TYPES:
+                raise ValueError(f"variable {v.name} is of type {v.type} (supported: "
+                                 f"{', '.join(FMI3_TO_FMI2_TYPES)})")
+            v.type = FMI3_TO_FMI2_TYPES[v.type]
+    return md
