@@ -94,12 +94,27 @@ def _cmd_info(args) -> int:
         md = model_description.read(path)
     except Exception as exc:   # fmpy raises plain exceptions for files that are not FMUs
         return _error(f"{path}: not a readable FMU: {exc}", EXIT_CONFIG)
+    native = {v: k for k, v in model_description.FMI3_TO_FMI2_TYPES.items()} if md.fmiVersion == "3.0" else {}
     print(f"{md.modelName} (FMI {md.fmiVersion}, co-simulation): {md.description or ''}")
-    print(f"{'name':16s} {'causality':10s} {'type':8s} {'start':>22s} {'unit':8s} description")
+    print(f"{'name':16s} {'causality':11s} {'type':8s} {'start':>22s} {'unit':8s} description")
     for v in md.modelVariables:
         start = "" if v.start is None else str(v.start)
         unit = v.unit or (v.declaredType.unit if v.declaredType else "") or ""
-        print(f"{v.name:16s} {v.causality:10s} {v.type:8s} {start:>22s} {unit:8s} {v.description or ''}")
+        vtype = native.get(v.type, v.type)
+        print(f"{v.name:16s} {v.causality:11s} {vtype:8s} {start:>22s} {unit:8s} {v.description or ''}")
+    return EXIT_OK
+
+
+def _cmd_docs(args) -> int:
+    from . import docs
+
+    if args.check:
+        stale = docs.stale_pages()
+        for path in stale:
+            print(f"stale   {path}")
+        return _error("component pages are out of date: run 'scara-cosim docs'", EXIT_FAILED) if stale else EXIT_OK
+    for path in docs.write_pages():
+        print(f"wrote   {path}")
     return EXIT_OK
 
 
@@ -142,6 +157,11 @@ def _parser() -> argparse.ArgumentParser:
     i.add_argument("--fmu-dir", type=Path, help="where built FMUs live (default: fmus/)")
     i.add_argument("--fmi", type=int, choices=(2, 3), help="for a component name: its FMI 2.0 or 3.0 build")
     i.set_defaults(func=_cmd_info)
+
+    d = sub.add_parser("docs", help="write each component's page (components/<name>/README.md)",
+                       description="Generate one page per component FMU from its variables.toml.")
+    d.add_argument("--check", action="store_true", help="write nothing; exit 1 if a page is out of date")
+    d.set_defaults(func=_cmd_docs)
     return p
 
 

@@ -19,7 +19,7 @@ except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
 __all__ = ["ScalarVariable", "Variable", "ComponentSpec", "SpecError", "load_component",
-           "COMPONENTS_DIR", "COMPONENT_FOLDERS"]
+           "COMPONENTS_DIR", "COMPONENT_FOLDERS", "SOURCE_KINDS"]
 
 COMPONENTS_DIR = Path(__file__).resolve().parent.parent / "components"
 """Where the component sources live (the repository's components/ folder)."""
@@ -30,7 +30,11 @@ COMPONENT_FOLDERS = ("plant", "camera", "target", "visual_controller", "compensa
 CAUSALITIES = ("parameter", "input", "output", "local")
 TYPES = ("Real", "Integer", "Boolean")
 ALLOWED_KEYS = {"name", "causality", "type", "size", "start", "unit", "display_unit",
-                "description", "min", "max", "above", "depends_on"}
+                "description", "source", "min", "max", "above", "depends_on"}
+SOURCE_KINDS = ("paper", "inferred", "spec", "option")
+"""Where a parameter's default comes from: the paper; a value the spec marks inferred (not in the
+paper); a value the spec fixes otherwise (semantics, scenario rules); or an option whose default
+reproduces the paper. A `source` is "<kind>: <reason and spec section>"."""
 IDENTIFIER = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
@@ -76,6 +80,7 @@ class Variable:
     max: float | None
     above: float | None
     depends_on: tuple[str, ...]
+    source: str | None = None   # parameters only: where the default comes from (SOURCE_KINDS)
 
     @property
     def length(self) -> int:
@@ -154,10 +159,18 @@ def _variable(raw: dict, where: str) -> Variable:
     depends_on = tuple(raw.get("depends_on", ()))
     if depends_on and causality != "output":
         raise SpecError(f"{where}: only outputs declare depends_on")
+    source = raw.get("source")
+    if causality == "parameter":
+        kind = source.split(":", 1)[0] if isinstance(source, str) and ": " in source else None
+        if kind not in SOURCE_KINDS:
+            raise SpecError(f"{where}: a parameter needs source = \"<kind>: <reason>\" with kind one of "
+                            f"{SOURCE_KINDS}, got {source!r}")
+    elif source is not None:
+        raise SpecError(f"{where}: only parameters declare a source (an {causality} has no default)")
     return Variable(name=name, causality=causality, type=vtype, size=size, start=start,
                     units=units, display_unit=raw.get("display_unit"),
                     description=raw.get("description", ""), min=raw.get("min"),
-                    max=raw.get("max"), above=raw.get("above"), depends_on=depends_on)
+                    max=raw.get("max"), above=raw.get("above"), depends_on=depends_on, source=source)
 
 
 def _expand(variables: list[Variable]) -> list[ScalarVariable]:
