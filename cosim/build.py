@@ -29,8 +29,8 @@ import fmpy
 from . import __version__, codegen
 from .fmu_spec import COMPONENT_FOLDERS, COMPONENTS_DIR, ComponentSpec, load_component
 
-__all__ = ["BuildError", "BuiltFMU", "build_component", "build_all", "default_fmu_dir",
-           "fmu_file", "version_dir", "PLATFORMS", "FRAMEWORK_SOURCES", "CFLAGS", "FMI_VERSIONS"]
+__all__ = ["BuildError", "BuiltFMU", "build_component", "build_all", "default_fmu_dir", "fmu_file",
+           "version_dir", "PLATFORMS", "FMI_HEADER_DIRS", "FRAMEWORK_SOURCES", "CFLAGS", "FMI_VERSIONS"]
 
 FRAMEWORK_DIR = COMPONENTS_DIR / "fmi"
 FMI_VERSIONS = (2, 3)
@@ -40,7 +40,9 @@ FRAMEWORK_SOURCES = {2: _CORE + ("fmi2_wrapper.c",), 3: _CORE + ("fmi3_wrapper.c
 MODEL_SOURCES = ("config.h", "model.c")
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra",
           "-Wpedantic", "-Werror")
-FMI_HEADERS = Path(fmpy.__file__).parent / "c-code"
+FMI_HEADER_DIRS = {2: Path(fmpy.__file__).parent / "c-code", 3: FRAMEWORK_DIR / "fmi3_headers"}
+"""The FMI headers each version compiles against: fmpy's FMI 2.0 headers, the standard's FMI 3.0
+headers (v3.0.2, kept with their licence in components/fmi/fmi3_headers)."""
 PLATFORMS = {2: "linux64", 3: "x86_64-linux"}
 """binaries/ folder names of this platform: FMI 2.0 and FMI 3.0 name it differently."""
 
@@ -132,9 +134,12 @@ def build_component(folder: str | Path, fmu_dir: Path | None = None, force: bool
     build_xml = _build_description(spec, c_files).encode()
     cc = _compiler()
 
+    # the FMI headers compiled against count too: a different fmpy or header copy rebuilds
+    fmi_headers = sorted(FMI_HEADER_DIRS[fmi_version].glob(f"fmi{fmi_version}*.h"))
     digest = hashlib.sha256()
     for part in ([__version__, " ".join(cc), " ".join(CFLAGS), sys.platform],
-                 [f"{k}\0{v!r}" for k, v in sorted(sources.items())], [repr(xml)]):
+                 [f"{k}\0{v!r}" for k, v in sorted(sources.items())], [repr(xml)],
+                 [h.read_bytes() for h in fmi_headers]):
         for item in part:
             digest.update(item.encode() if isinstance(item, str) else item)
     key = digest.hexdigest()
@@ -148,7 +153,8 @@ def build_component(folder: str | Path, fmu_dir: Path | None = None, force: bool
         for name, data in sources.items():
             (tmp / name).write_bytes(data)
         library = tmp / f"{spec.name}.so"
-        command = [*cc, *CFLAGS, f"-I{tmp}", f"-I{FMI_HEADERS}", *[str(tmp / c) for c in c_files],
+        headers = FMI_HEADER_DIRS[fmi_version]
+        command = [*cc, *CFLAGS, f"-I{tmp}", f"-I{headers}", *[str(tmp / c) for c in c_files],
                    "-o", str(library), "-lm"]
         result = subprocess.run(command, capture_output=True, text=True)
         if result.returncode != 0:
