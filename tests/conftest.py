@@ -1,10 +1,12 @@
 """Shared fixtures: the component FMUs are built once per test session."""
 
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
 
 from cosim import build
+from cosim.fmu_spec import COMPONENT_FOLDERS
 
 
 @pytest.fixture(scope="session")
@@ -23,8 +25,11 @@ def fmu_paths(fmu_dir) -> dict[str, Path]:
 
 @pytest.fixture(scope="session")
 def fmi3_fmu_paths(fmu_dir) -> dict[str, Path]:
-    """Model name -> FMI 3.0 FMU path (built into fmu_dir/fmi3 from the same sources)."""
-    return {b.name: b.path for b in build.build_all(fmu_dir, fmi_versions=(3,))}
+    """Model name -> FMI 3.0 FMU path (built into fmu_dir/fmi3 from the same sources). Two
+    compilers at a time (each runs in a subprocess) halve the ~10 s this adds to a session."""
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        built = list(pool.map(lambda f: build.build_component(f, fmu_dir, fmi_version=3), COMPONENT_FOLDERS))
+    return {b.name: b.path for b in built}
 
 
 @pytest.fixture(params=[2, 3], ids=["fmi2", "fmi3"])

@@ -4,6 +4,7 @@ mode, instantiation, plain-text logger). The component tests run their bad-input
 state-machine cases on both builds through the `any_fmu_paths` fixture."""
 
 import ctypes
+import hashlib
 import os
 import sys
 
@@ -223,3 +224,40 @@ def test_fmu_state_round_trip(any_fmu_paths):
         p.step(1e-3, 1e-3)
         np.testing.assert_array_equal(p.get("q"), after)
         getattr(p.fmu, free)(state)
+
+
+# ---------------------------------------------------------------- command line
+def test_cli_runs_the_fmi3_build(fmu_dir, fmi3_fmu_paths, tmp_path, capsys):
+    from cosim import cli
+
+    out = tmp_path / "run.mcap"
+    code = cli.main(["run", "tracking-kinematic", "--fmi", "3", "--set", "stop_time=0.05", "--out", str(out),
+                     "--fmu-dir", str(fmu_dir), "--quiet"])
+    assert code == 0, capsys.readouterr().err
+    log = read_log(out)
+    assert log["metadata"]["run"]["fmi_version"] == "3"
+    sha = {name: f.split("sha256:")[1] for name, f in log["metadata"]["fmus"].items()}
+    assert sha["plant"] == hashlib.sha256(fmi3_fmu_paths["Plant"].read_bytes()).hexdigest()
+
+
+def test_cli_rejects_an_unknown_fmi_version(capsys):
+    from cosim import cli
+
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["run", "tracking-kinematic", "--fmi", "4"])
+    assert exc.value.code == 2
+    assert "invalid choice: 4" in capsys.readouterr().err
+
+
+def test_cli_build_covers_both_versions(fmu_dir, fmi3_fmu_paths, capsys):
+    """`build` (both versions) and `build --fmi 3` on the session's up-to-date folder: nothing is
+    recompiled, and each FMU is reported where its version lives."""
+    from cosim import cli
+
+    capsys.readouterr()
+    assert cli.main(["build", "--fmu-dir", str(fmu_dir)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert sorted(lines) == sorted([f"current {fmu_dir / f'{n}.fmu'}" for n in NAMES] +
+                                   [f"current {fmu_dir / 'fmi3' / f'{n}.fmu'}" for n in NAMES])
+    assert cli.main(["build", "--fmu-dir", str(fmu_dir), "--fmi", "3"]) == 0
+    assert sorted(capsys.readouterr().out.splitlines()) == sorted(f"current {p}" for p in fmi3_fmu_paths.values())
