@@ -32,7 +32,25 @@ def has_feedthrough(md: ModelDescription) -> bool:
     return any(u.dependencies is None or len(u.dependencies) > 0 for u in md.outputs)
 
 
-class _Fmi2:
+class _Binding:
+    """What differs between FMI versions for one instance: fmpy's slave object (`fmu`), the raw
+    calls of the loop in FMI 2.0's argument shape (`set_real`, `get[type]`, `do_step`), the typed
+    parameter setters, the C value types and the call names for error messages."""
+
+    version: int
+    names: dict[str, str]
+    value_ctypes: dict[str, type]
+
+    def free(self, instantiated: bool) -> None:
+        """Terminate and free the instance (if it was made), then unload the library."""
+        f = self.fmu._functions
+        if instantiated:
+            f[f"fmi{self.version}Terminate"](self.fmu.component)
+            f[f"fmi{self.version}FreeInstance"](self.fmu.component)
+        self.fmu.freeLibrary()
+
+
+class _Fmi2(_Binding):
     """FMI 2.0: fmpy's FMU2Slave, and the raw calls of the loop with their C signatures."""
 
     version = 2
@@ -72,15 +90,8 @@ class _Fmi2:
         return before, [("fmi2EnterInitializationMode", self.fmu.enterInitializationMode),
                         ("fmi2ExitInitializationMode", self.fmu.exitInitializationMode)]
 
-    def free(self, instantiated: bool) -> None:
-        f = self.fmu._functions
-        if instantiated:
-            f["fmi2Terminate"](self.fmu.component)
-            f["fmi2FreeInstance"](self.fmu.component)
-        self.fmu.freeLibrary()
 
-
-class _Fmi3:
+class _Fmi3(_Binding):
     """FMI 3.0: fmpy's FMU3Slave; the raw calls are wrapped to FMI 2.0's argument shape
     (fmi3's extra nValues and doStep's output flags), which costs a Python call each."""
 
@@ -117,13 +128,6 @@ class _Fmi3:
         return [], [("fmi3EnterInitializationMode",
                      lambda: self.fmu.enterInitializationMode(startTime=start, stopTime=stop)),
                     ("fmi3ExitInitializationMode", self.fmu.exitInitializationMode)]
-
-    def free(self, instantiated: bool) -> None:
-        f = self.fmu._functions
-        if instantiated:
-            f["fmi3Terminate"](self.fmu.component)
-            f["fmi3FreeInstance"](self.fmu.component)
-        self.fmu.freeLibrary()
 
 
 BINDINGS = {"2.0": _Fmi2, "3.0": _Fmi3}

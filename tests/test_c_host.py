@@ -101,7 +101,7 @@ def test_bad_parameter_reaches_the_c_hosts_logger(host):
     result, _ = run_host(host, "Plant", {"l1": float("nan")}, ["x[1]"])
     assert result.returncode == 1
     assert "l1 = nan is not a finite number" in result.stderr
-    assert "SetReal failed" in result.stderr or "SetFloat64 failed" in result.stderr
+    assert "fmu_host: set Real/Float64 failed" in result.stderr
 
 
 def test_wrong_token_is_refused_with_a_literal_message(host):
@@ -110,3 +110,4 @@ def test_wrong_token_is_refused_with_a_literal_message(host):
     result, _ = run_host(host, "Target", {}, ["x_d[1]"], token="{bad-%s-%d}")
     assert result.returncode == 1
     assert "{bad-%s-%d} does not match" in result.stderr, result.stderr
+    assert "fmu_host: instantiate failed" in result.stderr

@@ -145,53 +145,51 @@ fmi3Status fmi3Reset(fmi3Instance c) { return STATUS(instance_reset(c, "fmi3Rese
 
 /* ---- get and set ------------------------------------------------------------ */
 
-fmi3Status fmi3GetFloat64(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 values[],
-                          size_t nValues)
+/* ModelData holds Reals as double, Integers and Booleans as int; the API's arrays are
+ * fmi3Float64, fmi3Int32 and fmi3Boolean (a C99 bool). Every value passes through a double on
+ * its way, which is exact for 32-bit integers, so one getter and one setter serve all three
+ * types with an element accessor each. */
+typedef double (*ReadElement)(const void *values, size_t i);
+typedef void (*WriteElement)(void *values, size_t i, double value);
+
+static double read_float64(const void *values, size_t i) { return ((const fmi3Float64 *)values)[i]; }
+static double read_int32(const void *values, size_t i) { return ((const fmi3Int32 *)values)[i]; }
+static double read_boolean(const void *values, size_t i) { return ((const fmi3Boolean *)values)[i] ? 1.0 : 0.0; }
+static void write_float64(void *values, size_t i, double x) { ((fmi3Float64 *)values)[i] = x; }
+static void write_int32(void *values, size_t i, double x) { ((fmi3Int32 *)values)[i] = (fmi3Int32)x; }
+static void write_boolean(void *values, size_t i, double x) { ((fmi3Boolean *)values)[i] = x != 0.0; }
+
+static double load(ModelInstance *self, const VariableInfo *v)
+{
+    void *at = instance_value(self, v);
+    return v->type == VAR_REAL ? *(double *)at : (double)*(int *)at;
+}
+
+static void store(ModelInstance *self, const VariableInfo *v, double x)
+{
+    void *at = instance_value(self, v);
+    if (v->type == VAR_REAL)
+        *(double *)at = x;
+    else
+        *(int *)at = v->type == VAR_BOOLEAN ? x != 0.0 : (int)x;
+}
+
+static fmi3Status get_values(fmi3Instance c, const char *function, VariableType type, const fmi3ValueReference vr[],
+                             size_t nvr, void *values, size_t nValues, WriteElement put)
 {
     ModelInstance *self = c;
     size_t i;
-    if (!instance_begin_get(self, "fmi3GetFloat64", nvr, vr, values)) return fmi3Error;
-    if (!counts_match(self, "fmi3GetFloat64", nvr, nValues)) return fmi3Error;
+    if (!instance_begin_get(self, function, nvr, vr, values)) return fmi3Error;
+    if (!counts_match(self, function, nvr, nValues)) return fmi3Error;
     for (i = 0; i < nvr; i++) {
         const VariableInfo *v;
-        if (vr[i] == VR_TIME) {
-            values[i] = self->time;
+        if (vr[i] == VR_TIME && type == VAR_REAL) {
+            put(values, i, self->time);
             continue;
         }
-        v = instance_variable(self, vr[i], VAR_REAL, "fmi3GetFloat64");
+        v = instance_variable(self, vr[i], type, function);
         if (!v) return fmi3Error;
-        values[i] = *(double *)instance_value(self, v);
-    }
-    return fmi3OK;
-}
-
-fmi3Status fmi3GetInt32(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, fmi3Int32 values[],
-                        size_t nValues)
-{
-    ModelInstance *self = c;
-    size_t i;
-    if (!instance_begin_get(self, "fmi3GetInt32", nvr, vr, values)) return fmi3Error;
-    if (!counts_match(self, "fmi3GetInt32", nvr, nValues)) return fmi3Error;
-    for (i = 0; i < nvr; i++) {
-        const VariableInfo *v = instance_variable(self, vr[i], VAR_INTEGER, "fmi3GetInt32");
-        if (!v) return fmi3Error;
-        values[i] = (fmi3Int32) * (int *)instance_value(self, v);
-    }
-    return fmi3OK;
-}
-
-/* Boolean variables are C ints in ModelData; fmi3Boolean is a C99 bool. */
-fmi3Status fmi3GetBoolean(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, fmi3Boolean values[],
-                          size_t nValues)
-{
-    ModelInstance *self = c;
-    size_t i;
-    if (!instance_begin_get(self, "fmi3GetBoolean", nvr, vr, values)) return fmi3Error;
-    if (!counts_match(self, "fmi3GetBoolean", nvr, nValues)) return fmi3Error;
-    for (i = 0; i < nvr; i++) {
-        const VariableInfo *v = instance_variable(self, vr[i], VAR_BOOLEAN, "fmi3GetBoolean");
-        if (!v) return fmi3Error;
-        values[i] = *(int *)instance_value(self, v) != 0;
+        put(values, i, load(self, v));
     }
     return fmi3OK;
 }
@@ -210,49 +208,55 @@ static const VariableInfo *settable(ModelInstance *self, fmi3ValueReference vr, 
 }
 
 /* Setters check every value before writing any, so a rejected call changes nothing. */
-fmi3Status fmi3SetFloat64(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, const fmi3Float64 values[],
-                          size_t nValues)
+static fmi3Status set_values(fmi3Instance c, const char *function, VariableType type, const fmi3ValueReference vr[],
+                             size_t nvr, const void *values, size_t nValues, ReadElement at)
 {
     ModelInstance *self = c;
     size_t i;
-    if (!instance_begin_set(self, "fmi3SetFloat64", nvr, vr, values)) return fmi3Error;
-    if (!counts_match(self, "fmi3SetFloat64", nvr, nValues)) return fmi3Error;
+    if (!instance_begin_set(self, function, nvr, vr, values)) return fmi3Error;
+    if (!counts_match(self, function, nvr, nValues)) return fmi3Error;
     for (i = 0; i < nvr; i++)
-        if (!settable(self, vr[i], VAR_REAL, values[i], "fmi3SetFloat64")) return fmi3Error;
+        if (!settable(self, vr[i], type, at(values, i), function)) return fmi3Error;
     for (i = 0; i < nvr; i++)
-        *(double *)instance_value(self, &MODEL_VARIABLE_TABLE[vr[i] - 1]) = values[i];
+        store(self, &MODEL_VARIABLE_TABLE[vr[i] - 1], at(values, i));
     instance_touched(self);
     return fmi3OK;
+}
+
+fmi3Status fmi3GetFloat64(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 values[],
+                          size_t nValues)
+{
+    return get_values(c, "fmi3GetFloat64", VAR_REAL, vr, nvr, values, nValues, write_float64);
+}
+
+fmi3Status fmi3GetInt32(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, fmi3Int32 values[],
+                        size_t nValues)
+{
+    return get_values(c, "fmi3GetInt32", VAR_INTEGER, vr, nvr, values, nValues, write_int32);
+}
+
+fmi3Status fmi3GetBoolean(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, fmi3Boolean values[],
+                          size_t nValues)
+{
+    return get_values(c, "fmi3GetBoolean", VAR_BOOLEAN, vr, nvr, values, nValues, write_boolean);
+}
+
+fmi3Status fmi3SetFloat64(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, const fmi3Float64 values[],
+                          size_t nValues)
+{
+    return set_values(c, "fmi3SetFloat64", VAR_REAL, vr, nvr, values, nValues, read_float64);
 }
 
 fmi3Status fmi3SetInt32(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, const fmi3Int32 values[],
                         size_t nValues)
 {
-    ModelInstance *self = c;
-    size_t i;
-    if (!instance_begin_set(self, "fmi3SetInt32", nvr, vr, values)) return fmi3Error;
-    if (!counts_match(self, "fmi3SetInt32", nvr, nValues)) return fmi3Error;
-    for (i = 0; i < nvr; i++)
-        if (!settable(self, vr[i], VAR_INTEGER, (double)values[i], "fmi3SetInt32")) return fmi3Error;
-    for (i = 0; i < nvr; i++)
-        *(int *)instance_value(self, &MODEL_VARIABLE_TABLE[vr[i] - 1]) = (int)values[i];
-    instance_touched(self);
-    return fmi3OK;
+    return set_values(c, "fmi3SetInt32", VAR_INTEGER, vr, nvr, values, nValues, read_int32);
 }
 
 fmi3Status fmi3SetBoolean(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, const fmi3Boolean values[],
                           size_t nValues)
 {
-    ModelInstance *self = c;
-    size_t i;
-    if (!instance_begin_set(self, "fmi3SetBoolean", nvr, vr, values)) return fmi3Error;
-    if (!counts_match(self, "fmi3SetBoolean", nvr, nValues)) return fmi3Error;
-    for (i = 0; i < nvr; i++)
-        if (!settable(self, vr[i], VAR_BOOLEAN, values[i] ? 1.0 : 0.0, "fmi3SetBoolean")) return fmi3Error;
-    for (i = 0; i < nvr; i++)
-        *(int *)instance_value(self, &MODEL_VARIABLE_TABLE[vr[i] - 1]) = values[i] ? 1 : 0;
-    instance_touched(self);
-    return fmi3OK;
+    return set_values(c, "fmi3SetBoolean", VAR_BOOLEAN, vr, nvr, values, nValues, read_boolean);
 }
 
 /* A get or set of a type this FMU has no variables of: fine for no values, an error naming the

@@ -86,37 +86,172 @@ static void print_row(double t, const double *values, int n)
     printf("\n");
 }
 
+/* ---- the version-specific part: load, instantiate, set, initialize, get, step, finish.
+ * Each function returns 1 on success; on failure the FMU's reason is already on stderr. */
 #if FMI_VERSION == 2
-static void logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status status, fmi2String category,
+static struct {
+    fmi2InstantiateTYPE *instantiate;
+    fmi2SetupExperimentTYPE *setup;
+    fmi2EnterInitializationModeTYPE *enter;
+    fmi2ExitInitializationModeTYPE *exit_init;
+    fmi2SetRealTYPE *set_real;
+    fmi2SetIntegerTYPE *set_integer;
+    fmi2GetRealTYPE *get_real;
+    fmi2DoStepTYPE *do_step;
+    fmi2TerminateTYPE *terminate;
+    fmi2FreeInstanceTYPE *free_instance;
+} api;
+static fmi2Component instance;
+
+static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status, fmi2String category,
                    fmi2String message, ...)
 {
     va_list args;
     (void)env;
-    fprintf(stderr, "[%s] %s (status %d): ", category, instance, (int)status);
+    fprintf(stderr, "[%s] %s (status %d): ", category, name, (int)status);
     va_start(args, message);   /* FMI 2.0: the message is a printf format */
     vfprintf(stderr, message, args);
     va_end(args);
     fputc('\n', stderr);
 }
+
+static fmi2CallbackFunctions callbacks = {logger, calloc, free, NULL, NULL};
+
+static void load_api(void)
+{
+    load(&api.instantiate, "fmi2Instantiate");
+    load(&api.setup, "fmi2SetupExperiment");
+    load(&api.enter, "fmi2EnterInitializationMode");
+    load(&api.exit_init, "fmi2ExitInitializationMode");
+    load(&api.set_real, "fmi2SetReal");
+    load(&api.set_integer, "fmi2SetInteger");
+    load(&api.get_real, "fmi2GetReal");
+    load(&api.do_step, "fmi2DoStep");
+    load(&api.terminate, "fmi2Terminate");
+    load(&api.free_instance, "fmi2FreeInstance");
+}
+
+static int instantiate(const char *unzipdir, const char *token)
+{
+    char resources[4200];
+    snprintf(resources, sizeof resources, "file://%s/resources", unzipdir);
+    instance = api.instantiate("host", fmi2CoSimulation, token, resources, &callbacks, fmi2False, fmi2False);
+    return instance && api.setup(instance, fmi2False, 0.0, 0.0, fmi2False, 0.0) <= fmi2Warning;
+}
+
+static int set_value(const Setting *s)
+{
+    Integer x = (Integer)s->value;
+    return (s->kind == 'r' ? api.set_real(instance, &s->vr, 1, &s->value) : api.set_integer(instance, &s->vr, 1, &x))
+           <= fmi2Warning;
+}
+
+static int initialize(void)
+{
+    return api.enter(instance) <= fmi2Warning && api.exit_init(instance) <= fmi2Warning;
+}
+
+static int get_reals(const ValueReference *vr, int n, double *out)
+{
+    return api.get_real(instance, vr, (size_t)n, out) <= fmi2Warning;
+}
+
+static int step(double t, double h) { return api.do_step(instance, t, h, fmi2True) <= fmi2Warning; }
+
+static int finish(void)
+{
+    int ok = api.terminate(instance) <= fmi2Warning;
+    api.free_instance(instance);
+    return ok;
+}
 #else
+static struct {
+    fmi3InstantiateCoSimulationTYPE *instantiate;
+    fmi3EnterInitializationModeTYPE *enter;
+    fmi3ExitInitializationModeTYPE *exit_init;
+    fmi3SetFloat64TYPE *set_float64;
+    fmi3SetInt32TYPE *set_int32;
+    fmi3GetFloat64TYPE *get_float64;
+    fmi3DoStepTYPE *do_step;
+    fmi3TerminateTYPE *terminate;
+    fmi3FreeInstanceTYPE *free_instance;
+} api;
+static fmi3Instance instance;
+
 static void log_message(fmi3InstanceEnvironment env, fmi3Status status, fmi3String category, fmi3String message)
 {
     (void)env;
     fprintf(stderr, "[%s] (status %d): %s\n", category, (int)status, message);   /* plain text in FMI 3.0 */
 }
+
+static void load_api(void)
+{
+    load(&api.instantiate, "fmi3InstantiateCoSimulation");
+    load(&api.enter, "fmi3EnterInitializationMode");
+    load(&api.exit_init, "fmi3ExitInitializationMode");
+    load(&api.set_float64, "fmi3SetFloat64");
+    load(&api.set_int32, "fmi3SetInt32");
+    load(&api.get_float64, "fmi3GetFloat64");
+    load(&api.do_step, "fmi3DoStep");
+    load(&api.terminate, "fmi3Terminate");
+    load(&api.free_instance, "fmi3FreeInstance");
+}
+
+static int instantiate(const char *unzipdir, const char *token)
+{
+    char resources[4200];
+    snprintf(resources, sizeof resources, "%s/resources/", unzipdir);
+    instance = api.instantiate("host", token, resources, fmi3False, fmi3False, fmi3False, fmi3False, NULL, 0, NULL,
+                               log_message, NULL);
+    return instance != NULL;
+}
+
+static int set_value(const Setting *s)
+{
+    Integer x = (Integer)s->value;
+    return (s->kind == 'r' ? api.set_float64(instance, &s->vr, 1, &s->value, 1)
+                           : api.set_int32(instance, &s->vr, 1, &x, 1)) <= fmi3Warning;
+}
+
+static int initialize(void)
+{
+    return api.enter(instance, fmi3False, 0.0, 0.0, fmi3False, 0.0) <= fmi3Warning &&
+           api.exit_init(instance) <= fmi3Warning;
+}
+
+static int get_reals(const ValueReference *vr, int n, double *out)
+{
+    return api.get_float64(instance, vr, (size_t)n, out, (size_t)n) <= fmi3Warning;
+}
+
+static int step(double t, double h)
+{
+    fmi3Boolean event, stop, early;
+    fmi3Float64 reached;
+    return api.do_step(instance, t, h, fmi3True, &event, &stop, &early, &reached) <= fmi3Warning;
+}
+
+static int finish(void)
+{
+    int ok = api.terminate(instance) <= fmi3Warning;
+    api.free_instance(instance);
+    return ok;
+}
 #endif
+
+/* ---- the importer ---------------------------------------------------------------------- */
 
 int main(int argc, char **argv)
 {
     char path[4096];
     const char *unzipdir, *model, *token;
-    double h, t;
+    double h;
     long n_steps, k;
     int i, n_out = 0, n_set;
     ValueReference out_vr[MAX_VALUES];
     double out[MAX_VALUES];
     Setting settings[MAX_VALUES];
-    char *list, *item;
+    char *item;
 
     if (argc < 7) {
         fprintf(stderr, "usage: %s UNZIPDIR MODEL TOKEN STEP N_STEPS [r:VR=VALUE|i:VR=VALUE ...] VR[,VR...]\n",
@@ -129,8 +264,7 @@ int main(int argc, char **argv)
     h = strtod(argv[4], NULL);
     n_steps = strtol(argv[5], NULL, 10);
     n_set = parse_settings(6, argc - 1, argv, settings);
-    list = argv[argc - 1];
-    for (item = strtok(list, ","); item && n_out < MAX_VALUES; item = strtok(NULL, ","))
+    for (item = strtok(argv[argc - 1], ","); item && n_out < MAX_VALUES; item = strtok(NULL, ","))
         out_vr[n_out++] = (ValueReference)strtoul(item, NULL, 10);
 
     snprintf(path, sizeof path, "%s/binaries/" PLATFORM "/%s.so", unzipdir, model);
@@ -139,104 +273,18 @@ int main(int argc, char **argv)
         fprintf(stderr, "fmu_host: cannot load %s: %s\n", path, dlerror());
         return 1;
     }
-
-#if FMI_VERSION == 2
-    {
-        fmi2InstantiateTYPE *instantiate;
-        fmi2SetupExperimentTYPE *setup;
-        fmi2EnterInitializationModeTYPE *enter;
-        fmi2ExitInitializationModeTYPE *exit_init;
-        fmi2SetRealTYPE *set_real;
-        fmi2SetIntegerTYPE *set_integer;
-        fmi2GetRealTYPE *get_real;
-        fmi2DoStepTYPE *do_step;
-        fmi2TerminateTYPE *terminate;
-        fmi2FreeInstanceTYPE *free_instance;
-        fmi2CallbackFunctions callbacks = {logger, calloc, free, NULL, NULL};
-        fmi2Component c;
-        char resources[4200];
-
-        load(&instantiate, "fmi2Instantiate");
-        load(&setup, "fmi2SetupExperiment");
-        load(&enter, "fmi2EnterInitializationMode");
-        load(&exit_init, "fmi2ExitInitializationMode");
-        load(&set_real, "fmi2SetReal");
-        load(&set_integer, "fmi2SetInteger");
-        load(&get_real, "fmi2GetReal");
-        load(&do_step, "fmi2DoStep");
-        load(&terminate, "fmi2Terminate");
-        load(&free_instance, "fmi2FreeInstance");
-
-        snprintf(resources, sizeof resources, "file://%s/resources", unzipdir);
-        c = instantiate("host", fmi2CoSimulation, token, resources, &callbacks, fmi2False, fmi2False);
-        if (!c) fail("fmi2Instantiate");
-        if (setup(c, fmi2False, 0.0, 0.0, fmi2False, 0.0) > fmi2Warning) fail("fmi2SetupExperiment");
-        for (i = 0; i < n_set; i++) {
-            Integer x = (Integer)settings[i].value;
-            if (settings[i].kind == 'r' ? set_real(c, &settings[i].vr, 1, &settings[i].value) > fmi2Warning
-                                        : set_integer(c, &settings[i].vr, 1, &x) > fmi2Warning)
-                fail(settings[i].kind == 'r' ? "fmi2SetReal" : "fmi2SetInteger");
-        }
-        if (enter(c) > fmi2Warning) fail("fmi2EnterInitializationMode");
-        if (exit_init(c) > fmi2Warning) fail("fmi2ExitInitializationMode");
-        for (k = 0; k <= n_steps; k++) {
-            t = (double)k * h;   /* count ticks: no float drift in the communication points */
-            if (get_real(c, out_vr, (size_t)n_out, out) > fmi2Warning) fail("fmi2GetReal");
-            print_row(t, out, n_out);
-            if (k < n_steps && do_step(c, t, h, fmi2True) > fmi2Warning) fail("fmi2DoStep");
-        }
-        if (terminate(c) > fmi2Warning) fail("fmi2Terminate");
-        free_instance(c);
+    load_api();
+    if (!instantiate(unzipdir, token)) fail("instantiate");
+    for (i = 0; i < n_set; i++)   /* parameters and input start values, before initialization */
+        if (!set_value(&settings[i])) fail(settings[i].kind == 'r' ? "set Real/Float64" : "set Integer/Int32");
+    if (!initialize()) fail("initialize");
+    for (k = 0; k <= n_steps; k++) {
+        double t = (double)k * h;   /* count ticks: no float drift in the communication points */
+        if (!get_reals(out_vr, n_out, out)) fail("get Real/Float64");
+        print_row(t, out, n_out);
+        if (k < n_steps && !step(t, h)) fail("doStep");
     }
-#else
-    {
-        fmi3InstantiateCoSimulationTYPE *instantiate;
-        fmi3EnterInitializationModeTYPE *enter;
-        fmi3ExitInitializationModeTYPE *exit_init;
-        fmi3SetFloat64TYPE *set_float64;
-        fmi3SetInt32TYPE *set_int32;
-        fmi3GetFloat64TYPE *get_float64;
-        fmi3DoStepTYPE *do_step;
-        fmi3TerminateTYPE *terminate;
-        fmi3FreeInstanceTYPE *free_instance;
-        fmi3Instance c;
-        char resources[4200];
-
-        load(&instantiate, "fmi3InstantiateCoSimulation");
-        load(&enter, "fmi3EnterInitializationMode");
-        load(&exit_init, "fmi3ExitInitializationMode");
-        load(&set_float64, "fmi3SetFloat64");
-        load(&set_int32, "fmi3SetInt32");
-        load(&get_float64, "fmi3GetFloat64");
-        load(&do_step, "fmi3DoStep");
-        load(&terminate, "fmi3Terminate");
-        load(&free_instance, "fmi3FreeInstance");
-
-        snprintf(resources, sizeof resources, "%s/resources/", unzipdir);
-        c = instantiate("host", token, resources, fmi3False, fmi3False, fmi3False, fmi3False, NULL, 0, NULL,
-                        log_message, NULL);
-        if (!c) fail("fmi3InstantiateCoSimulation");
-        for (i = 0; i < n_set; i++) {
-            Integer x = (Integer)settings[i].value;
-            if (settings[i].kind == 'r' ? set_float64(c, &settings[i].vr, 1, &settings[i].value, 1) > fmi3Warning
-                                        : set_int32(c, &settings[i].vr, 1, &x, 1) > fmi3Warning)
-                fail(settings[i].kind == 'r' ? "fmi3SetFloat64" : "fmi3SetInt32");
-        }
-        if (enter(c, fmi3False, 0.0, 0.0, fmi3False, 0.0) > fmi3Warning) fail("fmi3EnterInitializationMode");
-        if (exit_init(c) > fmi3Warning) fail("fmi3ExitInitializationMode");
-        for (k = 0; k <= n_steps; k++) {
-            fmi3Boolean event, stop, early;
-            fmi3Float64 reached;
-            t = (double)k * h;   /* count ticks: no float drift in the communication points */
-            if (get_float64(c, out_vr, (size_t)n_out, out, (size_t)n_out) > fmi3Warning) fail("fmi3GetFloat64");
-            print_row(t, out, n_out);
-            if (k < n_steps && do_step(c, t, h, fmi3True, &event, &stop, &early, &reached) > fmi3Warning)
-                fail("fmi3DoStep");
-        }
-        if (terminate(c) > fmi3Warning) fail("fmi3Terminate");
-        free_instance(c);
-    }
-#endif
+    if (!finish()) fail("terminate");
     dlclose(library);
     return 0;
 }
