@@ -59,21 +59,25 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--stop", type=float, default=4.0, help="simulated seconds per run")
+    p.add_argument("--fmi", type=int, choices=(2, 3), default=2, help="FMI version of the component builds")
     args = p.parse_args()
-    scenario = load_scenario("tracking-compensated", [f"stop_time={args.stop}"])
+    scenario = load_scenario("tracking-compensated", [f"stop_time={args.stop}", f"fmi_version={args.fmi}"])
     times = {"raw": [], "nolog": [], "wrapped": []}
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(args.repeat):
             times["raw"].append(run_scenario(scenario, RunOptions(output=Path(tmp) / f"{k}.mcap")).wall_time_s)
             times["nolog"].append(run_scenario(scenario, RunOptions(log=False)).wall_time_s)
-            times["wrapped"].append(run_wrapped(scenario))
-    med = {k: statistics.median(v) for k, v in times.items()}
+            if args.fmi == 2:   # the wrapped slave calls fmpy's FMI 2.0 wrappers
+                times["wrapped"].append(run_wrapped(scenario))
+    med = {k: statistics.median(v) for k, v in times.items() if v}
     ticks = round(args.stop * 1000)
-    print(f"tracking-compensated, {args.stop} s simulated ({ticks} ticks, 6 instances), median of {args.repeat}")
+    print(f"tracking-compensated, FMI {args.fmi}, {args.stop} s simulated ({ticks} ticks, 6 instances), "
+          f"median of {args.repeat}")
     for k, v in med.items():
         print(f"  {k:8s} {v:7.3f} s   {1e6 * v / ticks:7.1f} us/tick")
     print(f"  log on / log off            = {med['raw'] / med['nolog']:.2f}")
-    print(f"  fmpy wrappers / raw calls   = {med['wrapped'] / med['nolog']:.2f}  (both without log)")
+    if "wrapped" in med:
+        print(f"  fmpy wrappers / raw calls   = {med['wrapped'] / med['nolog']:.2f}  (both without log)")
 
 
 if __name__ == "__main__":
