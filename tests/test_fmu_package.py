@@ -256,3 +256,11 @@ def test_logger_message_is_not_a_format_string(fmu_paths, tmp_path):
     assert r.returncode == 0, r.stderr
     assert "instantiate: Failed to instantiate model" in r.stdout  # the wrong GUID is refused
     assert "{bad-%d%%}" in r.stdout, r.stdout
+
+
+def test_fmi3_build_is_byte_identical(fmi3_fmu_paths, tmp_path):
+    """The FMI 3.0 build is as reproducible as the FMI 2.0 one: a forced rebuild of the Camera in
+    another folder equals the session's FMI 3.0 Camera byte for byte."""
+    again = build.build_component("camera", tmp_path, force=True, fmi_version=3)
+    assert again.rebuilt and again.path == tmp_path / "fmi3" / "Camera.fmu"
+    assert again.path.read_bytes() == fmi3_fmu_paths["Camera"].read_bytes()
