@@ -183,13 +183,16 @@ def test_fmu_zip_contents(any_fmu_paths, name):
     assert {"sources/fmi_model.h", "sources/fmi_instance.h", "sources/config.h", "sources/variables.h"} <= files
 
 
-@pytest.mark.skipif(shutil.which("cmake") is None, reason="cmake is not installed")
 def test_source_fmu_builds_with_fmpy(any_fmu_paths, tmp_path):
     """fmpy.build.build_platform_binary compiles the shipped sources of the Camera (FMI 2.0 and
     3.0); the rebuilt binary gives the oracle's outputs. One component only (cmake costs ~2 s a
     build): every FMU ships the same file set, which test_fmu_zip_contents checks for all five."""
     import fmpy.build
 
+    if shutil.which("cmake") is None:   # .ci/run installs it and sets SCARA_COSIM_CI: there it must run
+        if os.environ.get("SCARA_COSIM_CI"):
+            pytest.fail("cmake is not installed, and CI requires this test to run")
+        pytest.skip("cmake is not installed")
     unzipdir, build_dir = tmp_path / "fmu", tmp_path / "build"
     build_dir.mkdir()
     fmpy.extract(str(any_fmu_paths["Camera"]), unzipdir=str(unzipdir))
