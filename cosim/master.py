@@ -17,6 +17,12 @@ Gauss-Seidel tick at time t (spec section 6), over the instances due at t:
 Jacobi tick: read every due instance's outputs, then set every due instance's
 inputs from them, then observe, then step: each connection sees the values of
 the previous communication point.
+
+The first tick (the start time) exchanges in data-flow order under both
+algorithms, so no instance takes its first step on inputs that were never set:
+the consistent initial values that libcosim and ecos establish in initialization
+mode. Without it a Jacobi run's first step would use the outputs that
+feedthrough instances compute from their inputs' start values (zeros).
 """
 
 from __future__ import annotations
@@ -158,8 +164,9 @@ class Master:
         for src, out_idx, setter in self.feeds[i]:
             setter(self.outputs[src][out_idx])
 
-    def _exchange(self, due: list[int]) -> None:
-        if self.system.algorithm == "jacobi":
+    def _exchange(self, due: list[int], initial: bool = False) -> None:
+        """Set the inputs of the due instances; `initial`: the start time, always in data-flow order."""
+        if self.system.algorithm == "jacobi" and not initial:
             for i in due:
                 self._read(i)
             for i in due:
@@ -201,7 +208,7 @@ class Master:
             for tick in range(n_ticks + 1):
                 t = start + tick * base
                 due = [i for i, d in enumerate(self.decimation) if tick % d == 0]
-                self._exchange(due)
+                self._exchange(due, initial=tick == 0)
                 for i in due:
                     if watchers[i]:
                         values = self.components[i].get_logged()

@@ -136,11 +136,29 @@ def test_jacobi_call_order_per_tick():
     make_master(rated, CHAIN, algorithm=JACOBI, stop_ms=5).run(progress=marker(log), progress_every=1)
     per_tick = ticks(log)
     assert len(per_tick) == 6
-    for k, calls in enumerate(per_tick):
+    # the start time exchanges in data-flow order: sources without feedthrough, then Gain, then Recorder
+    assert set(per_tick[0][:2]) == {("Counter", "get"), ("Recorder", "get")}
+    assert per_tick[0][2:5] == [("Gain", "set", (0.0,)), ("Gain", "get"), ("Recorder", "set", (0.0,))]
+    assert len(per_tick[0]) == 8 and all(e[1] == "step" for e in per_tick[0][5:])
+    for k, calls in enumerate(per_tick[1:], start=1):
         assert set(calls[:3]) == {("Counter", "get"), ("Gain", "get"), ("Recorder", "get")}, k
         assert set(calls[3:5]) == {("Gain", "set", (k,)), ("Recorder", "set", (10 * max(k - 1, 0),))}, k
         assert len(calls) == (8 if k < 5 else 5), k
         assert all(e[1] == "step" for e in calls[5:]), k
+
+
+def test_jacobi_first_step_sees_consistent_initial_inputs():
+    # Counter starts at n = 5. At the start time the exchange follows the data flow, so
+    # Gain is set to 5 before it is read and Recorder's first step holds 50 (as libcosim
+    # and ecos resolve initial values); without that rule it would hold Gain's 10 * 0.
+    # From tick 1 on it is Jacobi: tick 1 reads Gain's 10 * 5 (set at tick 0) while Counter
+    # reads 6, so Recorder holds 50, then 60, 70, 80.
+    log = []
+    c, g, r, rated = chain(log)
+    c.n = 5
+    make_master(rated, CHAIN, algorithm=JACOBI, stop_ms=5).run()
+    assert r.seen == [50, 50, 60, 70, 80]
+    assert g.seen == [5, 6, 7, 8, 9]
 
 
 @pytest.mark.parametrize("algorithm", [GS, JACOBI])
