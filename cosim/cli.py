@@ -100,6 +100,23 @@ def _cmd_info(args) -> int:
     return EXIT_OK
 
 
+def _cmd_export(args) -> int:
+    from .scenario import load_scenario
+
+    if not (args.ssp or args.fmu):
+        return _error("export: give --ssp OUT.ssp, --fmu OUT.fmu or both", EXIT_CONFIG)
+    scenario = load_scenario(args.scenario, args.set or [], fmu_dir=args.fmu_dir)
+    if args.ssp:
+        from .ssp import write_ssp
+
+        print(f"ssp  {write_ssp(scenario, args.ssp)}")
+    if args.fmu:
+        from .closed_loop import write_closed_loop_fmu
+
+        print(f"fmu  {write_closed_loop_fmu(scenario, args.fmu)}")
+    return EXIT_OK
+
+
 def _parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -129,6 +146,17 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--force", action="store_true", help="rebuild everything")
     b.add_argument("--fmu-dir", type=Path, help="output folder (default: fmus/)")
     b.set_defaults(func=_cmd_build)
+
+    e = sub.add_parser("export", help="write a scenario as an SSP archive or as one closed-loop FMU",
+                       description="Export a scenario for other FMI tools: --ssp writes an SSP 1.0 archive "
+                                   "(system structure, FMUs, parameter values, steps), --fmu the whole loop "
+                                   "as one co-simulation FMU.")
+    e.add_argument("scenario", help="shipped scenario name or path to a scenario .toml")
+    e.add_argument("--ssp", type=Path, metavar="OUT.ssp", help="write an SSP archive")
+    e.add_argument("--fmu", type=Path, metavar="OUT.fmu", help="write the closed loop as one FMU")
+    e.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key, as for 'run'")
+    e.add_argument("--fmu-dir", type=Path, help="where built FMUs live (default: fmus/)")
+    e.set_defaults(func=_cmd_export)
 
     i = sub.add_parser("info", help="list an FMU's variables, units and causality")
     i.add_argument("fmu", help="an .fmu file or a component name (Plant, Camera, Target, ...)")
