@@ -1,0 +1,137 @@
+"""Drive the other FMI engines (libcosim, ecos) and our master; sample the same signals.
+
+A signal is ``(instance, variable)`` with an array variable, e.g. ``("plant", "q")``
+for q[1..3]. Each runner returns ``{signal: array (samples, size)}``.
+
+Sampling conventions (measured, and they matter for an exact comparison):
+
+* ours: the MCAP log, one row per communication point t_k of the instance, taken
+  after the exchange at t_k (inputs already set for the step from t_k).
+* ecos: read after each base step j (time t_{j+1}); ecos transfers the outputs to
+  the inputs at the end of the step, so a row is ours at t_{j+1}.
+* libcosim: read after each base step j too, but its observer caches the values
+  before the transfer: outputs are those at t_{j+1}, inputs (and what is computed
+  from inputs alone, like the controller's e = s - s_d) are those held over the
+  step just taken, i.e. ours at t_j.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim.run import RunOptions, run_scenario
+from cosim.scenario import Scenario
+
+from logread import read_log
+
+__all__ = ["require", "ours", "libcosim_run", "ecos_run", "fmu_in_libcosim", "fmu_in_ecos", "REQUIRE_ENV"]
+
+REQUIRE_ENV = "SCARA_COSIM_REQUIRE_ENGINES"
+"""Set by .ci/run: a missing engine fails the test instead of skipping it."""
+
+
+def require(module: str):
+    """Import an engine's Python package, or skip (fail when $SCARA_COSIM_REQUIRE_ENGINES is set)."""
+    try:
+        return importlib.import_module(module)
+    except (ImportError, OSError) as exc:   # OSError: ecos's library without libtbb12
+        if os.environ.get(REQUIRE_ENV):
+            pytest.fail(f"{module} is required here ({REQUIRE_ENV} is set) but does not load: {exc}")
+        pytest.skip(f"{module} not installed: {exc}")
+
+
+def _names(variable: str, size: int = 3) -> list[str]:
+    return [f"{variable}[{i}]" for i in range(1, size + 1)]
+
+
+def ours(scenario: Scenario, log_path: Path, signals) -> dict:
+    """Run `scenario` with our master; per signal, the rows of its instance's log."""
+    summary = run_scenario(scenario, RunOptions(output=log_path))
+    assert summary.outcome == "complete", summary.result.error
+    log = read_log(summary.log_path)
+    return {(inst, var): np.array([m[var] for _, m in log["messages"][f"/{inst}"]]) for inst, var in signals}
+
+
+def libcosim_run(ssp: Path, signals, n_steps: int) -> dict:
+    """Load an SSP in libcosim (its own base step and step hints); n_steps base steps."""
+    execution = require("libcosimpy.CosimExecution")
+    observer = require("libcosimpy.CosimObserver")
+    _quiet_libcosim()
+    ex = execution.CosimExecution.from_ssp_file(str(ssp))
+    return _sample_libcosim(ex, observer, {s: (s[0], _names(s[1])) for s in signals}, n_steps)
+
+
+def _quiet_libcosim() -> None:
+    """libcosim logs every FMI call of a container's inner FMUs at its default level."""
+    logging = require("libcosimpy.CosimLogging")
+    logging.log_output_level(logging.CosimLogLevel.WARNING)
+
+
+def _sample_libcosim(ex, observer, wanted: dict, n_steps: int) -> dict:
+    """Step `ex` n_steps times; after each, read the variables `wanted` = {key: (slave name, names)}."""
+    last = observer.CosimObserver.create_last_value()
+    ex.add_observer(last)
+    plan = {}
+    for key, (slave, names) in wanted.items():
+        index = ex.slave_index_from_instance_name(slave)
+        refs = {v.name.decode(): v.reference for v in ex.slave_variables(index)}
+        plan[key] = (index, [refs[n] for n in names])
+    rows = {key: [] for key in wanted}
+    for _ in range(n_steps):
+        assert ex.step(1), "libcosim step failed"
+        for key, (index, refs) in plan.items():
+            rows[key].append(last.last_real_values(index, refs))
+    return {key: np.array(r) for key, r in rows.items()}
+
+
+def ecos_run(ssp: Path, signals, n_steps: int, base_step_s: float, parameter_set: str) -> dict:
+    """Load an SSP in ecos at `base_step_s`, apply the named parameter set; n_steps base steps."""
+    sim_mod = require("ecospy.EcosSimulation")
+    sim = sim_mod.EcosSimulation(step_size=base_step_s, ssp_path=str(ssp))
+    try:
+        sim.init(parameter_set=parameter_set)
+        return _sample_ecos(sim, {s: [f"{s[0]}::{n}" for n in _names(s[1])] for s in signals}, n_steps)
+    finally:
+        sim.terminate()
+        sim.free()
+
+
+def _sample_ecos(sim, wanted: dict, n_steps: int) -> dict:
+    rows = {key: [] for key in wanted}
+    for _ in range(n_steps):
+        sim.step(1)
+        for key, ids in wanted.items():
+            rows[key].append([sim.get_real(i) for i in ids])
+    return {key: np.array(r) for key, r in rows.items()}
+
+
+def fmu_in_libcosim(fmu: Path, signals, n_steps: int, step_ns: int) -> dict:
+    """One FMU as the only slave of a libcosim execution at `step_ns` (integer ns)."""
+    execution = require("libcosimpy.CosimExecution")
+    slave = require("libcosimpy.CosimSlave")
+    observer = require("libcosimpy.CosimObserver")
+    _quiet_libcosim()
+    ex = execution.CosimExecution.from_step_size(step_ns)
+    ex.add_local_slave(slave.CosimLocalSlave(fmu_path=str(fmu), instance_name="loop"))
+    return _sample_libcosim(ex, observer, {s: ("loop", [f"{s[0]}.{n}" for n in _names(s[1])]) for s in signals},
+                            n_steps)
+
+
+def fmu_in_ecos(fmu: Path, signals, n_steps: int, step_s: float) -> dict:
+    """One FMU as the only model of an ecos simulation at `step_s`."""
+    structure = require("ecospy.EcosSimulationStructure")
+    sim_mod = require("ecospy.EcosSimulation")
+    st = structure.EcosSimulationStructure()
+    st.add_model("loop", str(fmu))
+    sim = sim_mod.EcosSimulation(structure=st, step_size=step_s)
+    try:
+        sim.init()
+        return _sample_ecos(sim, {s: [f"loop::{s[0]}.{n}" for n in _names(s[1])] for s in signals}, n_steps)
+    finally:
+        sim.terminate()
+        sim.free()
