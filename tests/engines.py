@@ -29,7 +29,12 @@ from cosim.scenario import Scenario
 
 from logread import read_log
 
-__all__ = ["require", "ours", "libcosim_run", "ecos_run", "fmu_in_libcosim", "fmu_in_ecos", "REQUIRE_ENV"]
+__all__ = ["ROUND_OFF", "require", "ours", "libcosim_run", "ecos_run", "fmu_in_libcosim", "fmu_in_ecos", "REQUIRE_ENV"]
+
+ROUND_OFF = {("plant", "q"): 1e-9, ("visual_controller", "e"): 1e-6, ("visual_controller", "p_hat"): 1e-12}
+"""Agreement required where two engines run the same FMUs the same way: rad or m, px, 1/px.
+Measured differences are below 1e-12, 1e-10 and 1e-18 (round-off in the communication
+points); a modelling difference such as one step of delay is above 1e-3 rad and 1 px."""
 
 REQUIRE_ENV = "SCARA_COSIM_REQUIRE_ENGINES"
 """Set by .ci/run: a missing engine fails the test instead of skipping it."""

@@ -5,9 +5,9 @@ so the trajectories must agree to round-off. ecos agrees to the last bit on
 positioning and to ~1e-14 (round-off) on tracking. libcosim converts its integer-ns times to
 seconds by multiplying by 1e-9 where we divide by 1e9; the communication points
 then differ by an ulp at some steps, which the target trajectory and the
-adaptive laws carry on: measured below 1e-12 over these runs. The tolerances
-(1e-9 rad or m, 1e-6 px, 1e-12 1/px) are three orders above that and far below
-any modelling effect (one step of delay changes q by ~1e-3 rad).
+adaptive laws carry on: measured below 1e-11 over these runs. The tolerances
+(engines.ROUND_OFF: 1e-9 rad or m, 1e-6 px, 1e-12 1/px) are orders above that and
+far below any modelling effect (one step of delay changes q by ~1e-2 rad).
 
 Multi-rate (the 200 fps scenario): libcosim transfers a connection between
 instances of different rates only on ticks where both are due, which is our
@@ -25,12 +25,12 @@ import pytest
 from cosim.scenario import load_scenario
 from cosim.ssp import PARAMETER_SET, write_ssp
 
-from engines import ecos_run, libcosim_run, ours
+from engines import ROUND_OFF, ecos_run, libcosim_run, ours
 
 # (instance, array variable): q is plant state, p_hat controller state, e = s - s_d from the controller's inputs
 SIGNALS = [("plant", "q"), ("visual_controller", "e"), ("visual_controller", "p_hat")]
 FROM_INPUTS = {("visual_controller", "e")}
-TOLERANCE = {("plant", "q"): 1e-9, ("visual_controller", "e"): 1e-6, ("visual_controller", "p_hat"): 1e-12}
+TOLERANCE = ROUND_OFF
 
 # The paper's tracking gain lambda_y = 610/s does not survive Jacobi's extra step of delay:
 # our master, libcosim and ecos all stop at t = 11 ms on the same NaN in q. 300/s does.
