@@ -67,6 +67,7 @@ def test_closed_loop_fmu_is_valid_and_exposes_the_loop(exported):
     with zipfile.ZipFile(fmu) as z:
         names = set(z.namelist())
     assert "binaries/linux64/container_fmu.so" in names and "Container.zip" not in names
+    assert not [n for n in names if n.startswith("binaries/") and not n.startswith("binaries/linux64/")]
     assert {f"resources/{m}/modelDescription.xml" for m in ("Plant", "Camera", "Target", "VisualController")} <= names
 
 
@@ -145,17 +146,39 @@ def test_compensated_tracking_closed_loop_matches(fmu_dir, tmp_path):
     assert all(d <= ROUND_OFF[s] for s, d in diffs.items()), diffs
 
 
-def test_export_fmu_is_deterministic(fmu_dir, tmp_path, capsys):
-    paths = [tmp_path / "a.fmu", tmp_path / "b.fmu"]
-    for p in paths:
-        assert cli.main(["export", "positioning-kinematic", "--fmu", str(p), "--fmu-dir", str(fmu_dir)]) == 0
-    assert paths[0].read_bytes() == paths[1].read_bytes()
-    assert str(paths[0]) in capsys.readouterr().out
+def test_export_fmu_is_deterministic(exported, fmu_dir, tmp_path, capsys):
+    _, first, _, _ = exported
+    again = tmp_path / "again.fmu"
+    assert cli.main(["export", CASE[0], "--fmu", str(again), "--fmu-dir", str(fmu_dir), "--set", *CASE[1]]) == 0
+    assert again.read_bytes() == first.read_bytes()
+    assert str(again) in capsys.readouterr().out
 
 
-def test_multi_rate_scenario_is_refused_with_the_reason(fmu_dir, tmp_path, capsys):
-    code = cli.main(["export", "realistic-200fps", "--fmu", str(tmp_path / "r.fmu"), "--fmu-dir", str(fmu_dir)])
+def test_multi_rate_loop_nests_containers_and_matches_gauss_seidel(fmu_dir, tmp_path, agreement):
+    # 200 fps: target, cameras and controller at 5 ms in the outer container, plant and
+    # compensator at 1 ms in a nested one
+    scenario = load_scenario("realistic-200fps", ["stop_time=0.5"], fmu_dir=fmu_dir)
+    fmu = write_closed_loop_fmu(scenario, tmp_path / "r.fmu")
+    assert validate_fmu(str(fmu)) == []
+    with zipfile.ZipFile(fmu) as z:
+        inner = [n for n in z.namelist() if n.endswith("/container.json") and n.count("/") > 1]
+    assert inner == ["resources/realistic-200fps_1000us/resources/container.json"]
+    gs = ours(scenario, tmp_path / "gs.mcap", SIGNALS)
+    gs_5ms = {("plant", "q"): gs[("plant", "q")][::5], **{s: gs[s] for s in SIGNALS[1:]}}
+    diffs = _max_diff(_fmpy_rows(fmu, 0.5, 0.005), gs_5ms)
+    agreement("fmpy     nested closed-loop FMU (1/5 ms) vs Gauss-Seidel  "
+              + "  ".join(f"{s[0]}.{s[1]} {d:.3g}" for s, d in diffs.items()))
+    assert all(d <= ROUND_OFF[s] for s, d in diffs.items()), diffs
+    # and in libcosim, as a single slave stepped at the outer container's 5 ms
+    rows = fmu_in_libcosim(fmu, SIGNALS, 100, 5_000_000)
+    diffs = _max_diff(rows, {s: r[1:] for s, r in gs_5ms.items()})
+    assert all(d <= ROUND_OFF[s] for s, d in diffs.items()), diffs
+
+
+def test_steps_that_do_not_nest_are_refused_with_the_reason(fmu_dir, tmp_path, capsys):
+    code = cli.main(["export", "positioning-kinematic", "--fmu", str(tmp_path / "x.fmu"), "--fmu-dir", str(fmu_dir),
+                     "--set", "target.step=0.002", "--set", "camera.step=0.003"])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1
-    assert "one internal step" in err and "camera (0.005 s)" in err and "plant" not in err
-    assert not (tmp_path / "r.fmu").exists()
+    assert "step of camera (0.003 s) is not a multiple of the step of target (0.002 s)" in err
+    assert not (tmp_path / "x.fmu").exists()
