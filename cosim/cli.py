@@ -114,6 +114,10 @@ def _cmd_export(args) -> int:
         from .closed_loop import write_closed_loop_fmu
 
         print(f"fmu  {write_closed_loop_fmu(scenario, args.fmu)}")
+        if scenario.system.algorithm == "jacobi":
+            print("scara-cosim: note: the closed-loop FMU exchanges in Gauss-Seidel order whatever the "
+                  "scenario's algorithm (its runtime cannot start a Jacobi run from consistent inputs)",
+                  file=sys.stderr)
     return EXIT_OK
 
 

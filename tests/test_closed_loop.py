@@ -146,12 +146,15 @@ def test_compensated_tracking_closed_loop_matches(fmu_dir, tmp_path):
     assert all(d <= ROUND_OFF[s] for s, d in diffs.items()), diffs
 
 
-def test_export_fmu_is_deterministic(exported, fmu_dir, tmp_path, capsys):
+def test_export_fmu_is_deterministic_and_always_gauss_seidel(exported, fmu_dir, tmp_path, capsys):
+    # the same scenario asked for with Jacobi: byte for byte the same FMU, and the export says so
     _, first, _, _ = exported
     again = tmp_path / "again.fmu"
-    assert cli.main(["export", CASE[0], "--fmu", str(again), "--fmu-dir", str(fmu_dir), "--set", *CASE[1]]) == 0
+    assert cli.main(["export", CASE[0], "--fmu", str(again), "--fmu-dir", str(fmu_dir),
+                     *[a for o in CASE[1] for a in ("--set", o)], "--set", "algorithm=jacobi"]) == 0
     assert again.read_bytes() == first.read_bytes()
-    assert str(again) in capsys.readouterr().out
+    out, err = capsys.readouterr()
+    assert str(again) in out and "exchanges in Gauss-Seidel order" in err
 
 
 def test_multi_rate_loop_nests_containers_and_matches_gauss_seidel(fmu_dir, tmp_path, agreement):
