@@ -122,23 +122,16 @@ def test_libcosim_and_ecos_run_the_closed_loop_fmu(exported, agreement):
         assert all(d == 0.0 for d in diffs.values()), (engine, diffs)
 
 
-def test_connection_order_in_the_scenario_does_not_matter(fmu_dir, tmp_path):
-    # the same loop with its connections listed backwards: the export sorts them by data flow
-    base = load_scenario("positioning-kinematic", fmu_dir=fmu_dir)
-    reversed_connections = ",\n".join(f'"{c.strip()}"' for c in reversed(base.data["connections"]))
+def test_compensated_loop_listed_backwards_matches(fmu_dir, tmp_path):
+    # the full cascade with the paper's gains (stable under Gauss-Seidel), 0.3 s, with its
+    # connections listed backwards: the export sorts them into the exchange order itself
+    base = load_scenario("tracking-compensated", fmu_dir=fmu_dir)
+    backwards = ",\n".join(f'"{c.strip()}"' for c in reversed(base.data["connections"]))
     path = tmp_path / "backwards.toml"
-    path.write_text(f'extends = "positioning-kinematic"\nstop_time = 0.2\nconnections = [\n{reversed_connections}\n]\n')
+    path.write_text(f'extends = "tracking-compensated"\nstop_time = 0.3\nconnections = [\n{backwards}\n]\n')
     scenario = load_scenario(str(path), fmu_dir=fmu_dir)
+    assert str(scenario.system.connections[-1]) == "target.x_d[3] -> target_camera.p[3]"
     fmu = write_closed_loop_fmu(scenario, tmp_path / "backwards.fmu")
-    rows = _fmpy_rows(fmu, 0.2, 0.001)
-    gs = ours(scenario, tmp_path / "gs.mcap", SIGNALS)
-    assert all(d == 0.0 for d in _max_diff(rows, gs).values())
-
-
-def test_compensated_tracking_closed_loop_matches(fmu_dir, tmp_path):
-    # the full cascade with the paper's gains (stable under Gauss-Seidel), 0.3 s
-    scenario = load_scenario("tracking-compensated", ["stop_time=0.3"], fmu_dir=fmu_dir)
-    fmu = write_closed_loop_fmu(scenario, tmp_path / "tc.fmu")
     rows = _fmpy_rows(fmu, 0.3, 0.001)
     gs = ours(scenario, tmp_path / "gs.mcap", SIGNALS)
     diffs = _max_diff(rows, gs)
