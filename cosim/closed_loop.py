@@ -46,6 +46,7 @@ from . import __version__, build
 from .master import data_flow_order
 from .scenario import Scenario
 from .slave import has_feedthrough
+from .ssp import value_text
 from .system import NS_PER_S, ConfigError
 
 __all__ = ["write_closed_loop_fmu", "rate_levels", "EXPOSED_CAUSALITIES"]
@@ -85,16 +86,6 @@ def rate_levels(scenario: Scenario) -> list[tuple[int, list[str]]]:
     return levels
 
 
-def _start_text(v: ModelVariable, value) -> str:
-    """A start value as model-description text (fmpy writes str(start))."""
-    if v.type == "Boolean":
-        truth = str(value).lower() in ("true", "1") if isinstance(value, str) else bool(value)
-        return "true" if truth else "false"
-    if v.type == "Integer":
-        return str(int(value))
-    return repr(float(value))
-
-
 def _typed_endpoint(v: ModelVariable) -> ModelVariable:
     """A copy of a connection endpoint with the container runtime's type name."""
     return ModelVariable(name=v.name, valueReference=v.valueReference, type="Float64", causality=v.causality)
@@ -131,7 +122,7 @@ def _exposed(member: _Member, name: str, v: ModelVariable, driven_inside: set[st
     if v.causality == "parameter":
         cv = ModelVariable(name=name, type=v.type, causality="parameter", variability=v.variability,
                            initial="exact", description=v.description)
-        cv.start = _start_text(v, member.values.get(v.name, v.start))
+        cv.start = value_text(v.type, member.values.get(v.name, v.start))
     elif v.causality in EXPOSED_CAUSALITIES:
         cv = ModelVariable(name=name, type=v.type, causality="output",
                            variability="discrete" if v.variability == "fixed" else v.variability,
@@ -139,7 +130,7 @@ def _exposed(member: _Member, name: str, v: ModelVariable, driven_inside: set[st
     elif v.causality == "input" and name not in driven_inside:
         cv = ModelVariable(name=name, type=v.type, causality="input", variability=v.variability,
                            description=v.description)
-        cv.start = _start_text(v, v.start if v.start is not None else 0.0)
+        cv.start = value_text(v.type, v.start if v.start is not None else 0.0)
     else:
         return None
     cv.unit = v.unit

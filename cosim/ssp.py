@@ -26,7 +26,7 @@ from . import __version__, build
 from .scenario import Scenario
 from .system import NS_PER_S, ConfigError
 
-__all__ = ["system_structure", "write_ssp", "SSD_NAME", "PARAMETER_SET", "NAMESPACES"]
+__all__ = ["system_structure", "write_ssp", "value_text", "resource_names", "SSD_NAME", "PARAMETER_SET", "NAMESPACES"]
 
 SSD_NAME = "SystemStructure.ssd"
 PARAMETER_SET = "scenario"
@@ -46,10 +46,12 @@ def _seconds(ns: int) -> str:
     return repr(ns / NS_PER_S)
 
 
-def _value_text(vtype: str, value) -> str:
-    """A parameter value as SSV attribute text (booleans as XML Schema booleans)."""
+def value_text(vtype: str, value) -> str:
+    """A value of FMI type `vtype` as XML attribute text: shortest round-trip decimal for
+    Real, booleans as XML Schema booleans (`value` may be fmpy's start text "true"/"1")."""
     if vtype == "Boolean":
-        return "true" if value else "false"
+        truth = value.strip().lower() in ("true", "1") if isinstance(value, str) else bool(value)
+        return "true" if truth else "false"
     if vtype == "Integer":
         return str(int(value))
     return repr(float(value))
@@ -79,7 +81,7 @@ def _parameter_binding(md: ModelDescription, values: dict) -> list[str]:
     for name, value in values.items():
         vtype = types[name]
         lines.append(f"                  <ssv:Parameter name={quoteattr(name)}>"
-                     f"<ssv:{vtype} value=\"{_value_text(vtype, value)}\"/></ssv:Parameter>")
+                     f"<ssv:{vtype} value=\"{value_text(vtype, value)}\"/></ssv:Parameter>")
     lines += ["                </ssv:Parameters>",
               "              </ssv:ParameterSet>",
               "            </ssd:ParameterValues>",
