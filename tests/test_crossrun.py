@@ -25,7 +25,7 @@ import pytest
 from cosim.scenario import load_scenario
 from cosim.ssp import PARAMETER_SET, write_ssp
 
-from engines import ROUND_OFF, ecos_run, libcosim_run, ours
+from engines import REQUIRE_ENV, ROUND_OFF, ecos_run, libcosim_run, ours, require
 
 # (instance, array variable): q is plant state, p_hat controller state, e = s - s_d from the controller's inputs
 SIGNALS = [("plant", "q"), ("visual_controller", "e"), ("visual_controller", "p_hat")]
@@ -123,3 +123,12 @@ def test_multi_rate_ecos_transfers_every_base_tick(fmu_dir, tmp_path_factory, ag
     agreement(_line("ecos", "realistic-200fps (1/5 ms)", diffs) + "  (different rule: see README)")
     # a semantic difference, not round-off: the plant sees the controller's command earlier
     assert diffs[("plant", "q")] > 1e3 * TOLERANCE[("plant", "q")], diffs
+
+
+def test_a_missing_engine_fails_when_ci_requires_it(monkeypatch):
+    monkeypatch.setenv(REQUIRE_ENV, "1")
+    with pytest.raises(pytest.fail.Exception, match="no_such_engine is required here"):
+        require("no_such_engine")
+    monkeypatch.delenv(REQUIRE_ENV)
+    with pytest.raises(pytest.skip.Exception):
+        require("no_such_engine")
