@@ -36,6 +36,9 @@ def paper_logs(fmu_dir, tmp_path_factory):
         summary = run_scenario(scenario, RunOptions(output=out / f"{name}.mcap"))
         logs[name] = (scenario, summary, read_log(summary.log_path))
     return logs
+
+
+@pytest.fixture(scope="session")
 def fmi3_fmu_paths(fmu_dir) -> dict[str, Path]:
     """Model name -> FMI 3.0 FMU path (built into fmu_dir/fmi3 from the same sources). Two
     compilers at a time (each runs in a subprocess) halve the ~10 s this adds to a session."""
@@ -48,3 +51,19 @@ def fmi3_fmu_paths(fmu_dir) -> dict[str, Path]:
 def any_fmu_paths(request, fmu_paths, fmi3_fmu_paths) -> dict[str, Path]:
     """The FMI 2.0 and then the FMI 3.0 builds: a test using it runs against both."""
     return fmu_paths if request.param == 2 else fmi3_fmu_paths
+
+
+AGREEMENT: list[str] = []
+
+
+@pytest.fixture
+def agreement():
+    """Record one line of cross-engine agreement figures; the terminal summary prints them all."""
+    return AGREEMENT.append
+
+
+def pytest_terminal_summary(terminalreporter):
+    if AGREEMENT:
+        terminalreporter.section("cross-run agreement with our master (max |difference| per signal)")
+        for line in AGREEMENT:
+            terminalreporter.write_line(line)
