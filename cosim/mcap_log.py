@@ -27,7 +27,7 @@ from mcap.writer import CompressionType, Writer
 
 from . import __version__
 
-__all__ = ["McapLog", "field_layout", "STATUS_TOPIC", "PROFILE"]
+__all__ = ["McapLog", "field_layout", "dumps", "STATUS_TOPIC", "PROFILE"]
 
 STATUS_TOPIC = "/cosim/status"
 PROFILE = "scara-cosim"
@@ -37,10 +37,11 @@ _JSON_TYPES = {"Real": "number", "Integer": "integer", "Boolean": "boolean"}
 try:  # orjson is 2-3x faster; plain json is the fallback
     import orjson
 
-    def _dumps(obj) -> bytes:
+    def dumps(obj) -> bytes:
+        """One message as compact JSON (UTF-8 bytes)."""
         return orjson.dumps(obj)
 except ImportError:  # pragma: no cover
-    def _dumps(obj) -> bytes:
+    def dumps(obj) -> bytes:
         return json.dumps(obj, allow_nan=False, separators=(",", ":")).encode()
 
 
@@ -127,8 +128,28 @@ class McapLog:
         self.counts[STATUS_TOPIC] = 0
         self._since_flush = 0
         self._last_status_ns = 0
+        self._extra_topics: dict[int, str] = {}
         for name, record in metadata.items():
             self._writer.add_metadata(name, {k: str(v) for k, v in record.items()})
+
+    def add_topic(self, topic: str, schema_name: str, schema: bytes) -> int:
+        """Register one more JSON channel (e.g. a Foxglove topic) with its jsonschema; returns its handle
+        for `write`. Its messages are counted in ``outcome.message_counts`` like every other topic."""
+        if topic in self.counts:
+            raise ValueError(f"topic {topic} is already registered")
+        sid = self._writer.register_schema(name=schema_name, encoding="jsonschema", data=schema)
+        channel = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        self.counts[topic] = 0
+        self._extra_topics[channel] = topic
+        return channel
+
+    def write(self, channel: int, t_ns: int, payload: bytes) -> None:
+        """Add one JSON-encoded message (`payload`) at simulation time `t_ns` to a channel from `add_topic`."""
+        self._add(channel, self._extra_topics[channel], t_ns, payload)
+
+    def add_metadata(self, name: str, record: dict[str, str]) -> None:
+        """One more metadata record (string values), e.g. describing topics added by another observer."""
+        self._writer.add_metadata(name, {k: str(v) for k, v in record.items()})
 
     def _add(self, channel: int, topic: str, t_ns: int, payload: bytes) -> None:
         stamp = self.epoch_ns + t_ns
@@ -149,14 +170,14 @@ class McapLog:
         msg = {"t": t_ns / 1e9}
         for (key, _, _), encode in zip(self._layouts[instance], self._converters[instance]):
             msg[key] = encode(vals)
-        self._add(self._channels[instance], self._topics[instance], t_ns, _dumps(msg))
+        self._add(self._channels[instance], self._topics[instance], t_ns, dumps(msg))
 
     def on_status(self, t_ns: int, level: str, message: str) -> None:
         # status times must not run backwards on their channel
         t_ns = max(t_ns, self._last_status_ns)
         self._last_status_ns = t_ns
         self._add(self._status, STATUS_TOPIC, t_ns,
-                  _dumps({"t": t_ns / 1e9, "level": level, "message": message}))
+                  dumps({"t": t_ns / 1e9, "level": level, "message": message}))
 
     def on_finish(self, result) -> None:
         """Write the outcome, finish the file, and rename it if the run completed."""
