@@ -45,7 +45,12 @@ def _cmd_run(args) -> int:
     from .run import RunOptions, run_scenario
     from .scenario import load_scenario
 
-    scenario = load_scenario(args.scenario, args.set or [], fmu_dir=args.fmu_dir)
+    overrides = list(args.set or [])
+    if args.no_image:
+        overrides.append("log.image=false")
+    if args.no_foxglove:
+        overrides.append("log.foxglove=false")
+    scenario = load_scenario(args.scenario, overrides, fmu_dir=args.fmu_dir)
     interactive = sys.stderr.isatty() and not os.environ.get("CI") and not args.quiet
     progress = _Progress(scenario.system.stop_ns, interactive)
     options = RunOptions(output=args.out, log=not args.no_log, debug_logging=args.debug_logging)
@@ -117,6 +122,10 @@ def _parser() -> argparse.ArgumentParser:
                         "INSTANCE.step=SECONDS, or a top-level key (stop_time=5, algorithm=jacobi); repeatable")
     r.add_argument("--out", type=Path, help="log file (default: logs/<scenario>-<UTC time>.mcap)")
     r.add_argument("--no-log", action="store_true", help="do not write a log (timing runs)")
+    r.add_argument("--no-image", action="store_true",
+                   help="leave the camera image and its annotations out of the log (same as --set log.image=false)")
+    r.add_argument("--no-foxglove", action="store_true",
+                   help="leave every Foxglove topic (/tf, /scene, camera) out of the log (--set log.foxglove=false)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--debug-logging", action="store_true", help="turn on the FMUs' debug logging")
     r.add_argument("--fmu-dir", type=Path, help="where built FMUs live (default: fmus/)")

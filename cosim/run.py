@@ -24,6 +24,7 @@ from fmpy import extract
 
 from . import __version__
 from .master import Master, RunResult
+from .foxglove_view import FoxgloveView, find_roles
 from .mcap_log import McapLog
 from .scenario import Scenario
 from .slave import FMUSlave
@@ -175,7 +176,13 @@ def run_scenario(scenario: Scenario, options: RunOptions = RunOptions(), progres
         observers = [stats]
         if options.log:
             path = Path(options.output) if options.output else default_log_path(scenario)
-            log = McapLog(path, components, run_metadata(scenario), flush_every=options.flush_every)
+            metadata = run_metadata(scenario)
+            log = McapLog(path, components, metadata, flush_every=options.flush_every)
+            roles = find_roles(system) if scenario.log.foxglove else None
+            if roles is not None:
+                # before the log: the view's last messages must precede the log's end
+                parameters = {name: json.loads(v) for name, v in metadata["parameters"].items()}
+                observers.append(FoxgloveView(log, system, components, roles, parameters, scenario.log))
             observers.append(log)
         master = Master(system, components, observers)
         start = time.perf_counter()

@@ -31,14 +31,16 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-__all__ = ["Scenario", "ScenarioError", "load_scenario", "shipped_scenarios", "parse_override",
+__all__ = ["Scenario", "ScenarioError", "LogSettings", "load_scenario", "shipped_scenarios", "parse_override",
            "SCENARIO_DIR"]
 
 SCENARIO_DIR = Path(str(resources.files("cosim") / "scenarios"))
 TOP_KEYS = {"extends": str, "name": str, "description": str, "paper": str, "stop_time": float,
             "base_step": float, "algorithm": str, "seed": int, "output": str, "instances": dict,
-            "connections": list, "validation": dict}
+            "connections": list, "validation": dict, "log": dict}
 INSTANCE_KEYS = {"fmu": str, "step": float, "parameters": dict}
+# the [log] table: what the MCAP log holds besides the per-instance channels (see cosim.foxglove_view)
+LOG_KEYS = {"foxglove": bool, "image": bool, "display_step": float, "scene_step": float}
 
 
 class ScenarioError(ConfigError):
@@ -47,6 +49,16 @@ class ScenarioError(ConfigError):
     def __init__(self, file: str | Path, key: str, reason: str):
         self.file, self.key, self.reason = str(file), key, reason
         super().__init__(f"{file}: {key}: {reason}")
+
+
+@dataclass
+class LogSettings:
+    """The checked ``[log]`` table: Foxglove topics on or off, the camera image, display steps (ns)."""
+
+    foxglove: bool = True
+    image: bool = True
+    display_step_ns: int | None = None      # /tf; None: the plant's step
+    scene_step_ns: int = 1_000_000_000      # /scene
 
 
 @dataclass
@@ -59,6 +71,7 @@ class Scenario:
     model_descriptions: dict[str, ModelDescription]
     parameters: dict[str, dict]                  # instance -> scalar parameter values set
     overrides: list[str] = field(default_factory=list)
+    log: LogSettings = field(default_factory=LogSettings)   # the checked [log] table
 
     @property
     def output(self) -> str:
@@ -126,7 +139,9 @@ def _apply_override(data: dict, text: str, path: Path) -> None:
     except ValueError as exc:
         raise ScenarioError(path, "--set", str(exc)) from None
     instances = data.get("instances", {})
-    if len(keys) == 1:
+    if len(keys) == 2 and keys[0] == "log" and "log" not in instances:
+        data.setdefault("log", {})[keys[1]] = value
+    elif len(keys) == 1:
         if keys[0] not in TOP_KEYS or keys[0] in ("instances", "connections", "extends"):
             raise ScenarioError(path, f"--set {text}", f"{keys[0]!r} is not a top-level scenario key")
         data[keys[0]] = value
@@ -139,7 +154,7 @@ def _apply_override(data: dict, text: str, path: Path) -> None:
     else:
         known = ", ".join(instances)
         raise ScenarioError(path, f"--set {text}",
-                            f"expected KEY or INSTANCE.PARAMETER with INSTANCE one of: {known}")
+                            f"expected KEY, log.KEY or INSTANCE.PARAMETER with INSTANCE one of: {known}")
 
 
 def _typed(path, key, value, kind):
@@ -183,6 +198,10 @@ def _check_structure(data: dict, path: Path) -> None:
                 raise ScenarioError(path, f"{where}.{key}", "missing")
         if inst["step"] <= 0:
             raise ScenarioError(path, f"{where}.step", "must be positive")
+    for key, value in data.get("log", {}).items():
+        if key not in LOG_KEYS:
+            raise ScenarioError(path, f"log.{key}", f"unknown key (known: {', '.join(LOG_KEYS)})")
+        data["log"][key] = _typed(path, f"log.{key}", value, LOG_KEYS[key])
     for i, c in enumerate(data.get("connections", [])):
         if not isinstance(c, str) or c.count("->") != 1:
             raise ScenarioError(path, f"connections[{i}]", f"expected 'instance.output -> instance.input', got {c!r}")
@@ -314,6 +333,25 @@ def _connections(data: dict, mds: dict[str, ModelDescription], path: Path) -> li
     return out
 
 
+def _log_settings(table: dict, steps: dict[str, int], mds: dict, whole_ns, path: Path) -> LogSettings:
+    """Check the [log] table's steps: positive, and on the plant's communication points (the view
+    writes /tf, /scene and the calibration when the plant has values)."""
+    out = LogSettings(foxglove=table.get("foxglove", True), image=table.get("image", True))
+    plants = [name for name, md in mds.items() if md.modelName == "Plant"]
+    for key in ("display_step", "scene_step"):
+        if key not in table:
+            continue
+        ns = whole_ns(f"log.{key}", table[key])
+        if ns <= 0:
+            raise ScenarioError(path, f"log.{key}", "must be positive")
+        for name in plants:
+            if ns % steps[name]:
+                raise ScenarioError(path, f"log.{key}", f"{ns / NS_PER_S!r} s is not a multiple of "
+                                    f"{name}'s step {steps[name] / NS_PER_S!r} s")
+        setattr(out, f"{key}_ns", ns)
+    return out
+
+
 def load_scenario(ref: str | Path, overrides: list[str] = (), fmu_dir: Path | None = None) -> Scenario:
     """Read, merge, override and check a scenario; build missing component FMUs."""
     path = _resolve(str(ref))
@@ -365,6 +403,7 @@ def load_scenario(ref: str | Path, overrides: list[str] = (), fmu_dir: Path | No
     system = System(instances=[Instance(n, mds[n].modelName, steps[n], parameters[n]) for n in data["instances"]],
                     connections=connections, base_step_ns=base, stop_ns=stop,
                     algorithm=data.get("algorithm", "gauss-seidel"))
+    log = _log_settings(data.get("log", {}), steps, mds, whole_ns, path)
     try:
         system.check()
         names = list(data["instances"])
@@ -373,4 +412,4 @@ def load_scenario(ref: str | Path, overrides: list[str] = (), fmu_dir: Path | No
     except ConfigError as exc:
         raise ScenarioError(path, "connections", str(exc)) from None
     return Scenario(name=data["name"], path=path, data=data, system=system, fmu_paths=fmu_paths,
-                    model_descriptions=mds, parameters=parameters, overrides=list(overrides))
+                    model_descriptions=mds, parameters=parameters, overrides=list(overrides), log=log)

@@ -1,0 +1,213 @@
+"""Foxglove messages: pure functions from logged values and the run's true parameters to message dicts.
+
+Each builder returns one message of a Foxglove well-known schema
+(``foxglove.FrameTransforms``, ``foxglove.SceneUpdate``, ``foxglove.RawImage``,
+``foxglove.ImageAnnotations``) in its JSON encoding, with every required field
+present (empty arrays where there is nothing): times are ``{sec, nsec}``,
+bytes are base64 text. The official JSON schemas ship in
+`cosim/foxglove_schemas/` and are written into the log with the channels.
+Lengths in m, image coordinates in px, times in integer ns of simulation time.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from importlib import resources
+from typing import Sequence
+
+from .geometry import CameraModel, Transform, link_transforms
+
+__all__ = ["SCHEMA_NAMES", "schema_bytes", "timestamp", "PlantGeometry", "frame_transforms",
+           "robot_transforms", "scene_update", "scene_entities", "camera_calibration", "raw_image",
+           "image_annotations",
+           "image_error", "IMAGE_ERROR_SCHEMA"]
+
+SCHEMA_NAMES = ("foxglove.FrameTransforms", "foxglove.SceneUpdate", "foxglove.RawImage",
+                "foxglove.ImageAnnotations", "foxglove.CameraCalibration")
+IMAGE_ERROR_SCHEMA = {"title": "scara_cosim.ImageError", "type": "object",
+                      "properties": {"t": {"type": "number", "description": "simulation time, s"},
+                                     "norm": {"type": "number", "description": "|e| of the visual controller, px"}},
+                      "required": ["t", "norm"], "additionalProperties": False}
+
+_IDENTITY = (0.0, 0.0, 0.0, 1.0)
+_FOREVER = {"sec": 0, "nsec": 0}    # a zero lifetime: the entity stays until replaced
+_GREY = (0.55, 0.57, 0.6, 1.0)
+_DARK = (0.3, 0.32, 0.36, 1.0)
+_TOOL = (0.1, 0.9, 0.2, 1.0)
+_TARGET = (0.95, 0.2, 0.15, 1.0)
+_CAMERA = (0.2, 0.45, 0.95, 1.0)
+_PATH = (0.95, 0.6, 0.1, 1.0)
+_MARK_DIAMETER_M = 0.03
+
+
+def schema_bytes(name: str) -> bytes:
+    """The official JSON schema of a Foxglove message, e.g. ``foxglove.RawImage`` (package data)."""
+    return (resources.files("cosim") / "foxglove_schemas" / f"{name.split('.', 1)[1]}.json").read_bytes()
+
+
+def timestamp(t_ns: int) -> dict:
+    """A Foxglove time from integer ns."""
+    sec, nsec = divmod(int(t_ns), 1_000_000_000)
+    return {"sec": sec, "nsec": nsec}
+
+
+def _vec(v) -> dict:
+    return {"x": float(v[0]), "y": float(v[1]), "z": float(v[2])}
+
+
+def _quat(q) -> dict:
+    return {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}
+
+
+def _color(c) -> dict:
+    return {"r": c[0], "g": c[1], "b": c[2], "a": c[3]}
+
+
+def _pose(position=(0.0, 0.0, 0.0), orientation=_IDENTITY) -> dict:
+    return {"position": _vec(position), "orientation": _quat(orientation)}
+
+
+# -- /tf ---------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class PlantGeometry:
+    """The robot's true link lengths and column height, m (spec section 1)."""
+
+    l1: float
+    l2: float
+    h: float
+
+    @classmethod
+    def from_parameters(cls, p: dict) -> "PlantGeometry":
+        return cls(float(p["l1"]), float(p["l2"]), float(p["h"]))
+
+
+def robot_transforms(q, plant: PlantGeometry) -> list[Transform]:
+    """world -> base -> link1 -> link2 -> tool at joint positions q."""
+    return [Transform("world", "base", (0.0, 0.0, 0.0), _IDENTITY)] + link_transforms(q, plant.l1, plant.l2, plant.h)
+
+
+def frame_transforms(t_ns: int, transforms: Sequence[Transform]) -> dict:
+    """A ``foxglove.FrameTransforms`` message."""
+    stamp = timestamp(t_ns)
+    return {"transforms": [{"timestamp": stamp, "parent_frame_id": tf.parent, "child_frame_id": tf.child,
+                            "translation": _vec(tf.translation), "rotation": _quat(tf.rotation)}
+                           for tf in transforms]}
+
+
+# -- /scene ------------------------------------------------------------------------------------
+
+def _entity(t_ns: int, frame: str, eid: str, cubes=(), spheres=(), cylinders=(), lines=()) -> dict:
+    return {"timestamp": timestamp(t_ns), "frame_id": frame, "id": eid, "lifetime": _FOREVER,
+            "frame_locked": True, "metadata": [], "arrows": [], "cubes": list(cubes), "spheres": list(spheres),
+            "cylinders": list(cylinders), "lines": list(lines), "triangles": [], "texts": [], "models": []}
+
+
+def _box(position, size, color) -> dict:
+    return {"pose": _pose(position), "size": _vec(size), "color": _color(color)}
+
+
+def _cylinder(position, diameter, length, color) -> dict:
+    return {"pose": _pose(position), "size": _vec((diameter, diameter, length)), "bottom_scale": 1.0,
+            "top_scale": 1.0, "color": _color(color)}
+
+
+def _line(kind: int, points, color, thickness=0.005) -> dict:
+    """kind: 0 LINE_STRIP, 1 LINE_LOOP, 2 LINE_LIST; thickness in m."""
+    return {"type": kind, "pose": _pose(), "thickness": thickness, "scale_invariant": False,
+            "points": [_vec(p) for p in points], "color": _color(color), "colors": [], "indices": []}
+
+
+def _marks(d_x: float, color) -> list[dict]:
+    """The tool point and the second mark d_x along x, as spheres."""
+    size = (_MARK_DIAMETER_M,) * 3
+    return [_box((0.0, 0.0, 0.0), size, color), _box((d_x, 0.0, 0.0), size, color)]
+
+
+def scene_entities(t_ns: int, plant: PlantGeometry, camera: CameraModel | None,
+                   desired_path: Sequence[Sequence[float]] = (), with_target: bool = False) -> list[dict]:
+    """The robot's links, the tool marks, the camera body and view frustum, the target marks and
+    the desired path (world points, m), each attached to its frame."""
+    d_x = camera.d_x if camera else 0.1
+    quill = 0.3     # the SR800's vertical spline, drawn at a fixed length sliding through link 2
+    out = [
+        _entity(t_ns, "base", "robot/base", cylinders=[_cylinder((0, 0, plant.h / 2), 0.16, plant.h, _DARK)]),
+        _entity(t_ns, "link1", "robot/link1", cubes=[_box((plant.l1 / 2, 0, 0), (plant.l1, 0.1, 0.06), _GREY)],
+                cylinders=[_cylinder((0, 0, 0), 0.12, 0.08, _DARK)]),
+        _entity(t_ns, "link2", "robot/link2", cubes=[_box((plant.l2 / 2, 0, 0), (plant.l2, 0.08, 0.05), _GREY)],
+                cylinders=[_cylinder((0, 0, 0), 0.1, 0.07, _DARK)]),
+        _entity(t_ns, "tool", "robot/tool", cylinders=[_cylinder((0, 0, quill / 2), 0.025, quill, _DARK)],
+                spheres=_marks(d_x, _TOOL), lines=[_line(2, [(0, 0, 0), (d_x, 0, 0)], _TOOL)]),
+    ]
+    if camera is not None:
+        depth = camera.t_c[2]      # down to the floor, z = 0
+        corners = [camera.ray(u, v, depth) for u, v in
+                   ((0, 0), (camera.width, 0), (camera.width, camera.height), (0, camera.height))]
+        rays = [p for c in corners for p in ((0.0, 0.0, 0.0), c)]
+        out.append(_entity(t_ns, "camera", "camera", cubes=[_box((0, 0, -0.06), (0.08, 0.08, 0.12), _CAMERA)],
+                           lines=[_line(2, rays, _CAMERA, 0.004), _line(1, corners, _CAMERA, 0.004)]))
+    if with_target:
+        out.append(_entity(t_ns, "target", "target", spheres=_marks(d_x, _TARGET)))
+    if len(desired_path):
+        out.append(_entity(t_ns, "world", "desired_path", lines=[_line(0, desired_path, _PATH, 0.003)]))
+    return out
+
+
+def scene_update(entities: Sequence[dict]) -> dict:
+    """A ``foxglove.SceneUpdate`` message adding or replacing `entities` (by id)."""
+    return {"deletions": [], "entities": list(entities)}
+
+
+# -- /camera/image and /camera/annotations -----------------------------------------------------
+
+def camera_calibration(t_ns: int, camera: CameraModel) -> dict:
+    """A ``foxglove.CameraCalibration`` message: the true pinhole (focal length alpha px, centre o px,
+    no distortion) in the camera frame, so Foxglove can place the image and project the scene into it."""
+    a, (ox, oy) = camera.alpha, camera.o
+    return {"timestamp": timestamp(t_ns), "frame_id": "camera", "width": camera.width, "height": camera.height,
+            "distortion_model": "plumb_bob", "D": [0.0] * 5, "K": [a, 0.0, ox, 0.0, a, oy, 0.0, 0.0, 1.0],
+            "R": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], "P": [a, 0.0, ox, 0.0, 0.0, a, oy, 0.0, 0.0, 0.0, 1.0, 0.0]}
+
+
+def raw_image(t_ns: int, width: int, height: int, encoding: str, step: int, data_base64) -> bytes:
+    """A ``foxglove.RawImage`` message, JSON-encoded; `data_base64` is the image's base64 text.
+
+    Built as bytes: the image text is spliced in rather than passed through a
+    JSON encoder (base64 text needs no escaping, and it is 1.2 MB a frame)."""
+    head = json.dumps({"timestamp": timestamp(t_ns), "frame_id": "camera", "width": width, "height": height,
+                       "encoding": encoding, "step": step}, separators=(",", ":"))
+    return b"".join((head[:-1].encode(), b',"data":"', data_base64, b'"}'))
+
+
+def _points(t_ns: int, kind: int, points, color, thickness: float) -> dict:
+    """kind: 1 POINTS, 2 LINE_LOOP, 3 LINE_STRIP, 4 LINE_LIST."""
+    return {"timestamp": timestamp(t_ns), "type": kind, "points": [{"x": float(x), "y": float(y)} for x, y in points],
+            "outline_color": _color(color), "outline_colors": [], "fill_color": _color(color),
+            "thickness": thickness}
+
+
+def image_annotations(t_ns: int, measured: Sequence[tuple[float, float]],
+                      desired: Sequence[tuple[float, float]], error_px: float | None) -> dict:
+    """A ``foxglove.ImageAnnotations`` message: measured (green) and desired (red) feature points,
+    the error vectors from each desired mark to its measured mark, and |e| as text (px)."""
+    points = []
+    if measured:
+        points.append(_points(t_ns, 1, measured, _TOOL, 6.0))
+    if desired:
+        points.append(_points(t_ns, 1, desired, _TARGET, 6.0))
+    pairs = [p for d, m in zip(desired, measured) for p in (d, m)]
+    if pairs:
+        points.append(_points(t_ns, 4, pairs, (1.0, 1.0, 0.2, 1.0), 2.0))
+    texts = []
+    if error_px is not None:
+        texts.append({"timestamp": timestamp(t_ns), "position": {"x": 8.0, "y": 24.0},
+                      "text": f"|e| = {error_px:.2f} px", "font_size": 16.0,
+                      "text_color": _color((1.0, 1.0, 1.0, 1.0)), "background_color": _color((0.0, 0.0, 0.0, 0.6))})
+    return {"timestamp": timestamp(t_ns), "circles": [], "points": points, "texts": texts, "metadata": []}
+
+
+def image_error(t_ns: int, e) -> dict:
+    """The norm of the visual controller's image error e = s - s_d (px), for plotting."""
+    return {"t": t_ns / 1e9, "norm": math.sqrt(sum(float(v) * float(v) for v in e))}

@@ -1,0 +1,212 @@
+"""The Foxglove view: an observer adding 3-D, camera-image and plot topics to the MCAP log.
+
+Topics (JSON, official Foxglove schemas; `cosim.foxglove` builds the messages):
+
+    /tf                   foxglove.FrameTransforms  world, base, link1, link2, tool, camera, target;
+                                                    every `display_step` (default: the plant's step)
+    /scene                foxglove.SceneUpdate      robot links, tool marks, camera body and frustum,
+                                                    target marks, desired path; every `scene_step`
+    /camera/image         foxglove.RawImage         rgb8 at the camera's step (optional)
+    /camera/annotations   foxglove.ImageAnnotations measured and desired marks, error vectors, |e|
+    /camera/calibration   foxglove.CameraCalibration the true pinhole; every `scene_step`
+    /cosim/image_error    scara_cosim.ImageError    |e| of the visual controller, at its step
+
+The image shows what the camera FMU reports (its output s, so frame delay and
+pixel noise are included) and what the target camera reports (the desired
+marks); the robot and camera geometry come from `cosim.geometry` with the
+parameter values the run metadata records. The /scene messages carry the whole
+desired path as the target produced it, so they are written when the run ends
+(at their own simulation times, from the run's start): a killed run has none.
+
+It writes through the `McapLog` it is given and must be listed before it among
+the observers, so that its last messages precede the log's end.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import foxglove as fx
+from .camera_image import ImageEncoder
+from .geometry import CameraModel, Transform
+from .mcap_log import McapLog, dumps
+from .scenario import LogSettings
+from .system import System
+
+__all__ = ["Roles", "find_roles", "FoxgloveView"]
+
+_MAX_PATH_POINTS = 2000
+
+
+@dataclass
+class Roles:
+    """Which instance plays which part (names; None when the system has no such part)."""
+
+    plant: str
+    camera: str | None = None            # the camera watching the plant's tool
+    target: str | None = None
+    target_camera: str | None = None     # the camera watching the target (desired features)
+    visual_controller: str | None = None
+
+
+def find_roles(system: System) -> Roles | None:
+    """Identify the parts by FMU model and connections; None when there is no Plant to draw."""
+    by_fmu = lambda model: [i.name for i in system.instances if i.fmu == model]   # noqa: E731
+    plants = by_fmu("Plant")
+    if not plants:
+        return None
+    targets = by_fmu("Target")
+    roles = Roles(plant=plants[0], target=targets[0] if targets else None)
+    for cam in by_fmu("Camera"):
+        sources = {c.source for c in system.connections if c.target == cam and c.input.startswith("p[")}
+        if roles.plant in sources and roles.camera is None:
+            roles.camera = cam
+        elif roles.target in sources and roles.target_camera is None:
+            roles.target_camera = cam
+    controllers = by_fmu("VisualController")
+    roles.visual_controller = controllers[0] if controllers else None
+    return roles
+
+
+def _picker(names, key: str, size: int) -> np.ndarray:
+    """Positions of ``key[1]`` .. ``key[size]`` among an instance's logged names."""
+    names = list(names)
+    return np.array([names.index(f"{key}[{k}]") for k in range(1, size + 1)])
+
+
+class FoxgloveView:
+    """Observer writing the Foxglove topics of one run into `log`."""
+
+    def __init__(self, log: McapLog, system: System, components, roles: Roles,
+                 parameters: dict[str, dict], options: LogSettings = LogSettings()):
+        self.log, self.system, self.roles = log, system, roles
+        index = {c.name: i for i, c in enumerate(components)}
+        step = {i.name: i.step_ns for i in system.instances}
+        self.plant = fx.PlantGeometry.from_parameters(parameters[roles.plant])
+        self.camera = CameraModel.from_parameters(parameters[roles.camera]) if roles.camera else None
+        self.image = options.image and self.camera is not None
+        self.tf_step = options.display_step_ns or step[roles.plant]
+        self.scene_step = options.scene_step_ns
+        # per watched instance: (role, positions of the values it contributes)
+        wanted = {roles.plant: ("plant", "q", 3), roles.camera: ("camera", "s", 3),
+                  roles.target: ("target", "x_d", 3), roles.target_camera: ("target_camera", "s", 3),
+                  roles.visual_controller: ("visual_controller", "e", 3)}
+        self._pick = {index[name]: (role, _picker(components[index[name]].logged_names, key, n))
+                      for name, (role, key, n) in wanted.items() if name is not None}
+        self.instances = set(self._pick)
+        self._latest: dict[str, np.ndarray] = {}
+        self._updated: dict[str, int] = {}
+        self._tick: int | None = None
+        self._path: list[tuple[float, float, float]] = []
+        self._path_every = max(1, ((system.stop_ns - system.start_ns) // step[roles.target] + 1) // _MAX_PATH_POINTS
+                               ) if roles.target else 1
+        self._path_seen = 0
+        self._encoder = ImageEncoder(self.camera.width, self.camera.height) if self.image else None
+        self._topics = self._register()
+
+    def _register(self) -> dict[str, int]:
+        """Register the topics and record them in the ``foxglove`` metadata record."""
+        step = {i.name: i.step_ns for i in self.system.instances}
+        plan = {"/tf": ("foxglove.FrameTransforms", self.tf_step, self.roles.plant),
+                "/scene": ("foxglove.SceneUpdate", self.scene_step, None)}
+        if self.image:
+            for topic, schema in (("/camera/image", "foxglove.RawImage"),
+                                  ("/camera/annotations", "foxglove.ImageAnnotations")):
+                plan[topic] = (schema, step[self.roles.camera], self.roles.camera)
+        if self.camera is not None:
+            plan["/camera/calibration"] = ("foxglove.CameraCalibration", self.scene_step, self.roles.camera)
+        if self.roles.visual_controller:
+            plan["/cosim/image_error"] = ("scara_cosim.ImageError", step[self.roles.visual_controller],
+                                          self.roles.visual_controller)
+        topics, record = {}, {}
+        span = self.system.stop_ns - self.system.start_ns
+        for topic, (schema, step_ns, source) in plan.items():
+            data = (json.dumps(fx.IMAGE_ERROR_SCHEMA).encode() if schema == "scara_cosim.ImageError"
+                    else fx.schema_bytes(schema))
+            topics[topic] = self.log.add_topic(topic, schema, data)
+            record[topic] = json.dumps({"schema": schema, "step_ns": step_ns, "first_ns": self.system.start_ns,
+                                        "expected_count": span // step_ns + 1, "source": source or ""})
+        record["image_source"] = (f"{self.roles.camera}.s (as delivered: delay and noise included) and "
+                                  f"{self.roles.target_camera}.s" if self.image else "off")
+        self.log.add_metadata("foxglove", record)
+        return topics
+
+    # -- observer -----------------------------------------------------------------------------
+
+    def on_values(self, instance: int, t_ns: int, values: np.ndarray) -> None:
+        if self._tick is not None and t_ns > self._tick:
+            self._emit(self._tick)
+        self._tick = t_ns
+        role, pick = self._pick[instance]
+        v = values[pick]
+        if not np.isfinite(v).all():
+            return      # the log refuses this step; keep the last finite values
+        self._latest[role] = v
+        self._updated[role] = t_ns
+        if role == "target":
+            if self._path_seen % self._path_every == 0:
+                self._path.append(tuple(v.tolist()))
+            self._path_seen += 1
+
+    def on_status(self, t_ns: int, level: str, message: str) -> None:
+        pass
+
+    def on_finish(self, result) -> None:
+        if self._tick is not None:
+            self._emit(self._tick)
+        self._write_scene(result.end_ns)
+
+    # -- messages -----------------------------------------------------------------------------
+
+    def _due(self, role: str, t_ns: int) -> bool:
+        return self._updated.get(role) == t_ns
+
+    def _emit(self, t_ns: int) -> None:
+        """Write every topic due at the completed tick `t_ns`."""
+        start = self.system.start_ns
+        if self._due("plant", t_ns) and (t_ns - start) % self.tf_step == 0:
+            self._write("/tf", t_ns, dumps(fx.frame_transforms(t_ns, self._transforms())))
+        if self.camera is not None and (t_ns - start) % self.scene_step == 0:
+            self._write("/camera/calibration", t_ns, dumps(fx.camera_calibration(t_ns, self.camera)))
+        if self.image and self._due("camera", t_ns):
+            self._write_camera(t_ns)
+        if self.roles.visual_controller and self._due("visual_controller", t_ns):
+            self._write("/cosim/image_error", t_ns, dumps(fx.image_error(t_ns, self._latest["visual_controller"])))
+
+    def _write(self, topic: str, t_ns: int, payload: bytes) -> None:
+        self.log.write(self._topics[topic], t_ns, payload)
+
+    def _transforms(self):
+        tfs = fx.robot_transforms(self._latest["plant"], self.plant)
+        if self.camera:
+            tfs.append(self.camera.transform())
+        if "target" in self._latest:
+            tfs.append(Transform("world", "target", tuple(self._latest["target"].tolist()), (0.0, 0.0, 0.0, 1.0)))
+        return tfs
+
+    def _marks(self, role: str) -> list[tuple[float, float]]:
+        """Both marks' image points (px) from a camera's delivered features."""
+        if role not in self._latest:
+            return []
+        s = self._latest[role]
+        return [(float(s[0]), float(s[1])), self.camera.second_mark(s)]
+
+    def _write_camera(self, t_ns: int) -> None:
+        measured, desired = self._marks("camera"), self._marks("target_camera")
+        enc = self._encoder
+        self._write("/camera/image", t_ns, fx.raw_image(t_ns, enc.width, enc.height, enc.encoding, enc.step,
+                                                          enc.encode(measured, desired)))
+        error = (float(np.linalg.norm(self._latest["camera"] - self._latest["target_camera"]))
+                 if "target_camera" in self._latest else None)
+        self._write("/camera/annotations", t_ns, dumps(fx.image_annotations(t_ns, measured, desired, error)))
+
+    def _write_scene(self, end_ns: int) -> None:
+        """The /scene messages from the start to `end_ns`, each with the whole scene (so any seek shows it)."""
+        start = self.system.start_ns
+        for t_ns in range(start, end_ns + 1, self.scene_step):
+            entities = fx.scene_entities(t_ns, self.plant, self.camera, self._path,
+                                         with_target=self.roles.target is not None)
+            self._write("/scene", t_ns, dumps(fx.scene_update(entities)))
