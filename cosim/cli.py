@@ -46,8 +46,8 @@ def _cmd_run(args) -> int:
     from .scenario import load_scenario
 
     overrides = list(args.set or [])
-    if args.no_image:
-        overrides.append("log.image=false")
+    if args.image is not None:
+        overrides.append(f"log.image={'true' if args.image else 'false'}")
     if args.no_foxglove:
         overrides.append("log.foxglove=false")
     scenario = load_scenario(args.scenario, overrides, fmu_dir=args.fmu_dir)
@@ -122,8 +122,12 @@ def _parser() -> argparse.ArgumentParser:
                         "INSTANCE.step=SECONDS, or a top-level key (stop_time=5, algorithm=jacobi); repeatable")
     r.add_argument("--out", type=Path, help="log file (default: logs/<scenario>-<UTC time>.mcap)")
     r.add_argument("--no-log", action="store_true", help="do not write a log (timing runs)")
-    r.add_argument("--no-image", action="store_true",
-                   help="leave the camera image and its annotations out of the log (same as --set log.image=false)")
+    image = r.add_mutually_exclusive_group()
+    image.add_argument("--image", dest="image", action="store_true", default=None,
+                       help="add the rendered camera image and its annotations to the log (--set log.image=true; "
+                            "costly at 1000 fps: see --set log.image_step=SECONDS)")
+    image.add_argument("--no-image", dest="image", action="store_false",
+                       help="leave the camera image out even if the scenario asks for it (--set log.image=false)")
     r.add_argument("--no-foxglove", action="store_true",
                    help="leave every Foxglove topic (/tf, /scene, camera) out of the log (--set log.foxglove=false)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")

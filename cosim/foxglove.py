@@ -210,4 +210,4 @@ def image_annotations(t_ns: int, measured: Sequence[tuple[float, float]],
 
 def image_error(t_ns: int, e) -> dict:
     """The norm of the visual controller's image error e = s - s_d (px), for plotting."""
-    return {"t": t_ns / 1e9, "norm": math.sqrt(sum(float(v) * float(v) for v in e))}
+    return {"t": t_ns / 1e9, "norm": math.hypot(*e)}

@@ -6,7 +6,8 @@ Topics (JSON, official Foxglove schemas; `cosim.foxglove` builds the messages):
                                                     every `display_step` (default: the plant's step)
     /scene                foxglove.SceneUpdate      robot links, tool marks, camera body and frustum,
                                                     target marks, desired path; every `scene_step`
-    /camera/image         foxglove.RawImage         rgb8 at the camera's step (optional)
+    /camera/image         foxglove.RawImage         mono8, every `image_step` (default: every camera
+                                                    frame); only with ``log.image = true`` (--image)
     /camera/annotations   foxglove.ImageAnnotations measured and desired marks, error vectors, |e|
     /camera/calibration   foxglove.CameraCalibration the true pinhole; every `scene_step`
     /cosim/image_error    scara_cosim.ImageError    |e| of the visual controller, at its step
@@ -25,6 +26,7 @@ the observers, so that its last messages precede the log's end.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -89,6 +91,7 @@ class FoxgloveView:
         self.camera = CameraModel.from_parameters(parameters[roles.camera]) if roles.camera else None
         self.image = options.image and self.camera is not None
         self.tf_step = options.display_step_ns or step[roles.plant]
+        self.image_step = options.image_step_ns or (step[roles.camera] if roles.camera else None)
         self.scene_step = options.scene_step_ns
         # per watched instance: (role, positions of the values it contributes)
         wanted = {roles.plant: ("plant", "q", 3), roles.camera: ("camera", "s", 3),
@@ -97,13 +100,14 @@ class FoxgloveView:
         self._pick = {index[name]: (role, _picker(components[index[name]].logged_names, key, n))
                       for name, (role, key, n) in wanted.items() if name is not None}
         self.instances = set(self._pick)
-        self._latest: dict[str, np.ndarray] = {}
+        self._latest: dict[str, list[float]] = {}
         self._updated: dict[str, int] = {}
         self._tick: int | None = None
         self._path: list[tuple[float, float, float]] = []
         self._path_every = max(1, ((system.stop_ns - system.start_ns) // step[roles.target] + 1) // _MAX_PATH_POINTS
                                ) if roles.target else 1
         self._path_seen = 0
+        self._static = [self.camera.transform()] if self.camera else []     # the camera does not move
         self._encoder = ImageEncoder(self.camera.width, self.camera.height) if self.image else None
         self._topics = self._register()
 
@@ -115,7 +119,7 @@ class FoxgloveView:
         if self.image:
             for topic, schema in (("/camera/image", "foxglove.RawImage"),
                                   ("/camera/annotations", "foxglove.ImageAnnotations")):
-                plan[topic] = (schema, step[self.roles.camera], self.roles.camera)
+                plan[topic] = (schema, self.image_step, self.roles.camera)
         if self.camera is not None:
             plan["/camera/calibration"] = ("foxglove.CameraCalibration", self.scene_step, self.roles.camera)
         if self.roles.visual_controller:
@@ -141,14 +145,14 @@ class FoxgloveView:
             self._emit(self._tick)
         self._tick = t_ns
         role, pick = self._pick[instance]
-        v = values[pick]
-        if not np.isfinite(v).all():
+        v = values.take(pick).tolist()
+        if not all(map(math.isfinite, v)):
             return      # the log refuses this step; keep the last finite values
         self._latest[role] = v
         self._updated[role] = t_ns
         if role == "target":
             if self._path_seen % self._path_every == 0:
-                self._path.append(tuple(v.tolist()))
+                self._path.append(tuple(v))
             self._path_seen += 1
 
     def on_status(self, t_ns: int, level: str, message: str) -> None:
@@ -171,7 +175,7 @@ class FoxgloveView:
             self._write("/tf", t_ns, dumps(fx.frame_transforms(t_ns, self._transforms())))
         if self.camera is not None and (t_ns - start) % self.scene_step == 0:
             self._write("/camera/calibration", t_ns, dumps(fx.camera_calibration(t_ns, self.camera)))
-        if self.image and self._due("camera", t_ns):
+        if self.image and self._due("camera", t_ns) and (t_ns - start) % self.image_step == 0:
             self._write_camera(t_ns)
         if self.roles.visual_controller and self._due("visual_controller", t_ns):
             self._write("/cosim/image_error", t_ns, dumps(fx.image_error(t_ns, self._latest["visual_controller"])))
@@ -180,11 +184,9 @@ class FoxgloveView:
         self.log.write(self._topics[topic], t_ns, payload)
 
     def _transforms(self):
-        tfs = fx.robot_transforms(self._latest["plant"], self.plant)
-        if self.camera:
-            tfs.append(self.camera.transform())
+        tfs = fx.robot_transforms(self._latest["plant"], self.plant) + self._static
         if "target" in self._latest:
-            tfs.append(Transform("world", "target", tuple(self._latest["target"].tolist()), (0.0, 0.0, 0.0, 1.0)))
+            tfs.append(Transform("world", "target", tuple(self._latest["target"]), (0.0, 0.0, 0.0, 1.0)))
         return tfs
 
     def _marks(self, role: str) -> list[tuple[float, float]]:
@@ -199,7 +201,7 @@ class FoxgloveView:
         enc = self._encoder
         self._write("/camera/image", t_ns, fx.raw_image(t_ns, enc.width, enc.height, enc.encoding, enc.step,
                                                           enc.encode(measured, desired)))
-        error = (float(np.linalg.norm(self._latest["camera"] - self._latest["target_camera"]))
+        error = (math.dist(self._latest["camera"], self._latest["target_camera"])
                  if "target_camera" in self._latest else None)
         self._write("/camera/annotations", t_ns, dumps(fx.image_annotations(t_ns, measured, desired, error)))
 

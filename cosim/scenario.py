@@ -40,7 +40,7 @@ TOP_KEYS = {"extends": str, "name": str, "description": str, "paper": str, "stop
             "connections": list, "validation": dict, "log": dict}
 INSTANCE_KEYS = {"fmu": str, "step": float, "parameters": dict}
 # the [log] table: what the MCAP log holds besides the per-instance channels (see cosim.foxglove_view)
-LOG_KEYS = {"foxglove": bool, "image": bool, "display_step": float, "scene_step": float}
+LOG_KEYS = {"foxglove": bool, "image": bool, "display_step": float, "scene_step": float, "image_step": float}
 
 
 class ScenarioError(ConfigError):
@@ -53,12 +53,16 @@ class ScenarioError(ConfigError):
 
 @dataclass
 class LogSettings:
-    """The checked ``[log]`` table: Foxglove topics on or off, the camera image, display steps (ns)."""
+    """The checked ``[log]`` table: Foxglove topics on or off, the camera image, display steps (ns).
+
+    The image is off by default: at the paper cases' 1000 frames per second it makes a run about
+    ten times slower and its log 2.4 times larger (README, "Foxglove")."""
 
     foxglove: bool = True
-    image: bool = True
+    image: bool = False
     display_step_ns: int | None = None      # /tf; None: the plant's step
-    scene_step_ns: int = 1_000_000_000      # /scene
+    scene_step_ns: int = 1_000_000_000      # /scene and /camera/calibration
+    image_step_ns: int | None = None        # /camera/image and annotations; None: every camera frame
 
 
 @dataclass
@@ -334,18 +338,18 @@ def _connections(data: dict, mds: dict[str, ModelDescription], path: Path) -> li
 
 
 def _log_settings(table: dict, steps: dict[str, int], mds: dict, whole_ns, path: Path) -> LogSettings:
-    """Check the [log] table's steps: positive, and on the plant's communication points (the view
-    writes /tf, /scene and the calibration when the plant has values)."""
-    out = LogSettings(foxglove=table.get("foxglove", True), image=table.get("image", True))
-    plants = [name for name, md in mds.items() if md.modelName == "Plant"]
-    for key in ("display_step", "scene_step"):
+    """Check the [log] table's steps: positive, and on the communication points of the instances
+    whose values they show (the plant for /tf and /scene, the cameras for the image)."""
+    out = LogSettings(foxglove=table.get("foxglove", True), image=table.get("image", False))
+    shown_by = {"display_step": "Plant", "scene_step": "Plant", "image_step": "Camera"}
+    for key, model in shown_by.items():
         if key not in table:
             continue
         ns = whole_ns(f"log.{key}", table[key])
         if ns <= 0:
             raise ScenarioError(path, f"log.{key}", "must be positive")
-        for name in plants:
-            if ns % steps[name]:
+        for name, md in mds.items():
+            if md.modelName == model and ns % steps[name]:
                 raise ScenarioError(path, f"log.{key}", f"{ns / NS_PER_S!r} s is not a multiple of "
                                     f"{name}'s step {steps[name] / NS_PER_S!r} s")
         setattr(out, f"{key}_ns", ns)

@@ -1,0 +1,409 @@
+"""The Foxglove topics: official schemas, transforms against the plant, the rendered image against the
+camera's features, counts read by the official TypeScript reader, the layout, the on/off switches."""
+
+import base64
+import hashlib
+import json
+import math
+import os
+import re
+import shutil
+import subprocess
+from importlib import resources
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+
+import oracle
+from cosim.camera_image import ImageEncoder
+from cosim.cli import main as cli_main
+from cosim.geometry import CameraModel, quat_from_matrix
+from cosim.run import RunOptions, run_scenario
+from cosim.scenario import ScenarioError, load_scenario
+from logread import read_log
+
+REPO = Path(__file__).resolve().parent.parent
+NODE_DIR = REPO / "tests" / "node"
+SCHEMA_DIR = Path(str(resources.files("cosim") / "foxglove_schemas"))
+FOXGLOVE_TOPICS = {"/tf": "foxglove.FrameTransforms", "/scene": "foxglove.SceneUpdate",
+                   "/camera/image": "foxglove.RawImage", "/camera/annotations": "foxglove.ImageAnnotations",
+                   "/camera/calibration": "foxglove.CameraCalibration"}
+# a 200 fps camera that lags one frame and adds pixel noise, a 1 ms plant: the image must show what the
+# camera reports, not the truth, and each topic keeps its own instance's rate
+SCENARIO = "realistic-200fps"
+CAMERA_SETTINGS = ["camera.noise_std=0.5", "log.image=true", "log.scene_step=0.05", "stop_time=0.3"]
+
+
+def _run(tmp_path, name, overrides, fmu_dir):
+    scenario = load_scenario(SCENARIO, overrides, fmu_dir=fmu_dir)
+    summary = run_scenario(scenario, RunOptions(output=tmp_path / f"{name}.mcap"))
+    assert summary.outcome == "complete"
+    return scenario, read_log(summary.log_path)
+
+
+@pytest.fixture(scope="module")
+def logs(fmu_dir, tmp_path_factory):
+    """The same short run twice with the Foxglove topics, once without them."""
+    out = tmp_path_factory.mktemp("foxglove")
+    scenario, log = _run(out, "a", CAMERA_SETTINGS, fmu_dir)
+    _, again = _run(out, "b", CAMERA_SETTINGS, fmu_dir)
+    _, plain = _run(out, "plain", CAMERA_SETTINGS + ["log.foxglove=false"], fmu_dir)
+    return {"scenario": scenario, "log": log, "again": again, "plain": plain, "path": out / "a.mcap"}
+
+
+def _by_time(log, topic):
+    return {t: m for t, m in log["messages"][topic]}
+
+
+def _params(log, instance):
+    return json.loads(log["metadata"]["parameters"][instance])
+
+
+# -- schemas ------------------------------------------------------------------------------------
+
+def test_shipped_schemas_are_the_official_files():
+    """The README's SHA-256 table pins every schema file to the foxglove-sdk commit it names."""
+    table = dict(re.findall(r"\| (\w+\.json) \| ([0-9a-f]{64}) \|", (SCHEMA_DIR / "README.md").read_text()))
+    files = {p.name for p in SCHEMA_DIR.glob("*.json")}
+    assert set(table) == files == {f"{s.split('.')[1]}.json" for s in FOXGLOVE_TOPICS.values()}
+    for name, digest in table.items():
+        assert hashlib.sha256((SCHEMA_DIR / name).read_bytes()).hexdigest() == digest, name
+
+
+@pytest.mark.parametrize("topic", list(FOXGLOVE_TOPICS))
+def test_messages_validate_against_the_official_schema(logs, topic):
+    log = logs["log"]
+    official = json.loads((SCHEMA_DIR / f"{FOXGLOVE_TOPICS[topic].split('.')[1]}.json").read_text())
+    assert log["schemas"][topic] == official            # the log carries the official schema itself
+    validator = jsonschema.Draft202012Validator(official)
+    messages = log["messages"][topic]
+    sample = messages[:: max(1, len(messages) // 7)] + [messages[-1]]
+    for _, msg in sample:
+        validator.validate(msg)
+        assert set(official["required"]) <= set(msg)
+
+
+def test_every_required_field_is_present_at_every_level(logs):
+    """jsonschema checks the required fields; this checks the whole tree of one /scene message,
+    including array items that the official schema would accept empty."""
+    scene = logs["log"]["messages"]["/scene"][-1][1]
+    schema = json.loads((SCHEMA_DIR / "SceneUpdate.json").read_text())
+    kinds = set()
+
+    def walk(value, sub):
+        if sub.get("type") == "object" and isinstance(value, dict):
+            assert set(sub.get("required", [])) <= set(value), sub.get("title")
+            for k, v in value.items():
+                walk(v, sub["properties"][k])
+        elif sub.get("type") == "array" and isinstance(value, list):
+            for item in value:
+                walk(item, sub["items"])
+    walk(scene, schema)
+    for entity in scene["entities"]:
+        kinds |= {k for k in ("cubes", "spheres", "cylinders", "lines") if entity[k]}
+    assert kinds == {"cubes", "spheres", "cylinders", "lines"}
+    ids = {e["id"] for e in scene["entities"]}
+    assert {"robot/link1", "robot/link2", "robot/tool", "camera", "target", "desired_path"} <= ids
+
+
+def test_image_data_is_base64_of_a_640x480_mono8_frame(logs):
+    for _, msg in logs["log"]["messages"]["/camera/image"][::50]:
+        assert (msg["width"], msg["height"], msg["encoding"], msg["step"]) == (640, 480, "mono8", 640)
+        assert len(base64.b64decode(msg["data"], validate=True)) == 640 * 480
+
+
+# -- counts and metadata ------------------------------------------------------------------------
+
+def test_foxglove_metadata_predicts_the_counts_and_times(logs):
+    log, system = logs["log"], logs["scenario"].system
+    record = log["metadata"]["foxglove"]
+    outcome_counts = json.loads(log["metadata"]["outcome"]["message_counts"])
+    for topic in list(FOXGLOVE_TOPICS) + ["/cosim/image_error"]:
+        info = json.loads(record[topic])
+        assert info["schema"] == FOXGLOVE_TOPICS.get(topic, "scara_cosim.ImageError")
+        times = [t for t, _ in log["messages"][topic]]
+        assert len(times) == info["expected_count"] == log["counts"][topic] == outcome_counts[topic], topic
+        assert times == [system.start_ns + k * info["step_ns"] for k in range(len(times))], topic
+    assert json.loads(record["/scene"])["step_ns"] == 50_000_000
+    assert "camera.s" in record["image_source"]
+
+
+def test_per_instance_channels_are_unchanged_by_the_foxglove_topics(logs):
+    on, off = logs["log"], logs["plain"]
+    assert not set(FOXGLOVE_TOPICS) & set(off["counts"])
+    assert "foxglove" not in off["metadata"]
+    for topic in off["counts"]:
+        if topic != "/cosim/status":
+            raw_on = [(t, d) for tp, t, d in on["raw"] if tp == topic]
+            raw_off = [(t, d) for tp, t, d in off["raw"] if tp == topic]
+            assert raw_on == raw_off, topic
+    assert on["schemas"]["/plant"] == off["schemas"]["/plant"]
+
+
+def test_foxglove_topics_are_deterministic(logs):
+    for topic in FOXGLOVE_TOPICS:
+        a = [(t, d) for tp, t, d in logs["log"]["raw"] if tp == topic]
+        b = [(t, d) for tp, t, d in logs["again"]["raw"] if tp == topic]
+        assert a == b, topic
+
+
+def test_image_is_off_by_default_and_the_flag_turns_it_on(fmu_dir, tmp_path):
+    counts = {}
+    for name, flags in (("default", []), ("image", ["--image", "--set", "log.image_step=0.01"])):
+        out = tmp_path / f"{name}.mcap"
+        assert cli_main(["run", "positioning-kinematic", "--set", "stop_time=0.05", "--quiet", "--out", str(out),
+                         "--fmu-dir", str(fmu_dir)] + flags) == 0
+        counts[name] = read_log(out)["counts"]
+    assert "/camera/image" not in counts["default"] and "/camera/annotations" not in counts["default"]
+    assert counts["default"]["/tf"] == counts["default"]["/plant"] == 51 and counts["default"]["/scene"] == 1
+    # every 10th of the 1 ms camera's frames: t = 0, 10, ..., 50 ms
+    assert counts["image"]["/camera/image"] == counts["image"]["/camera/annotations"] == 6
+    assert {t: n for t, n in counts["image"].items() if not t.startswith("/camera/")} == \
+        {t: n for t, n in counts["default"].items() if not t.startswith("/camera/")}
+
+
+def test_bad_log_settings_are_one_line_errors(fmu_dir, capsys):
+    for setting, reason in (("log.display_step=0.0015", "not a multiple of plant's step"),
+                            ("log.scene_step=-1", "must be positive"),
+                            ("log.image_step=0.0025", "not a multiple of target_camera.s step"),
+                            ("log.image=yes please", "expected a bool"),
+                            ("log.colour=1", "unknown key")):
+        with pytest.raises(ScenarioError, match=reason):
+            load_scenario("tracking-compensated", [setting], fmu_dir=fmu_dir)
+    assert cli_main(["run", "tracking-compensated", "--set", "log.display_step=0.0015",
+                     "--fmu-dir", str(fmu_dir)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "log.display_step" in err[0]
+
+
+# -- geometry ---------------------------------------------------------------------------------------
+
+def _rotation(q):
+    """Rotation matrix of a unit quaternion given as a Foxglove {x, y, z, w} dict."""
+    x, y, z, w = q["x"], q["y"], q["z"], q["w"]
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def _pose_in_world(transforms, frame):
+    """(R, t) of `frame` in world, composing the parent chain of one FrameTransforms message."""
+    by_child = {tf["child_frame_id"]: tf for tf in transforms}
+    rot, trans = np.eye(3), np.zeros(3)
+    while frame != "world":
+        tf = by_child[frame]
+        r, t = _rotation(tf["rotation"]), np.array([tf["translation"][k] for k in "xyz"])
+        rot, trans = r @ rot, r @ trans + t
+        frame = tf["parent_frame_id"]
+    return rot, trans
+
+
+def test_transforms_reproduce_the_tool_position_of_the_plant(logs):
+    log = logs["log"]
+    plant, tf = _by_time(log, "/plant"), _by_time(log, "/tf")
+    times = sorted(tf)
+    assert len(times) == len(plant)
+    for t in times[:: len(times) // 6] + [times[-1]]:
+        rot, tool = _pose_in_world(tf[t]["transforms"], "tool")
+        np.testing.assert_allclose(tool, plant[t]["x"], rtol=0, atol=1e-9)
+        # the tool frame keeps the base's orientation, so the second mark is d_x along world x
+        np.testing.assert_allclose(rot, np.eye(3), atol=1e-12)
+        _, target = _pose_in_world(tf[t]["transforms"], "target")
+        np.testing.assert_allclose(target, _by_time(log, "/target")[t]["x_d"], rtol=0, atol=1e-12)
+
+
+def test_camera_frame_and_calibration_project_the_tool_like_the_spec(logs):
+    """The true tool point through /tf's camera pose and /camera/calibration's K lands where the
+    oracle's camera model (spec section 2, theta included) puts it."""
+    log = logs["log"]
+    cam = _params(log, "camera")
+    calib = log["messages"]["/camera/calibration"][0][1]
+    k = np.array(calib["K"]).reshape(3, 3)
+    plant, tf = _by_time(log, "/plant"), _by_time(log, "/tf")
+    for t in sorted(tf)[::40]:
+        rot, origin = _pose_in_world(tf[t]["transforms"], "camera")
+        x = np.array(plant[t]["x"])
+        p_cam = rot.T @ (x - origin)
+        u, v, w = k @ p_cam
+        expected = oracle.project(x, theta=cam["theta"], alpha=cam["alpha"], o=(cam["o[1]"], cam["o[2]"]),
+                                  t_c=(cam["t_c[1]"], cam["t_c[2]"], cam["t_c[3]"]), d_x=cam["d_x"])
+        np.testing.assert_allclose([u / w, v / w], expected[:2], rtol=0, atol=1e-8)
+
+
+@pytest.mark.parametrize("angle", [0.0, 0.3, -2.0, math.pi - 1e-9, math.pi])
+def test_quaternions_round_trip(angle):
+    """quat_from_matrix against the quaternion-to-matrix formula, for a z turn and the camera's
+    near-180-degree rotation (the hard case for the trace formula)."""
+    c, s = math.cos(angle), math.sin(angle)
+    for r in (np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]),
+              np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ oracle.R_IDEAL.T):
+        x, y, z, w = quat_from_matrix(r)
+        assert abs(x * x + y * y + z * z + w * w - 1) < 1e-12
+        np.testing.assert_allclose(_rotation({"x": x, "y": y, "z": z, "w": w}), r, atol=1e-12)
+
+
+def test_second_mark_matches_projecting_the_second_point():
+    cam = CameraModel(theta=oracle.THETA, alpha=oracle.ALPHA, o=oracle.O, t_c=oracle.T_C, d_x=oracle.D_X,
+                      width=640, height=480)
+    for p in ([0.63, 0.22, 0.35], [0.31, -0.61, 0.45], [0.54, -0.046, 0.423]):
+        s = oracle.project(np.array(p))
+        np.testing.assert_allclose(cam.second_mark(s), oracle.project(np.array(p) + [oracle.D_X, 0, 0])[:2],
+                                   atol=1e-9)
+
+
+# -- the rendered image -----------------------------------------------------------------------------
+
+def _centroid(img, x, y, threshold, reach=9):
+    """Intensity centroid (px, image coordinates) of the pixels above `threshold` within `reach` px of
+    (x, y), and their summed weight."""
+    x0, x1 = max(int(x - reach), 0), min(int(x + reach) + 1, img.shape[1])
+    y0, y1 = max(int(y - reach), 0), min(int(y + reach) + 1, img.shape[0])
+    w = np.clip(img[y0:y1, x0:x1].astype(float) - threshold, 0, None)
+    cols, rows = np.meshgrid(np.arange(x0, x1) + 0.5, np.arange(y0, y1) + 0.5)
+    return (float((w * cols).sum() / w.sum()), float((w * rows).sum() / w.sum())), float(w.sum())
+
+
+def test_image_shows_the_tool_marks_where_the_camera_reports_them(logs):
+    log = logs["log"]
+    theta = _params(log, "camera")["theta"]
+    camera, target_camera, plant = _by_time(log, "/camera"), _by_time(log, "/target_camera"), _by_time(log, "/plant")
+    images = log["messages"]["/camera/image"]
+    checked = 0
+    assert len(images) == 61 and len(_by_time(log, "/plant")) == 301
+    for t, msg in images[2::6]:
+        img = np.frombuffer(base64.b64decode(msg["data"]), dtype=np.uint8).reshape(480, 640)
+        x1, y1, d_i = camera[t]["s"]
+        marks = [(x1, y1), (x1 + d_i * math.sin(theta), y1 - d_i * math.cos(theta))]
+        for mx, my in marks:
+            if not (10 < mx < 630 and 10 < my < 470):
+                continue
+            (cx, cy), weight = _centroid(img, mx, my, threshold=128)
+            assert math.hypot(cx - mx, cy - my) < 1.0, (t, (cx, cy), (mx, my))
+            assert weight > 0.5 * math.pi * 5 ** 2 * 127          # a whole disc, not a fringe
+            checked += 1
+        # the image is the delayed, noisy report: the true projection of x is elsewhere
+        truth = oracle.project(np.array(plant[t]["x"]))
+        assert math.hypot(truth[0] - x1, truth[1] - y1) > 1e-3
+    assert checked >= 10
+
+
+def test_image_shows_the_target_marks(logs):
+    log = logs["log"]
+    theta = _params(log, "camera")["theta"]
+    camera, target_camera = _by_time(log, "/camera"), _by_time(log, "/target_camera")
+    # early frames: the tool is still > 20 px from the target, so a ring (radius 9 px) and a disc
+    # (5.5 px) do not touch
+    for t, msg in log["messages"]["/camera/image"][:8:2]:
+        img = np.frombuffer(base64.b64decode(msg["data"]), dtype=np.uint8).reshape(480, 640)
+        x1, y1, d_i = target_camera[t]["s"]
+        assert math.hypot(x1 - camera[t]["s"][0], y1 - camera[t]["s"][1]) > 20
+        (cx, cy), _ = _centroid(img, x1, y1, threshold=45, reach=11)
+        assert math.hypot(cx - x1, cy - y1) < 1.0
+
+
+def test_annotations_carry_the_reported_features_and_the_error(logs):
+    log = logs["log"]
+    camera, target_camera = _by_time(log, "/camera"), _by_time(log, "/target_camera")
+    for t, msg in log["messages"]["/camera/annotations"][::50]:
+        measured, desired, vectors = msg["points"]
+        assert measured["points"][0] == {"x": camera[t]["s"][0], "y": camera[t]["s"][1]}
+        assert desired["points"][0] == {"x": target_camera[t]["s"][0], "y": target_camera[t]["s"][1]}
+        assert vectors["type"] == 4 and vectors["points"][:2] == [desired["points"][0], measured["points"][0]]
+        norm = float(np.linalg.norm(np.subtract(camera[t]["s"], target_camera[t]["s"])))
+        assert msg["texts"][0]["text"] == f"|e| = {norm:.2f} px"
+    vc = _by_time(log, "/visual_controller")
+    for t, msg in log["messages"]["/cosim/image_error"][::40]:
+        assert msg["norm"] == pytest.approx(float(np.linalg.norm(vc[t]["e"])), rel=1e-12)
+
+
+def test_fast_encoding_equals_encoding_the_whole_frame():
+    """The re-encode-only-the-marks path gives the base64 of the full frame, also at the borders and
+    for sizes whose byte count is not a multiple of 3."""
+    for width, height in ((640, 480), (641, 479), (7, 5)):
+        enc = ImageEncoder(width, height)
+        for tool, target in (([(100.3, 200.7), (3.2, 1.1)], [(101.0, 205.0), (width - 0.5, height - 0.2)]),
+                             ([(-2.0, -2.0), (width + 1.0, height - 1.0)], [(width / 2, height / 2)]), ([], [])):
+            frame = enc.render(tool, target)
+            assert base64.b64encode(frame.tobytes()) == bytes(enc.encode(tool, target))
+        assert (enc.render([], []) == enc.render([], [])).all()
+
+
+# -- the official TypeScript reader ---------------------------------------------------------------
+
+def _node():
+    """The node executable and installed reader, or a skip/fail: fail when CI requires them."""
+    node = shutil.which("node")
+    ready = node and (NODE_DIR / "node_modules" / "@mcap" / "core").is_dir()
+    if not ready:
+        message = ("node and tests/node/node_modules are needed (cd tests/node && npm ci); "
+                   f"node: {node or 'missing'}")
+        if os.environ.get("SCARA_COSIM_REQUIRE_NODE"):
+            pytest.fail(message)
+        pytest.skip(message)
+    return node
+
+
+def test_official_typescript_reader_counts_match_the_python_reader(logs):
+    node = _node()
+    out = subprocess.run([node, str(NODE_DIR / "read_counts.mjs"), str(logs["path"])], capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout)
+    python_counts = {topic: len(msgs) for topic, msgs in logs["log"]["messages"].items()}
+    assert report["topics"] == python_counts
+    assert report["statistics"] == logs["log"]["counts"]
+    assert set(FOXGLOVE_TOPICS) <= set(report["topics"])
+    assert report["metadata"] == list(logs["log"]["metadata"])
+
+
+def test_typescript_reader_rejects_a_damaged_file(logs, tmp_path):
+    node = _node()
+    data = bytearray(logs["path"].read_bytes())
+    data[len(data) // 2: len(data) // 2 + 64] = bytes(64)     # zero a run in the middle of the chunks
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(data)
+    out = subprocess.run([node, str(NODE_DIR / "read_counts.mjs"), str(bad)], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 1 and "read_counts:" in out.stderr
+
+
+# -- the layout -------------------------------------------------------------------------------------
+
+def _panels(node):
+    return [node] if isinstance(node, str) else _panels(node["first"]) + _panels(node["second"])
+
+
+def test_layout_panels_refer_to_logged_topics_and_fields(logs):
+    layout = json.loads((resources.files("cosim") / "foxglove_layout.json").read_text())
+    log = logs["log"]
+    panels = _panels(layout["layout"])
+    assert sorted(panels) == sorted(layout["configById"])
+    kinds = {p.split("!")[0] for p in panels}
+    assert kinds == {"3D", "Image", "Plot", "RawMessages"}
+    paths = []
+    for pid, cfg in layout["configById"].items():
+        if pid.startswith("Plot!"):
+            paths += [p["value"] for p in cfg["paths"]]
+        elif pid.startswith("Image!"):
+            mode = cfg["imageMode"]
+            assert mode["imageTopic"] in log["counts"] and mode["calibrationTopic"] in log["counts"]
+            assert all(topic in log["counts"] for topic in mode["annotations"])
+        elif pid.startswith("RawMessages!"):
+            assert cfg["topicPath"] == "/cosim/status"
+        elif pid.startswith("3D!"):
+            assert all(topic in log["counts"] for topic in cfg["topics"])
+    for path in paths:
+        m = re.fullmatch(r"(/[\w/]+)\.(\w+)(?:\[(\d+)\])?", path)
+        assert m, path
+        topic, field, index = m.groups()
+        prop = log["schemas"][topic]["properties"][field]
+        if index is not None:
+            assert prop["type"] == "array" and int(index) < prop["maxItems"], path
+        else:
+            assert prop["type"] == "number", path
+    # what the issue asks to plot
+    for wanted in ("/cosim/image_error.norm", "/visual_controller.theta_hat", "/visual_controller.alpha_hat",
+                   "/compensator.X_hat[5]", "/compensator.q_dot_err[2]"):
+        assert wanted in paths
