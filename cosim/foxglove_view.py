@@ -151,7 +151,8 @@ class FoxgloveView:
         self._latest[role] = v
         self._updated[role] = t_ns
         if role == "target":
-            if self._path_seen % self._path_every == 0:
+            # every n-th position (at most about 2000 points), and a fixed target only once
+            if self._path_seen % self._path_every == 0 and (not self._path or self._path[-1] != tuple(v)):
                 self._path.append(tuple(v))
             self._path_seen += 1
 
