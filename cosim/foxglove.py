@@ -105,7 +105,8 @@ def _entity(t_ns: int, frame: str, eid: str, cubes=(), spheres=(), cylinders=(),
             "cylinders": list(cylinders), "lines": list(lines), "triangles": [], "texts": [], "models": []}
 
 
-def _box(position, size, color) -> dict:
+def _solid(position, size, color) -> dict:
+    """A cube or sphere primitive: centre (m) in its entity's frame, extents (m), colour."""
     return {"pose": _pose(position), "size": _vec(size), "color": _color(color)}
 
 
@@ -123,7 +124,7 @@ def _line(kind: int, points, color, thickness=0.005) -> dict:
 def _marks(d_x: float, color) -> list[dict]:
     """The tool point and the second mark d_x along x, as spheres."""
     size = (_MARK_DIAMETER_M,) * 3
-    return [_box((0.0, 0.0, 0.0), size, color), _box((d_x, 0.0, 0.0), size, color)]
+    return [_solid((0.0, 0.0, 0.0), size, color), _solid((d_x, 0.0, 0.0), size, color)]
 
 
 def scene_entities(t_ns: int, plant: PlantGeometry, camera: CameraModel | None,
@@ -134,20 +135,23 @@ def scene_entities(t_ns: int, plant: PlantGeometry, camera: CameraModel | None,
     quill = 0.3     # the SR800's vertical spline, drawn at a fixed length sliding through link 2
     out = [
         _entity(t_ns, "base", "robot/base", cylinders=[_cylinder((0, 0, plant.h / 2), 0.16, plant.h, _DARK)]),
-        _entity(t_ns, "link1", "robot/link1", cubes=[_box((plant.l1 / 2, 0, 0), (plant.l1, 0.1, 0.06), _GREY)],
+        _entity(t_ns, "link1", "robot/link1", cubes=[_solid((plant.l1 / 2, 0, 0), (plant.l1, 0.1, 0.06), _GREY)],
                 cylinders=[_cylinder((0, 0, 0), 0.12, 0.08, _DARK)]),
-        _entity(t_ns, "link2", "robot/link2", cubes=[_box((plant.l2 / 2, 0, 0), (plant.l2, 0.08, 0.05), _GREY)],
+        _entity(t_ns, "link2", "robot/link2", cubes=[_solid((plant.l2 / 2, 0, 0), (plant.l2, 0.08, 0.05), _GREY)],
                 cylinders=[_cylinder((0, 0, 0), 0.1, 0.07, _DARK)]),
         _entity(t_ns, "tool", "robot/tool", cylinders=[_cylinder((0, 0, quill / 2), 0.025, quill, _DARK)],
                 spheres=_marks(d_x, _TOOL), lines=[_line(2, [(0, 0, 0), (d_x, 0, 0)], _TOOL)]),
     ]
     if camera is not None:
-        depth = camera.t_c[2]      # down to the floor, z = 0
-        corners = [camera.ray(u, v, depth) for u, v in
-                   ((0, 0), (camera.width, 0), (camera.width, camera.height), (0, camera.height))]
-        rays = [p for c in corners for p in ((0.0, 0.0, 0.0), c)]
-        out.append(_entity(t_ns, "camera", "camera", cubes=[_box((0, 0, -0.06), (0.08, 0.08, 0.12), _CAMERA)],
-                           lines=[_line(2, rays, _CAMERA, 0.004), _line(1, corners, _CAMERA, 0.004)]))
+        frustum = []
+        if camera.alpha > 0:   # a run whose camera rejected its focal length still gets its scene
+            depth = camera.t_c[2]      # down to the floor, z = 0
+            corners = [camera.ray(u, v, depth) for u, v in
+                       ((0, 0), (camera.width, 0), (camera.width, camera.height), (0, camera.height))]
+            rays = [p for c in corners for p in ((0.0, 0.0, 0.0), c)]
+            frustum = [_line(2, rays, _CAMERA, 0.004), _line(1, corners, _CAMERA, 0.004)]
+        out.append(_entity(t_ns, "camera", "camera", cubes=[_solid((0, 0, -0.06), (0.08, 0.08, 0.12), _CAMERA)],
+                           lines=frustum))
     if with_target:
         out.append(_entity(t_ns, "target", "target", spheres=_marks(d_x, _TARGET)))
     if len(desired_path):

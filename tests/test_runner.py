@@ -61,8 +61,12 @@ def test_shipped_scenario_completes_with_a_full_log(paper_logs, name):
                 if idx:
                     assert len(fields[key]) >= int(idx[:-1])
     assert log["metadata"]["outcome"]["outcome"] == "complete"
-    for record in ("scenario", "parameters", "fmus", "run"):
+    for record in ("scenario", "parameters", "fmus", "run", "foxglove"):
         assert record in log["metadata"]
+    # the Foxglove topics: as many messages as their metadata record promises, full length too
+    for topic, info in log["metadata"]["foxglove"].items():
+        if topic.startswith("/"):
+            assert log["counts"][topic] == json.loads(info)["expected_count"], topic
 
 
 def test_metadata_records_the_run(paper_logs):
@@ -95,11 +99,13 @@ def test_paper_ordering_of_tracking_errors(paper_logs):
 
 def test_same_scenario_twice_gives_identical_payloads(fmu_dir, tmp_path):
     overrides = ["stop_time=0.5", "camera.noise_std=0.3"]
-    _, a = run("tracking-kinematic", tmp_path, overrides, fmu_dir, "a.mcap")
+    scenario, a = run("tracking-kinematic", tmp_path, overrides, fmu_dir, "a.mcap")
     _, b = run("tracking-kinematic", tmp_path, overrides, fmu_dir, "b.mcap")
     assert a.outcome == b.outcome == "complete"
     ra, rb = read_log(a.log_path)["raw"], read_log(b.log_path)["raw"]
-    assert len(ra) == 5 * 501 + 1 and ra == rb
+    assert ra == rb    # every channel, the Foxglove topics too
+    own = {f"/{i.name}" for i in scenario.system.instances} | {"/cosim/status"}
+    assert len([r for r in ra if r[0] in own]) == 5 * 501 + 1
     # and the seed matters
     _, c = run("tracking-kinematic", tmp_path, overrides + ["seed=7"], fmu_dir, "c.mcap")
     assert read_log(c.log_path)["raw"] != ra
