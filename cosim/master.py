@@ -186,7 +186,8 @@ class Master:
 
     def run(self, progress: Callable[[int], None] | None = None, progress_every: int = 500) -> RunResult:
         """Initialize, step to the stop time, close every component; never raises for a
-        component failure or Ctrl-C: the result says how the run ended."""
+        component failure or Ctrl-C: the result says how the run ended. Every observer is
+        finished even if another one raises there; that error is raised afterwards."""
         sysm = self.system
         start, stop, base = sysm.start_ns, sysm.stop_ns, sysm.base_step_ns
         steps = {c.name: 0 for c in self.components}
@@ -234,8 +235,15 @@ class Master:
                 except Exception as exc:  # closing must reach every instance
                     if result.outcome == "complete":
                         result.outcome, result.error = "failed", f"closing {c.name}: {exc}"
+        finish_error = None
         for obs in self.observers:
-            if result.outcome != "complete":
-                obs.on_status(result.end_ns, "error", result.error or result.outcome)
-            obs.on_finish(result)
+            try:
+                if result.outcome != "complete":
+                    obs.on_status(result.end_ns, "error", result.error or result.outcome)
+                obs.on_finish(result)
+            except Exception as exc:  # one observer's bug must not keep the others (the log) from finishing
+                finish_error = finish_error or exc
+        if finish_error is not None:
+            self.exception = self.exception or finish_error
+            raise finish_error
         return result

@@ -562,3 +562,18 @@ def test_other_system_checks():
         make_system([(c, 1)], [], stop_ms=0).check()
     with pytest.raises(ConfigError, match="base step"):
         make_system([(c, 1)], [], base_ms=0).check()
+
+
+def test_an_observer_failing_at_finish_does_not_keep_the_others_from_finishing():
+    class BrokenAtFinish(RecordingObserver):
+        def on_finish(self, result):
+            raise RuntimeError("observer bug")
+
+    log = []
+    c, g, r, rated = chain(log)
+    broken, after = BrokenAtFinish(), RecordingObserver()
+    master = make_master(rated, CHAIN, observers=[broken, after])
+    with pytest.raises(RuntimeError, match="observer bug"):
+        master.run()
+    assert len(after.finished) == 1 and after.finished[0].outcome == "complete"
+    assert isinstance(master.exception, RuntimeError)
