@@ -55,8 +55,8 @@ class ScenarioError(ConfigError):
 class LogSettings:
     """The checked ``[log]`` table: Foxglove topics on or off, the camera image, display steps (ns).
 
-    The image is off by default: at the paper cases' 1000 frames per second it makes a run about
-    ten times slower and its log 2.4 times larger (README, "Foxglove")."""
+    The image is off by default: at the paper cases' 1000 frames per second it takes a run about
+    five times the CPU time and its log 2.4 times the size (README, "Foxglove")."""
 
     foxglove: bool = True
     image: bool = False
