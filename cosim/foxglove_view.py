@@ -56,7 +56,9 @@ class Roles:
 
 def find_roles(system: System) -> Roles | None:
     """Identify the parts by FMU model and connections; None when there is no Plant to draw."""
-    by_fmu = lambda model: [i.name for i in system.instances if i.fmu == model]   # noqa: E731
+    def by_fmu(model: str) -> list[str]:
+        return [i.name for i in system.instances if i.fmu == model]
+
     plants = by_fmu("Plant")
     if not plants:
         return None

@@ -268,7 +268,7 @@ def _centroid(img, x, y, threshold, reach=9):
 def test_image_shows_the_tool_marks_where_the_camera_reports_them(logs):
     log = logs["log"]
     theta = _params(log, "camera")["theta"]
-    camera, target_camera, plant = _by_time(log, "/camera"), _by_time(log, "/target_camera"), _by_time(log, "/plant")
+    camera, plant = _by_time(log, "/camera"), _by_time(log, "/plant")
     images = log["messages"]["/camera/image"]
     checked = 0
     assert len(images) == 61 and len(_by_time(log, "/plant")) == 301
@@ -291,13 +291,12 @@ def test_image_shows_the_tool_marks_where_the_camera_reports_them(logs):
 
 def test_image_shows_the_target_marks(logs):
     log = logs["log"]
-    theta = _params(log, "camera")["theta"]
     camera, target_camera = _by_time(log, "/camera"), _by_time(log, "/target_camera")
     # early frames: the tool is still > 20 px from the target, so a ring (radius 9 px) and a disc
     # (5.5 px) do not touch
     for t, msg in log["messages"]["/camera/image"][:8:2]:
         img = np.frombuffer(base64.b64decode(msg["data"]), dtype=np.uint8).reshape(480, 640)
-        x1, y1, d_i = target_camera[t]["s"]
+        x1, y1, _ = target_camera[t]["s"]
         assert math.hypot(x1 - camera[t]["s"][0], y1 - camera[t]["s"][1]) > 20
         (cx, cy), _ = _centroid(img, x1, y1, threshold=45, reach=11)
         assert math.hypot(cx - x1, cy - y1) < 1.0
