@@ -45,7 +45,13 @@ def _cmd_run(args) -> int:
     from .run import RunOptions, run_scenario
     from .scenario import load_scenario
 
-    overrides = (args.set or []) + ([f"fmi_version={args.fmi}"] if args.fmi else [])
+    overrides = list(args.set or [])
+    if args.fmi:
+        overrides.append(f"fmi_version={args.fmi}")
+    if args.image is not None:
+        overrides.append(f"log.image={'true' if args.image else 'false'}")
+    if args.no_foxglove:
+        overrides.append("log.foxglove=false")
     scenario = load_scenario(args.scenario, overrides, fmu_dir=args.fmu_dir)
     interactive = sys.stderr.isatty() and not os.environ.get("CI") and not args.quiet
     progress = _Progress(scenario.system.stop_ns, interactive)
@@ -229,6 +235,14 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--out", type=Path, help="log file (default: logs/<scenario>-<UTC time>.mcap)")
     r.add_argument("--no-log", action="store_true", help="do not write a log (timing runs)")
     r.add_argument("--validate", action="store_true", help="validate the log afterwards (as 'validate' does)")
+    image = r.add_mutually_exclusive_group()
+    image.add_argument("--image", dest="image", action="store_true", default=None,
+                       help="add the rendered camera image and its annotations to the log (--set log.image=true; "
+                            "costly at 1000 fps: see --set log.image_step=SECONDS)")
+    image.add_argument("--no-image", dest="image", action="store_false",
+                       help="leave the camera image out even if the scenario asks for it (--set log.image=false)")
+    r.add_argument("--no-foxglove", action="store_true",
+                   help="leave every Foxglove topic (/tf, /scene, camera) out of the log (--set log.foxglove=false)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--debug-logging", action="store_true", help="turn on the FMUs' debug logging")
     r.add_argument("--fmu-dir", type=Path, help="where built FMUs live (default: fmus/)")

@@ -479,7 +479,7 @@ def check_image_jacobian(log: Log, p: dict, ctx: dict):
         q_dot = _held(s_ch.times_ns, s_ch.array("q_dot"), t_cam)
         captured = np.maximum(np.arange(len(t_cam)) - int(log.parameter(cam, "delay_frames")), 0)
         J = geometry.image_jacobian(q[captured], l1, l2, h, truth["t_c"], truth["d_x"])
-        D = truth["alpha"] * geometry.rz(truth["theta"]) @ geometry.R_IDEAL
+        D = truth["alpha"] * geometry.camera_rotation(truth["theta"])
         expected = np.einsum("ij,njk,nk->ni", D, J, q_dot[captured])
         s_dot = _require(log, cam).array("s_dot")
         scale = p["tolerance_px_s"] + p["tolerance_rel"] * np.abs(expected)
