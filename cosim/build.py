@@ -30,7 +30,7 @@ from . import __version__, codegen
 from .fmu_spec import COMPONENT_FOLDERS, COMPONENTS_DIR, ComponentSpec, load_component
 
 __all__ = ["BuildError", "BuiltFMU", "build_component", "build_all", "default_fmu_dir", "fmu_file",
-           "version_dir", "PLATFORMS", "FMI_HEADER_DIRS", "FRAMEWORK_SOURCES", "CFLAGS", "FMI_VERSIONS"]
+           "version_dir", "write_zip", "PLATFORMS", "FMI_HEADER_DIRS", "FRAMEWORK_SOURCES", "CFLAGS", "FMI_VERSIONS"]
 
 FRAMEWORK_DIR = COMPONENTS_DIR / "fmi"
 FMI_VERSIONS = (2, 3)
@@ -108,7 +108,9 @@ def _compiler() -> list[str]:
     return cc
 
 
-def _write_zip(path: Path, entries: dict[str, bytes]) -> None:
+def write_zip(path: Path, entries: dict[str, bytes]) -> None:
+    """Write `entries` (archive name -> bytes) as a zip with sorted names and fixed timestamps, so the
+    same content gives the same bytes; through a temporary file, so a reader never sees half an archive."""
     tmp = path.with_suffix(".fmu.tmp")
     with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
         for name in sorted(entries):
@@ -163,7 +165,7 @@ def build_component(folder: str | Path, fmu_dir: Path | None = None, force: bool
                    f"binaries/{PLATFORMS[fmi_version]}/{spec.name}.so": library.read_bytes(),
                    "sources/buildDescription.xml": build_xml}
         entries.update({f"sources/{n}": d for n, d in sources.items()})
-        _write_zip(target, entries)
+        write_zip(target, entries)
     stamp.write_text(key + "\n")
     return BuiltFMU(spec.name, target, rebuilt=True)
 

@@ -204,10 +204,10 @@ def _write_container(config: Configuration, out: Path, work: Path) -> None:
         # other platforms go too: the component FMUs inside carry linux64 binaries only.
         def kept(name: str) -> bool:
             return name != "Container.zip" and (not name.startswith("binaries/")
-                                                or name.startswith(f"binaries/{build.PLATFORM}/"))
+                                                or name.startswith(f"binaries/{build.PLATFORMS[2]}/"))
         entries = {i.filename: z.read(i) for i in z.infolist() if not i.is_dir() and kept(i.filename)}
     # repacked by the build's writer: fixed timestamps, so the same scenario gives the same bytes
-    build._write_zip(out, entries)
+    build.write_zip(out, entries)
 
 
 def write_closed_loop_fmu(scenario: Scenario, out: Path) -> Path:

@@ -36,6 +36,7 @@ class Channel:
 
     topic: str
     schema: dict | None
+    schema_name: str = ""
     log_times: list[int] = field(default_factory=list)
     messages: list[dict] = field(default_factory=list)
 
@@ -44,8 +45,13 @@ class Channel:
         return np.array(self.log_times, dtype=np.int64)
 
     def array(self, name: str) -> np.ndarray:
-        """Field `name` of every message as an array (n,) or (n, k); KeyError if a message lacks it."""
-        return np.array([m[name] for m in self.messages], dtype=float)
+        """Field `name` of every message as an array (n,) or (n, k); KeyError if a message lacks it.
+
+        Computed once per field (checks ask for the same signals many times); do not modify it."""
+        cache = self.__dict__.setdefault("_arrays", {})
+        if name not in cache:
+            cache[name] = np.array([m[name] for m in self.messages], dtype=float)
+        return cache[name]
 
     def __len__(self) -> int:
         return len(self.messages)
@@ -135,7 +141,10 @@ def _decode_schema(schema) -> dict | None:
 
 
 def _add(channels, topic, schema, message, problems):
-    ch = channels.setdefault(topic, Channel(topic, schema))
+    """Append one message; `schema` is the raw record (decoded once, with the channel)."""
+    ch = channels.get(topic)
+    if ch is None:
+        ch = channels[topic] = Channel(topic, _decode_schema(schema), schema.name if schema is not None else "")
     try:
         body = _loads(message.data)
     except ValueError as exc:
@@ -154,7 +163,7 @@ def _read_indexed(f, channels, metadata, problems):
     elif summary.statistics is not None:
         counts = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
     for schema, channel, message in reader.iter_messages(log_time_order=False):
-        _add(channels, channel.topic, _decode_schema(schema), message, problems)
+        _add(channels, channel.topic, schema, message, problems)
     for md in reader.iter_metadata():
         metadata[md.name] = dict(md.metadata)
     return counts
@@ -168,7 +177,7 @@ def _read_stream(f, channels, metadata, problems):
             if isinstance(record, Schema):
                 schemas[record.id] = record
             elif isinstance(record, ChannelRecord):
-                topics[record.id] = (record.topic, _decode_schema(schemas.get(record.schema_id)))
+                topics[record.id] = (record.topic, schemas.get(record.schema_id))
             elif isinstance(record, Message) and record.channel_id in topics:
                 topic, schema = topics[record.channel_id]
                 _add(channels, topic, schema, record, problems)

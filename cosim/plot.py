@@ -147,6 +147,7 @@ def image_plane_figure(log: Log, out: Path) -> Path:
     fig, ax = plt.subplots(figsize=(8, 6.4))
     _image_axes(ax, *_image_size(log, vc))
     ax.plot(s_d[:, 0], s_d[:, 1], "--", color="C1", lw=1, label="desired")
+    ax.plot(*s_d[-1, :2], "*", color="C1", ms=12, label="desired at the end")
     ax.plot(s[:, 0], s[:, 1], color="C0", lw=1, label="measured")
     ax.plot(*s[0, :2], "o", color="C0", label="start")
     ax.plot(*s[-1, :2], "x", color="C0", ms=9, label="end")

@@ -188,7 +188,7 @@ def write_ssp(scenario: Scenario, out: Path) -> Path:
     entries[SSD_NAME] = system_structure(scenario, sources).encode()
     try:
         # the build's writer: fixed timestamps, so the same scenario gives the same bytes
-        build._write_zip(out, entries)
+        build.write_zip(out, entries)
     except OSError as exc:
         raise ConfigError(f"cannot write {out}: {exc.strerror or exc}") from None
     return out

@@ -21,6 +21,7 @@ and the limit it was held to.
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -229,6 +230,9 @@ def _controller(log: Log) -> str:
 
 
 def _window(t: np.ndarray, window_s: float) -> np.ndarray:
+    """The samples of the last window_s seconds; Skip if the log is not longer than the window."""
+    if t[-1] - t[0] <= window_s:
+        raise Skip(f"the log ({t[-1] - t[0]:.4g} s) is not longer than the {window_s:g} s window")
     return t >= t[-1] - window_s - 1e-12
 
 
@@ -278,6 +282,14 @@ def check_message_counts(log: Log, p: dict, ctx: dict):
         summary = (log.summary_counts or {}).get(topic, got)
         if got != expected or summary != got:
             bad.append(f"{topic}: {got} read, {summary} in summary, {expected} expected")
+    # the display topics (Foxglove view) record their own expected counts
+    for topic, text in log.metadata.get("foxglove", {}).items():
+        if not topic.startswith("/"):
+            continue
+        expected = json.loads(text)["expected_count"]
+        got = len(log.channels.get(topic, ()))
+        if got != expected:
+            bad.append(f"{topic}: {got} read, {expected} expected (foxglove record)")
     return not bad, f"{len(bad)} wrong", "0 wrong", "; ".join(bad)
 
 
@@ -329,26 +341,42 @@ def _message_problem(msg: dict, props: dict, required: list) -> str | None:
     return None
 
 
+def _fields_problem(ch, props: dict, required: list) -> str | None:
+    """The first problem with channel `ch`'s fields, or None: whole-array checks first, and a
+    message-by-message scan only to name the culprit."""
+    for key, spec in props.items():
+        try:
+            values = ch.array(key)
+        except (KeyError, ValueError, TypeError):
+            values = None
+        want = (len(ch), spec["minItems"]) if spec.get("type") == "array" else (len(ch),)
+        if values is None or values.shape != want or not np.isfinite(values).all() \
+                or spec.get("maxItems", want[-1]) != want[-1]:
+            for k, msg in enumerate(ch.messages):
+                why = _message_problem(msg, props, required)
+                if why:
+                    return f"message {k + 1}: {why}"
+            return f"{key}: not {want} finite values"
+    if any(len(m) != len(props) for m in ch.messages):
+        k = next(k for k, m in enumerate(ch.messages) if len(m) != len(props))
+        return f"message {k + 1}: {_message_problem(ch.messages[k], props, required)}"
+    return None
+
+
 @check("fields")
 def check_fields(log: Log, p: dict, ctx: dict):
     """Every instance message has exactly its schema's fields, arrays of the declared length, finite numbers."""
     bad = []
     for inst in log.instances:
         ch = log.channel(inst["name"])
-        if ch is None:
+        if ch is None or not len(ch):
             continue   # message_counts reports it
         if ch.schema is None:
             bad.append(f"/{inst['name']}: no jsonschema")
             continue
-        props, required = ch.schema.get("properties", {}), ch.schema.get("required", [])
-        n, first = 0, None
-        for k, msg in enumerate(ch.messages):
-            why = _message_problem(msg, props, required)
-            if why:
-                n += 1
-                first = first or f"message {k + 1}: {why}"
-        if n:
-            bad.append(f"/{inst['name']}: {n} bad messages ({first})")
+        why = _fields_problem(ch, ch.schema.get("properties", {}), ch.schema.get("required", []))
+        if why:
+            bad.append(f"/{inst['name']}: {why}")
     return not bad, f"{len(bad)} channels wrong", "0", "; ".join(bad)
 
 

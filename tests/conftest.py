@@ -1,15 +1,15 @@
 """Shared fixtures: the component FMUs are built once per test session."""
 
+import functools
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
 
-from cosim import build
+from cosim import build, log_reader
 from cosim.fmu_spec import COMPONENT_FOLDERS
 from cosim.run import RunOptions, run_scenario
 from cosim.scenario import load_scenario, shipped_scenarios
-from logread import read_log
 
 
 @pytest.fixture(scope="session")
@@ -26,15 +26,32 @@ def fmu_paths(fmu_dir) -> dict[str, Path]:
     return {p.stem: p for p in fmu_dir.glob("*.fmu")}
 
 
+class PaperRun:
+    """One shipped scenario's run: (scenario, summary, log) with the log read (by cosim.log_reader) once,
+    when first asked for; several test modules look at the same logs."""
+
+    def __init__(self, scenario, summary):
+        self.scenario, self.summary = scenario, summary
+
+    @functools.cached_property
+    def log(self):
+        return log_reader.read_log(self.summary.log_path)
+
+    def __getitem__(self, i):
+        return (self.scenario, self.summary)[i] if i in (0, 1) else self.log
+
+    def __iter__(self):
+        return iter((self.scenario, self.summary, self.log))
+
+
 @pytest.fixture(scope="session")
-def paper_logs(fmu_dir, tmp_path_factory):
-    """Every shipped scenario run once, full length: name -> (scenario, summary, log as read by logread)."""
+def paper_logs(fmu_dir, tmp_path_factory) -> dict[str, PaperRun]:
+    """Every shipped scenario run once, full length."""
     out = tmp_path_factory.mktemp("logs")
     logs = {}
     for name in shipped_scenarios():
         scenario = load_scenario(name, fmu_dir=fmu_dir)
-        summary = run_scenario(scenario, RunOptions(output=out / f"{name}.mcap"))
-        logs[name] = (scenario, summary, read_log(summary.log_path))
+        logs[name] = PaperRun(scenario, run_scenario(scenario, RunOptions(output=out / f"{name}.mcap")))
     return logs
 
 

@@ -1,44 +1,41 @@
-"""Rewrite an MCAP log with deliberate damage, to show that each validation rule can fail."""
+"""Rewrite a run's log with deliberate damage, to show that each validation rule can fail."""
 
+import copy
 import json
 from pathlib import Path
 
-from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
+from orjson import dumps
+
+from cosim.log_reader import Log
 
 
-def rewrite(src: Path, dst: Path, edit=None, metadata=None) -> Path:
-    """Copy `src` to `dst` through `edit(topic, index, log_time, message) -> (log_time, message) | None`.
+def rewrite(log: Log, dst: Path, edit=None, metadata=None) -> Path:
+    """Write `log` (as read by cosim.log_reader) to `dst` through
+    `edit(topic, index, log_time, message) -> (log_time, message) | None`.
 
-    `index` counts the topic's messages from 0; returning None drops the message.
-    `metadata(records)` may change the {name: {key: value}} metadata before it is written.
+    `index` counts the topic's messages from 0; returning None drops the message. The edit gets
+    copies of the messages of the topics in `edit.topics` (set by `on` and `chain`), so `log`
+    itself is never changed. `metadata(records)` may change a copy of the metadata before it is written.
     """
-    with open(src, "rb") as f:
-        reader = make_reader(f)
-        summary = reader.get_summary()
-        items = [(ch.topic, ch.schema_id, msg.log_time, msg.data)
-                 for _, ch, msg in reader.iter_messages(log_time_order=False)]
-        records = {md.name: dict(md.metadata) for md in reader.iter_metadata()}
-        schemas = {sid: (s.name, s.encoding, s.data) for sid, s in summary.schemas.items()}
-        channels = {ch.topic: ch.schema_id for ch in summary.channels.values()}
+    decode = getattr(edit, "topics", set())
+    records = copy.deepcopy(log.metadata)
     if metadata:
         metadata(records)
     with open(dst, "wb") as f:
         w = Writer(f, compression=CompressionType.ZSTD)
         w.start(profile="scara-cosim", library="test logedit")
-        sid = {k: w.register_schema(name=n, encoding=e, data=d) for k, (n, e, d) in schemas.items()}
-        cid = {t: w.register_channel(topic=t, message_encoding="json", schema_id=sid[s]) for t, s in channels.items()}
-        counts: dict[str, int] = {}
-        for topic, _, log_time, data in items:
-            k = counts.get(topic, 0)
-            counts[topic] = k + 1
-            out = (log_time, json.loads(data))
-            if edit is not None:
-                out = edit(topic, k, log_time, out[1])
-            if out is None:
-                continue
-            w.add_message(cid[topic], log_time=out[0], publish_time=out[0], data=json.dumps(out[1]).encode(),
-                          sequence=k)
+        for topic, ch in log.channels.items():
+            sid = w.register_schema(name=ch.schema_name, encoding="jsonschema", data=json.dumps(ch.schema).encode())
+            cid = w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+            for k, (log_time, msg) in enumerate(zip(ch.log_times, ch.messages)):
+                out = (log_time, copy.deepcopy(msg) if topic in decode else msg)
+                if edit is not None:
+                    out = edit(topic, k, log_time, out[1])
+                if out is None:
+                    continue
+                w.add_message(cid, log_time=out[0], publish_time=out[0], data=dumps(out[1]),
+                              sequence=k)
         for name, rec in records.items():
             w.add_metadata(name, rec)
         w.finish()
@@ -52,6 +49,7 @@ def on(topic: str, index, change):
         if t == topic and hit:
             change(msg)
         return log_time, msg
+    edit.topics = {topic}
     return edit
 
 
@@ -64,4 +62,5 @@ def chain(*edits):
                 return None
             log_time, msg = out
         return log_time, msg
+    edit.topics = set().union(*(getattr(e, "topics", set()) for e in edits))
     return edit

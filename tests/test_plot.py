@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from cosim import log_reader
 from cosim.plot import compare_figures, log_figures
 from cosim.scenario import shipped_scenarios
 
@@ -25,8 +24,8 @@ def _is_picture(path):
 
 @pytest.mark.parametrize("name", list(shipped_scenarios()))
 def test_every_shipped_log_gives_its_figures(paper_logs, tmp_path, name):
-    scenario, summary, _ = paper_logs[name]
-    paths = log_figures(log_reader.read_log(summary.log_path), tmp_path)
+    scenario, _, log = paper_logs[name]
+    paths = log_figures(log, tmp_path)
     expected = WITH_COMPENSATOR if "compensator" in scenario.data["instances"] else BASIC
     assert {p.name for p in paths} == expected
     for p in paths:
@@ -34,16 +33,15 @@ def test_every_shipped_log_gives_its_figures(paper_logs, tmp_path, name):
 
 
 def test_figures_change_with_the_data(paper_logs, tmp_path):
-    a = log_figures(log_reader.read_log(paper_logs["tracking-kinematic"][1].log_path), tmp_path / "a")
-    b = log_figures(log_reader.read_log(paper_logs["tracking-dynamic"][1].log_path), tmp_path / "b")
+    a = log_figures(paper_logs["tracking-kinematic"].log, tmp_path / "a")
+    b = log_figures(paper_logs["tracking-dynamic"].log, tmp_path / "b")
     for pa, pb in zip(a, b):
         ia, ib = imread(pa), imread(pb)
         assert ia.shape != ib.shape or np.abs(ia - ib).mean() > 1e-3, pa.name
 
 
 def test_compare_overlays_several_logs(paper_logs, tmp_path):
-    logs = [log_reader.read_log(paper_logs[n][1].log_path)
-            for n in ("tracking-kinematic", "tracking-dynamic", "tracking-compensated")]
+    logs = [paper_logs[n].log for n in ("tracking-kinematic", "tracking-dynamic", "tracking-compensated")]
     paths = compare_figures(logs, tmp_path)
     assert {p.name for p in paths} == {"compare_error.png", "compare_image_plane.png"}
     single = compare_figures(logs[:1], tmp_path / "one")

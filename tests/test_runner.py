@@ -35,32 +35,32 @@ def test_shipped_scenario_completes_with_a_full_log(paper_logs, name):
     for inst in system.instances:
         topic = f"/{inst.name}"
         expected = (system.stop_ns - system.start_ns) // inst.step_ns + 1
-        assert log["counts"][topic] == expected, topic
-        times = [t for t, _ in log["messages"][topic]]
+        assert log.summary_counts[topic] == expected, topic
+        times = log.channels[topic].log_times
         assert len(times) == expected
         assert all(b > a for a, b in zip(times, times[1:])), f"{topic}: log times not increasing"
         assert times[0] == 0 and times[-1] == (expected - 1) * inst.step_ns
         # every output, input and local of the FMU appears in every message
         md = scenario.model_descriptions[inst.name]
-        fields = log["messages"][topic][-1][1]
+        fields = log.channels[topic].messages[-1]
         for v in md.modelVariables:
             if v.causality in ("output", "input", "local"):
                 key, _, idx = v.name.partition("[")
                 assert key in fields, f"{topic} lacks {v.name}"
                 if idx:
                     assert len(fields[key]) >= int(idx[:-1])
-    assert log["metadata"]["outcome"]["outcome"] == "complete"
+    assert log.metadata["outcome"]["outcome"] == "complete"
     for record in ("scenario", "parameters", "fmus", "run", "foxglove"):
-        assert record in log["metadata"]
+        assert record in log.metadata
     # the Foxglove topics: as many messages as their metadata record promises, full length too
-    for topic, info in log["metadata"]["foxglove"].items():
+    for topic, info in log.metadata["foxglove"].items():
         if topic.startswith("/"):
-            assert log["counts"][topic] == json.loads(info)["expected_count"], topic
+            assert log.summary_counts[topic] == json.loads(info)["expected_count"], topic
 
 
 def test_metadata_records_the_run(paper_logs):
     scenario, _, log = paper_logs["tracking-compensated"]
-    meta = log["metadata"]
+    meta = log.metadata
     assert meta["run"]["algorithm"] == "gauss-seidel"
     assert int(meta["run"]["base_step_ns"]) == 1_000_000
     params = json.loads(meta["parameters"]["visual_controller"])
@@ -71,7 +71,7 @@ def test_metadata_records_the_run(paper_logs):
 
 def test_summary_error_matches_the_logged_error(paper_logs):
     _, summary, log = paper_logs["tracking-kinematic"]
-    e = np.array([m["e"] for _, m in log["messages"]["/visual_controller"]])
+    e = np.array([m["e"] for m in log.channels["/visual_controller"].messages])
     norms = np.linalg.norm(e, axis=1)
     assert summary.final_error_px == pytest.approx(norms[-1], rel=1e-12)
     assert summary.rms_error_px == pytest.approx(math.sqrt(np.mean(norms ** 2)), rel=1e-9)

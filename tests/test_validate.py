@@ -23,12 +23,13 @@ def path_of(paper_logs, name) -> Path:
     return paper_logs[name][1].log_path
 
 
-def report_for(path, compare=(), overrides=None):
-    log = log_reader.read_log(path)
+def report_for(log, compare=(), overrides=None):
+    """Validate `log` (a Log, or a path to read) with its own rules, changed by `overrides`."""
+    log = log if isinstance(log, log_reader.Log) else log_reader.read_log(log)
     rules = dict(log.scenario["validation"])
     for name, changes in (overrides or {}).items():
         rules[name] = {**rules.get(name, {}), **changes}
-    return validate_log(log, check_rules(rules), [log_reader.read_log(p) for p in compare])
+    return validate_log(log, check_rules(rules), list(compare))
 
 
 def statuses(report) -> dict[str, str]:
@@ -41,8 +42,8 @@ def failed(report) -> set[str]:
 
 @pytest.mark.parametrize("name", list(shipped_scenarios()))
 def test_every_shipped_log_passes_all_its_rules(paper_logs, name):
-    compare = [path_of(paper_logs, n) for n in COMPARED]
-    report = report_for(path_of(paper_logs, name), compare)
+    compare = [paper_logs[n].log for n in COMPARED]
+    report = report_for(paper_logs[name].log, compare)
     assert report.passed, report.table()
     # with both comparison logs given, every declared rule applies; the only skip is law B's Lyapunov rule
     skipped = {f.rule for f in report.findings if f.status == "skip"}
@@ -58,16 +59,15 @@ def test_every_check_is_used_by_some_shipped_scenario(paper_logs):
 
 
 def test_paper_comparison_kinematic_dynamic_compensated(paper_logs):
-    comp = report_for(path_of(paper_logs, "tracking-compensated"), [path_of(paper_logs, n) for n in COMPARED])
+    comp = report_for(paper_logs["tracking-compensated"].log, [paper_logs[n].log for n in COMPARED])
     st = statuses(comp)
     assert st["better_than_uncompensated"] == "pass" and st["close_to_kinematic"] == "pass"
     # swap the roles: the uncompensated log posing as the compensated one fails the comparison
     rules = {"x": {"check": "compare_rms", "against": "tracking-compensated", "factor": 10.0, "window_s": 4.0}}
-    log = log_reader.read_log(path_of(paper_logs, "tracking-dynamic"))
-    report = validate_log(log, check_rules(rules), [log_reader.read_log(path_of(paper_logs, "tracking-compensated"))])
+    report = validate_log(paper_logs["tracking-dynamic"].log, check_rules(rules), [paper_logs["tracking-compensated"].log])
     assert failed(report) == {"x"}
     # without the other log the rule cannot apply, and says why
-    alone = report_for(path_of(paper_logs, "tracking-compensated"))
+    alone = report_for(paper_logs["tracking-compensated"].log)
     finding = next(f for f in alone.findings if f.rule == "better_than_uncompensated")
     assert finding.status == "skip" and "--compare" in finding.detail
 
@@ -86,6 +86,7 @@ def shift_one_frame(field):
                 msg[field] = prev.get(topic, current)
             prev[topic] = current
         return log_time, msg
+    edit.topics = {"/camera", "/visual_controller"}
     return edit
 
 
@@ -100,6 +101,9 @@ BROKEN = {
     # name: (source scenario, edit, metadata edit, rules that must fail)
     "dropped message": ("positioning-kinematic", lambda t, k, lt, m: None if (t, k) == ("/camera", 500) else (lt, m),
                         None, {"message_counts", "step_rate", "held_inputs"}),
+    "dropped display message": ("positioning-kinematic",
+                                lambda t, k, lt, m: None if (t, k) == ("/tf", 5) else (lt, m), None,
+                                {"message_counts"}),
     "wrong delay": ("tracking-kinematic", shift_one_frame("s"), None, {"camera_delay"}),
     "delay recorded wrong": ("tracking-kinematic", None,
                              lambda r: r["parameters"].update(camera=json.dumps(
@@ -112,7 +116,7 @@ BROKEN = {
                               {"camera_delay", "held_inputs"}),
     "input not held": ("tracking-compensated", on("/plant", 3000, add("q_dot_ref", 1, 1e-12)), None,
                        {"held_inputs"}),
-    "tool off its kinematics": ("positioning-dynamic", on("/plant", range(100, 110), add("x", 2, 1e-7)), None,
+    "tool off its kinematics": ("positioning-kinematic", on("/plant", range(100, 110), add("x", 2, 1e-7)), None,
                                 {"forward_kinematics", "camera_delay", "held_inputs"}),
     "rate off the Jacobian": ("tracking-dynamic", on("/camera", 4000, add("s_dot", 1, 1e-3)), None,
                               {"image_jacobian", "held_inputs"}),
@@ -131,8 +135,8 @@ BROKEN = {
                             {"converged"}),
     "overshoot": ("positioning-kinematic", on("/visual_controller", range(200, 400), add("s", 0, 100.0)), None,
                   {"settling", "held_inputs"}),
-    "estimates not settled": ("positioning-dynamic",
-                              on("/visual_controller", 59_000, lambda m: m.update(alpha_hat=m["alpha_hat"] * 1.05)),
+    "estimates not settled": ("positioning-kinematic",
+                              on("/visual_controller", 9_000, lambda m: m.update(alpha_hat=m["alpha_hat"] * 1.05)),
                               None, {"estimates_settled"}),
     "estimates not converging": ("tracking-kinematic",
                                  on("/visual_controller", 12_566, lambda m: m.update(theta_hat=math.radians(12.5))),
@@ -154,13 +158,20 @@ BROKEN = {
 
 @pytest.mark.parametrize("case", list(BROKEN))
 def test_rule_fails_on_a_log_broken_for_it(paper_logs, tmp_path, case):
-    source, edit, meta, expected = BROKEN[case]
-    good = report_for(path_of(paper_logs, source))
-    assert good.passed, good.table()
-    broken = rewrite(path_of(paper_logs, source), tmp_path / "broken.mcap", edit, meta)
+    source, edit, meta, expected = BROKEN[case]    # the unbroken logs pass: see the first test
+    broken = rewrite(paper_logs[source].log, tmp_path / "broken.mcap", edit, meta)
     report = report_for(broken)
     # the rule made for the damage fails, and nothing unrelated does
     assert expected <= failed(report) and failed(report) <= expected | {"readable"}, report.table()
+
+
+def test_every_check_has_a_log_broken_for_it(paper_logs):
+    covered = set()
+    for source, _, _, expected in BROKEN.values():
+        rules = paper_logs[source][0].data["validation"]
+        covered |= {rules[r]["check"] for r in expected}
+    # readable: the flipped-bytes and truncated logs below; compare_rms: the role swap above
+    assert covered | {"readable", "compare_rms"} == set(CHECKS)
 
 
 def test_damaged_bytes_fail_the_readable_rule(paper_logs, tmp_path):
@@ -207,7 +218,7 @@ def test_failed_run_log_reports_how_far_it_got(fmu_dir, tmp_path):
 
 
 def test_settling_metrics_agree_with_a_direct_computation(paper_logs):
-    log = log_reader.read_log(path_of(paper_logs, "positioning-dynamic"))
+    log = paper_logs["positioning-dynamic"].log
     metrics = settling_metrics(log)
     ch = log.channel("visual_controller")
     t, s, s_d = ch.array("t"), ch.array("s"), ch.array("s_d")
@@ -225,7 +236,7 @@ def test_settling_metrics_agree_with_a_direct_computation(paper_logs):
 
 
 def test_lyapunov_function_recomputed_from_the_spec(paper_logs):
-    log = log_reader.read_log(path_of(paper_logs, "positioning-law-b"))
+    log = paper_logs["positioning-law-b"].log
     vc = log.channel("visual_controller")
     theta, alpha = log.parameter("camera", "theta"), log.parameter("camera", "alpha")
     gamma = np.array([log.parameters("visual_controller")[f"gamma[{k}]"] for k in (1, 2, 3)])
@@ -235,13 +246,13 @@ def test_lyapunov_function_recomputed_from_the_spec(paper_logs):
                   for ek, ph in zip(e, p_hat)])
     assert V[-1] < 0.01 * V[0]
     assert np.diff(V).max() <= 1e-9 * V[0]
-    finding = next(f for f in report_for(path_of(paper_logs, "positioning-law-b")).findings if f.rule == "lyapunov")
+    finding = next(f for f in report_for(log).findings if f.rule == "lyapunov")
     assert finding.status == "pass" and f"{V[0]:.4g}" in finding.detail
 
 
 def test_lyapunov_rule_skips_law_a(paper_logs):
     rules = check_rules({"v": {"check": "lyapunov", "tolerance_rel": 1e-9}})
-    report = validate_log(log_reader.read_log(path_of(paper_logs, "positioning-kinematic")), rules)
+    report = validate_log(paper_logs["positioning-kinematic"].log, rules)
     assert report.findings[0].status == "skip" and "law A" in report.findings[0].detail
 
 
