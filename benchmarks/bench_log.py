@@ -1,0 +1,50 @@
+"""Side-by-side cost of what the log holds, on tracking-compensated, in one process.
+
+    PYTHONPATH=. python benchmarks/bench_log.py [--repeat 3] [--stop 4]
+
+Runs, interleaved so that machine drift hits all alike:
+  instances  the per-instance channels only            (--no-foxglove)
+  foxglove   plus /tf, /scene and the other Foxglove topics (the default)
+  image      plus the rendered camera image at every frame (--image)
+  image50    the image at 50 frames per second          (--image --set log.image_step=0.02)
+Prints the median wall time of each run, the log size and the ratios to `instances`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+from pathlib import Path
+
+from cosim.run import RunOptions, run_scenario
+from cosim.scenario import load_scenario
+
+CASES = {"instances": ["log.foxglove=false"], "foxglove": [], "image": ["log.image=true"],
+         "image50": ["log.image=true", "log.image_step=0.02"]}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--stop", type=float, default=4.0, help="simulated seconds per run")
+    args = p.parse_args()
+    times = {k: [] for k in CASES}
+    sizes = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(args.repeat):
+            for name, extra in CASES.items():
+                scenario = load_scenario("tracking-compensated", [f"stop_time={args.stop}"] + extra)
+                out = Path(tmp) / f"{name}.mcap"
+                summary = run_scenario(scenario, RunOptions(output=out))
+                times[name].append(summary.wall_time_s)
+                sizes[name] = out.stat().st_size
+    med = {k: statistics.median(v) for k, v in times.items()}
+    print(f"tracking-compensated, {args.stop} s simulated, median of {args.repeat} interleaved runs")
+    for k in CASES:
+        print(f"  {k:10s} {med[k]:7.3f} s  {sizes[k] / 1e6:7.2f} MB   time x{med[k] / med['instances']:.2f}  "
+              f"size x{sizes[k] / sizes['instances']:.2f}")
+
+
+if __name__ == "__main__":
+    main()
