@@ -61,9 +61,9 @@ def _cmd_run(args) -> int:
     print("\n".join(summary.lines()))
     if args.validate and summary.log_path is not None:
         from .log_reader import read_log
-        from .validate import check_rules, validate_log
+        from .validate import rules_for, validate_log
         log = read_log(summary.log_path)
-        report = validate_log(log, check_rules(log.scenario.get("validation", {})))
+        report = validate_log(log, rules_for(log))
         print()
         print(report.table())
         if summary.outcome == "complete" and not report.passed:
@@ -77,32 +77,15 @@ def _cmd_run(args) -> int:
     return EXIT_OK
 
 
-def _rules_for(log, args) -> dict:
-    """The log's own rules, then --rules files, then --set overrides, checked."""
-    from .scenario import parse_override
-    from .validate import RULES_FILE, RuleError, check_rules, load_rules_file
-
-    rules = dict(log.scenario.get("validation") or load_rules_file(RULES_FILE))
-    for path in args.rules or []:
-        for name, rule in load_rules_file(path).items():
-            rules[name] = {**rules.get(name, {}), **rule}
-    for text in args.set or []:
-        keys, value = parse_override(text)
-        if len(keys) != 2:
-            raise RuleError(f"--set {text}: expected RULE.PARAMETER=VALUE")
-        rules.setdefault(keys[0], {})[keys[1]] = value
-    return check_rules(rules)
-
-
 def _cmd_validate(args) -> int:
     import json
 
     from .log_reader import read_log
-    from .validate import validate_log
+    from .validate import rules_for, validate_log
 
     log = read_log(args.log)
     compare = [read_log(p) for p in args.compare or []]
-    report = validate_log(log, _rules_for(log, args), compare)
+    report = validate_log(log, rules_for(log, args.rules or [], args.set or []), compare)
     print(report.table())
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

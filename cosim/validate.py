@@ -33,7 +33,7 @@ from . import geometry
 from .log_reader import Log
 from .system import NS_PER_S
 
-__all__ = ["CHECKS", "Finding", "Report", "RuleError", "validate_log", "check_rules", "load_rules_file",
+__all__ = ["CHECKS", "Finding", "Report", "RuleError", "validate_log", "check_rules", "rules_for", "load_rules_file",
            "RULES_FILE"]
 
 RULES_FILE = Path(__file__).parent / "scenarios" / "_rules.toml"
@@ -159,6 +159,25 @@ def check_rules(rules: dict, where: str = "validation") -> dict[str, dict]:
         out[name] = {"check": kind, "enabled": bool(rule.get("enabled", True)),
                      "description": rule.get("description", ""), **filled}
     return out
+
+
+def rules_for(log: Log, files=(), overrides=()) -> dict[str, dict]:
+    """The rules to hold `log` to: those its run recorded (the generic file if it recorded none), then
+    the rule tables of `files` merged in by name, then `overrides` ("RULE.PARAM=VALUE"), checked."""
+    from .scenario import parse_override
+    rules = dict(log.scenario.get("validation") or load_rules_file(RULES_FILE))
+    for path in files:
+        for name, rule in load_rules_file(path).items():
+            rules[name] = {**rules.get(name, {}), **rule}
+    for text in overrides:
+        try:
+            keys, value = parse_override(text)
+        except ValueError as exc:
+            raise RuleError(str(exc)) from None
+        if len(keys) != 2:
+            raise RuleError(f"--set {text}: expected RULE.PARAMETER=VALUE")
+        rules.setdefault(keys[0], {})[keys[1]] = value
+    return check_rules(rules)
 
 
 def load_rules_file(path: str | Path) -> dict:

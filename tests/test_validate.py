@@ -300,6 +300,19 @@ def test_cli_validate_table_json_and_exit_codes(paper_logs, tmp_path):
     extra.write_text('[validation.strict]\ncheck = "error_below"\nlimit_px = 0.01\nafter_s = 1.0\n')
     added = cli("validate", log, "--rules", extra)
     assert added.returncode == 1 and "strict" in added.stdout
-    for bad in (("validate", tmp_path / "none.mcap"), ("validate", extra), ("validate", log, "--set", "x=1")):
+    for bad in (("validate", tmp_path / "none.mcap"), ("validate", extra), ("validate", log, "--set", "x=1"),
+                ("validate", log, "--set", "no-equals-sign")):
         r = cli(*bad)
         assert r.returncode == 2 and "Traceback" not in r.stderr and r.stderr.count("\n") == 1, r.stderr
+
+
+def test_cli_run_then_validate(fmu_dir, tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(REPO), "SCARA_COSIM_FMU_DIR": str(fmu_dir)}
+    args = [sys.executable, "-m", "cosim", "run", "positioning-kinematic", "--out", str(tmp_path / "pk.mcap"),
+            "--validate"]
+    ok = subprocess.run(args + ["--set", "stop_time=4"], cwd=REPO, capture_output=True, text=True, env=env)
+    assert ok.returncode == 0 and "converged" in ok.stdout and "0 failed" in ok.stdout, ok.stdout + ok.stderr
+    # a run that completes but breaks a claim: lambda 1/s has not converged by 3 s
+    slow = subprocess.run(args + ["--set", "stop_time=4", "--set", "visual_controller.lambda=[1, 1, 1]"], cwd=REPO,
+                          capture_output=True, text=True, env=env)
+    assert slow.returncode == 1 and "FAIL" in slow.stdout and "failed validation" in slow.stderr
