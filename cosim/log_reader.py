@@ -18,6 +18,8 @@ from mcap.reader import make_reader
 from mcap.records import Channel as ChannelRecord, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
+from .system import NS_PER_S
+
 try:
     from orjson import loads as _loads
 except ImportError:  # pragma: no cover
@@ -118,6 +120,18 @@ class Log:
             b, _, i = dst.partition(".")
             out.append((a, o, b, i))
         return out
+
+    def source(self, instance: str, inp: str) -> tuple[str, str] | None:
+        """(instance, output variable) feeding `instance.inp` (`inp[1]` for an array), e.g. ("plant", "x")."""
+        for src, out, dst, i in self.connections:
+            if dst == instance and i in (inp, f"{inp}[1]"):
+                return src, out.partition("[")[0]
+        return None
+
+    def times_s(self, instance: str) -> np.ndarray:
+        """Simulation times (s) of `instance`'s messages, the metadata's epoch taken off."""
+        epoch = int(self.metadata.get("run", {}).get("epoch_ns", 0))
+        return (self.channel(instance).times_ns - epoch) / NS_PER_S
 
     @property
     def name(self) -> str:

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .geometry import CameraModel
 from .log_reader import Log
-from .system import NS_PER_S
 
 __all__ = ["log_figures", "compare_figures"]
 
@@ -30,10 +30,6 @@ def _pyplot():
     return plt
 
 
-def _time(log: Log, instance: str) -> np.ndarray:
-    return (log.channel(instance).times_ns - int(log.metadata.get("run", {}).get("epoch_ns", 0))) / NS_PER_S
-
-
 def _controller(log: Log) -> str:
     names = log.instances_of("VisualController")
     if not names or log.channel(names[0]) is None or not len(log.channel(names[0])):
@@ -41,11 +37,10 @@ def _controller(log: Log) -> str:
     return names[0]
 
 
-def _camera_truth(log: Log, vc: str) -> tuple[float, float] | None:
-    cam = next((src for src, _, dst, inp in log.connections if dst == vc and inp == "s[1]"), None)
-    if cam is None:
-        return None
-    return float(log.parameter(cam, "theta")), float(log.parameter(cam, "alpha"))
+def _camera(log: Log, vc: str) -> CameraModel | None:
+    """The true camera whose features the controller `vc` receives, if the log says which."""
+    found = log.source(vc, "s")
+    return CameraModel.from_parameters(log.parameters(found[0])) if found else None
 
 
 def _save(fig, path: Path) -> Path:
@@ -63,7 +58,7 @@ def features_figure(log: Log, out: Path) -> Path:
     """Features s (camera) and s_d (desired) against time, one panel per feature (paper figs. 3, 6, 8)."""
     plt = _pyplot()
     vc = _controller(log)
-    t, ch = _time(log, vc), log.channel(vc)
+    t, ch = log.times_s(vc), log.channel(vc)
     s, s_d = ch.array("s"), ch.array("s_d")
     fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True)
     for k, (ax, (name, unit)) in enumerate(zip(axes, FEATURES)):
@@ -81,7 +76,7 @@ def error_figure(log: Log, out: Path) -> Path:
     """Image error: its norm on a log scale and its components (paper figs. 4, 7, 9)."""
     plt = _pyplot()
     vc = _controller(log)
-    t, e = _time(log, vc), log.channel(vc).array("e")
+    t, e = log.times_s(vc), log.channel(vc).array("e")
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     norm = np.linalg.norm(e, axis=1)
     a1.semilogy(t, np.maximum(norm, 1e-14), color="k", label="|e|")
@@ -102,14 +97,14 @@ def vision_estimates_figure(log: Log, out: Path) -> Path:
     """theta_hat and alpha_hat against their true values (paper figs. 5, 10)."""
     plt = _pyplot()
     vc = _controller(log)
-    t, ch = _time(log, vc), log.channel(vc)
-    truth = _camera_truth(log, vc)
+    t, ch = log.times_s(vc), log.channel(vc)
+    truth = _camera(log, vc)
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     a1.plot(t, np.degrees(ch.array("theta_hat")), label="theta_hat")
     a2.plot(t, ch.array("alpha_hat"), label="alpha_hat")
     if truth:
-        a1.axhline(math.degrees(truth[0]), color="k", ls="--", lw=1, label="theta (true)")
-        a2.axhline(truth[1], color="k", ls="--", lw=1, label="alpha (true)")
+        a1.axhline(math.degrees(truth.theta), color="k", ls="--", lw=1, label="theta (true)")
+        a2.axhline(truth.alpha, color="k", ls="--", lw=1, label="alpha (true)")
     a1.set_ylabel("theta (deg)")
     a2.set_ylabel("alpha (px)")
     a2.set_xlabel("time (s)")
@@ -121,11 +116,8 @@ def vision_estimates_figure(log: Log, out: Path) -> Path:
 
 
 def _image_size(log: Log, vc: str) -> tuple[float, float]:
-    cam = next((src for src, _, dst, inp in log.connections if dst == vc and inp == "s[1]"), None)
-    try:
-        return float(log.parameter(cam, "width")), float(log.parameter(cam, "height"))
-    except KeyError:
-        return 640.0, 480.0
+    camera = _camera(log, vc)
+    return (float(camera.width), float(camera.height)) if camera else (640.0, 480.0)
 
 
 def _image_axes(ax, width, height):
@@ -159,7 +151,7 @@ def image_plane_figure(log: Log, out: Path) -> Path:
 def velocity_error_figure(log: Log, out: Path, compensator: str) -> Path:
     """The compensator's velocity error q' - q'_d per joint (the paper's speed-error figure)."""
     plt = _pyplot()
-    t, err = _time(log, compensator), log.channel(compensator).array("q_dot_err")
+    t, err = log.times_s(compensator), log.channel(compensator).array("q_dot_err")
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for k, unit in enumerate(("rad/s", "rad/s", "m/s")):
         ax.plot(t, err[:, k], label=f"joint {k + 1} ({unit})")
@@ -175,8 +167,8 @@ def velocity_error_figure(log: Log, out: Path, compensator: str) -> Path:
 def robot_estimates_figure(log: Log, out: Path, compensator: str) -> Path:
     """The compensator's estimates X_hat relative to the true robot parameters X."""
     plt = _pyplot()
-    plant = next((src for src, _, dst, inp in log.connections if dst == compensator and inp == "q[1]"), None)
-    t, X_hat = _time(log, compensator), log.channel(compensator).array("X_hat")
+    plant = (log.source(compensator, "q") or (None,))[0]
+    t, X_hat = log.times_s(compensator), log.channel(compensator).array("X_hat")
     X = np.array([float(log.parameter(plant, k)) for k in X_NAMES]) if plant else None
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for k, name in enumerate(X_NAMES):
@@ -211,7 +203,7 @@ def compare_figures(logs: list[Log], out: Path) -> list[Path]:
     for log in logs:
         vc = _controller(log)
         norm = np.linalg.norm(log.channel(vc).array("e"), axis=1)
-        ax.semilogy(_time(log, vc), np.maximum(norm, 1e-14), lw=1, label=_title(log))
+        ax.semilogy(log.times_s(vc), np.maximum(norm, 1e-14), lw=1, label=_title(log))
     ax.axhline(1.0, color="r", lw=0.8, ls=":", label="1 px")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("|e| (px)")

@@ -192,8 +192,8 @@ def load_rules_file(path: str | Path) -> dict:
 
 
 def _times_s(log: Log, instance: str) -> np.ndarray:
-    ch = _require(log, instance)
-    return (ch.times_ns - int(log.metadata.get("run", {}).get("epoch_ns", 0))) / NS_PER_S
+    _require(log, instance)
+    return log.times_s(instance)
 
 
 def _require(log: Log, instance: str):
@@ -224,17 +224,15 @@ def _signal(log: Log, instance: str, name: str) -> np.ndarray:
 
 
 def _source(log: Log, instance: str, inp: str) -> tuple[str, str]:
-    """The (instance, output) that feeds `instance.inp[1]` (or `inp` for a scalar)."""
-    for src, out, dst, i in log.connections:
-        if dst == instance and i in (inp, f"{inp}[1]"):
-            return src, _field(out)[0]
-    raise Skip(f"nothing is connected to {instance}.{inp}")
+    """The (instance, output) that feeds `instance.inp`; Skip if nothing does."""
+    found = log.source(instance, inp)
+    if found is None:
+        raise Skip(f"nothing is connected to {instance}.{inp}")
+    return found
 
 
-def _camera_truth(log: Log, camera: str) -> dict:
-    par = lambda n: log.parameter(camera, n)  # noqa: E731
-    return {"theta": float(par("theta")), "alpha": float(par("alpha")), "o": par("o"), "t_c": par("t_c"),
-            "d_x": float(par("d_x"))}
+def _camera_truth(log: Log, camera: str) -> geometry.CameraModel:
+    return geometry.CameraModel.from_parameters(log.parameters(camera))
 
 
 def _error_norm(log: Log, instance: str) -> tuple[np.ndarray, np.ndarray]:
@@ -436,8 +434,8 @@ def check_camera_delay(log: Log, p: dict, ctx: dict):
         t_cam = _require(log, cam).times_ns
         p_src = _held(_require(log, src).times_ns, _require(log, src).array(out), t_cam)
         captured = np.maximum(np.arange(len(t_cam)) - delay, 0)     # frame index delivered at step j
-        expected = geometry.project(p_src[captured], truth["theta"], truth["alpha"], truth["o"], truth["t_c"],
-                                    truth["d_x"])
+        expected = geometry.project(p_src[captured], truth.theta, truth.alpha, truth.o, truth.t_c,
+                                    truth.d_x)
         s = _require(log, cam).array("s")
         resid = np.abs(s - expected)
         if bool(log.parameter(cam, "clip")):
@@ -525,8 +523,8 @@ def check_image_jacobian(log: Log, p: dict, ctx: dict):
         q = _held(s_ch.times_ns, s_ch.array("q"), t_cam)
         q_dot = _held(s_ch.times_ns, s_ch.array("q_dot"), t_cam)
         captured = np.maximum(np.arange(len(t_cam)) - int(log.parameter(cam, "delay_frames")), 0)
-        J = geometry.image_jacobian(q[captured], l1, l2, h, truth["t_c"], truth["d_x"])
-        D = truth["alpha"] * geometry.camera_rotation(truth["theta"])
+        J = geometry.image_jacobian(q[captured], l1, l2, h, truth.t_c, truth.d_x)
+        D = truth.alpha * geometry.camera_rotation(truth.theta)
         expected = np.einsum("ij,njk,nk->ni", D, J, q_dot[captured])
         s_dot = _require(log, cam).array("s_dot")
         scale = p["tolerance_px_s"] + p["tolerance_rel"] * np.abs(expected)
@@ -596,19 +594,19 @@ def check_estimates_settled(log: Log, p: dict, ctx: dict):
 def check_estimates_converge(log: Log, p: dict, ctx: dict):
     """The final estimate errors |theta_hat - theta|, |alpha_hat - alpha| are at most max_fraction of the initial ones."""
     vc, truth, th, al = _vision_estimates(log)
-    f_th = abs(th[-1] - truth["theta"]) / max(abs(th[0] - truth["theta"]), 1e-300)
-    f_al = abs(al[-1] - truth["alpha"]) / max(abs(al[0] - truth["alpha"]), 1e-300)
+    f_th = abs(th[-1] - truth.theta) / max(abs(th[0] - truth.theta), 1e-300)
+    f_al = abs(al[-1] - truth.alpha) / max(abs(al[0] - truth.alpha), 1e-300)
     return max(f_th, f_al) <= p["max_fraction"], f"{f_th:.3g} (theta), {f_al:.3g} (alpha)", \
         f"<= {p['max_fraction']:g} of the initial error", \
-        f"theta_hat {math.degrees(th[0]):.4g} -> {math.degrees(th[-1]):.4g} deg (true {math.degrees(truth['theta']):.4g}); " \
-        f"alpha_hat {al[0]:.4g} -> {al[-1]:.4g} px (true {truth['alpha']:.4g})"
+        f"theta_hat {math.degrees(th[0]):.4g} -> {math.degrees(th[-1]):.4g} deg (true {math.degrees(truth.theta):.4g}); " \
+        f"alpha_hat {al[0]:.4g} -> {al[-1]:.4g} px (true {truth.alpha:.4g})"
 
 
 @check("estimates_bounded", max_rel_error=REQUIRED)
 def check_estimates_bounded(log: Log, p: dict, ctx: dict):
     """Every estimate (theta_hat, alpha_hat, the compensator's X_hat) stays within max_rel_error x |truth| of its truth."""
     vc, truth, th, al = _vision_estimates(log)
-    errors = {"theta_hat": np.abs(th / truth["theta"] - 1.0), "alpha_hat": np.abs(al / truth["alpha"] - 1.0)}
+    errors = {"theta_hat": np.abs(th / truth.theta - 1.0), "alpha_hat": np.abs(al / truth.alpha - 1.0)}
     for comp in log.instances_of("Compensator"):
         plant, _ = _source(log, comp, "q")
         X = np.array([float(log.parameter(plant, k)) for k in ("d12", "a2", "a3", "m3", "a1", "d3")])
@@ -645,7 +643,7 @@ def check_lyapunov(log: Log, p: dict, ctx: dict):
     cam, _ = _source(log, vc, "s")
     truth = _camera_truth(log, cam)
     ch = _require(log, vc)
-    V = geometry.lyapunov_law_b(ch.array("e"), ch.array("p_hat"), truth["theta"], truth["alpha"],
+    V = geometry.lyapunov_law_b(ch.array("e"), ch.array("p_hat"), truth.theta, truth.alpha,
                                 log.parameter(vc, "gamma"))
     rise = float(np.max(np.diff(V), initial=0.0)) / V[0]
     return rise <= p["tolerance_rel"], f"{rise:.3g} of V(0)", f"<= {p['tolerance_rel']:g}", \
