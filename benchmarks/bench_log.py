@@ -18,7 +18,7 @@ import tempfile
 from pathlib import Path
 
 from cosim.run import RunOptions, run_scenario
-from cosim.scenario import load_scenario
+from cosim.system.scenario import load_scenario
 
 CASES = {"instances": ["log.foxglove=false"], "foxglove": [], "image": ["log.image=true"],
          "image50": ["log.image=true", "log.image_step=0.02"]}

@@ -19,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.master import Master
+from cosim.runtime.master import Master
 from cosim.run import RunOptions, run_scenario
-from cosim.scenario import load_scenario
-from cosim.slave import FMUSlave
+from cosim.system.scenario import load_scenario
+from cosim.runtime.slave import FMUSlave
 
 
 class WrappedSlave(FMUSlave):

@@ -41,9 +41,14 @@ class _Progress:
             sys.stderr.flush()
 
 
+def _load(args, overrides):
+    from .run import prepare_scenario
+
+    return prepare_scenario(args.scenario, overrides, fmu_dir=args.fmu_dir)
+
+
 def _cmd_run(args) -> int:
     from .run import RunOptions, run_scenario
-    from .scenario import load_scenario
 
     overrides = list(args.set or [])
     if args.fmi:
@@ -52,7 +57,7 @@ def _cmd_run(args) -> int:
         overrides.append(f"log.image={'true' if args.image else 'false'}")
     if args.no_foxglove:
         overrides.append("log.foxglove=false")
-    scenario = load_scenario(args.scenario, overrides, fmu_dir=args.fmu_dir)
+    scenario = _load(args, overrides)
     interactive = sys.stderr.isatty() and not os.environ.get("CI") and not args.quiet
     progress = _Progress(scenario.system.stop_ns, interactive)
     options = RunOptions(output=args.out, log=not args.no_log, debug_logging=args.debug_logging)
@@ -60,8 +65,8 @@ def _cmd_run(args) -> int:
     progress.done()
     print("\n".join(summary.lines()))
     if args.validate and summary.log_path is not None:
-        from .log_reader import read_log
-        from .validate import rules_for, validate_log
+        from .record.reader import read_log
+        from .analysis.validate import rules_for, validate_log
         log = read_log(summary.log_path)
         report = validate_log(log, rules_for(log))
         print()
@@ -80,8 +85,8 @@ def _cmd_run(args) -> int:
 def _cmd_validate(args) -> int:
     import json
 
-    from .log_reader import read_log
-    from .validate import rules_for, validate_log
+    from .record.reader import read_log
+    from .analysis.validate import rules_for, validate_log
 
     log = read_log(args.log)
     compare = [read_log(p) for p in args.compare or []]
@@ -94,8 +99,8 @@ def _cmd_validate(args) -> int:
 
 
 def _cmd_plot(args) -> int:
-    from .log_reader import read_log
-    from .plot import compare_figures, log_figures
+    from .record.reader import read_log
+    from .analysis.plot import compare_figures, log_figures
 
     log = read_log(args.log)
     out = args.out or args.log.with_name(args.log.name.split(".")[0] + "-figures")
@@ -111,10 +116,9 @@ def _cmd_plot(args) -> int:
 
 
 def _cmd_analyze(args) -> int:
-    from .analyze import analyze_scenario
-    from .scenario import load_scenario
+    from .analysis.loop import analyze_scenario
 
-    scenario = load_scenario(args.scenario, args.set or [], fmu_dir=args.fmu_dir)
+    scenario = _load(args, args.set or [])
     try:
         analysis = analyze_scenario(scenario)
     except ValueError as exc:
@@ -124,16 +128,16 @@ def _cmd_analyze(args) -> int:
 
 
 def _cmd_list(args) -> int:
-    from .scenario import _read, shipped_scenarios
+    from .system.scenario import read_scenario_file, shipped_scenarios
 
     for name, path in shipped_scenarios().items():
-        data = _read(path)
+        data = read_scenario_file(path)
         print(f"{name:24s} {data.get('stop_time', 0):8.4g} s  {data.get('description', '')}")
     return EXIT_OK
 
 
 def _cmd_build(args) -> int:
-    from . import build
+    from .fmu import build
 
     versions = (args.fmi,) if args.fmi else build.FMI_VERSIONS
     for b in build.build_all(args.fmu_dir, force=args.force, fmi_versions=versions):
@@ -142,7 +146,7 @@ def _cmd_build(args) -> int:
 
 
 def _cmd_info(args) -> int:
-    from . import build, model_description
+    from .fmu import build, model_description
 
     path = Path(args.fmu)
     if not path.is_file():
@@ -167,7 +171,7 @@ def _cmd_info(args) -> int:
 
 
 def _cmd_docs(args) -> int:
-    from . import docs
+    from .fmu import docs
 
     if args.check:
         stale = docs.stale_pages()
@@ -180,17 +184,15 @@ def _cmd_docs(args) -> int:
 
 
 def _cmd_export(args) -> int:
-    from .scenario import load_scenario
-
     if not (args.ssp or args.fmu):
         return _error("export: give --ssp OUT.ssp, --fmu OUT.fmu or both", EXIT_CONFIG)
-    scenario = load_scenario(args.scenario, args.set or [], fmu_dir=args.fmu_dir)
+    scenario = _load(args, args.set or [])
     if args.ssp:
-        from .ssp import write_ssp
+        from .export.ssp import write_ssp
 
         print(f"ssp  {write_ssp(scenario, args.ssp)}")
     if args.fmu:
-        from .closed_loop import write_closed_loop_fmu
+        from .export.closed_loop import write_closed_loop_fmu
 
         print(f"fmu  {write_closed_loop_fmu(scenario, args.fmu)}")
         if scenario.system.algorithm == "jacobi":
@@ -301,15 +303,12 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .build import BuildError
-    from .log_reader import LogError
-    from .system import ConfigError
-    from .validate import RuleError
+    from .errors import BuildError, UserError
 
     args = _parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, LogError, RuleError) as exc:
+    except UserError as exc:
         return _error(str(exc), EXIT_CONFIG)
     except BuildError as exc:
         return _error(str(exc), EXIT_FAILED)

@@ -1,4 +1,4 @@
-"""The spec's geometry in NumPy: SCARA kinematics (section 1) and the fixed camera (section 2).
+"""The model's geometry (docs/model.md) in NumPy: SCARA kinematics (section 1) and the fixed camera (section 2).
 
 The FMUs compute the physics in C; this module is the one Python implementation
 of the same equations, for what is computed from a log afterwards: validation
@@ -14,7 +14,7 @@ Frames for display (child in parent):
     base  -> link1    at height h on the base axis, turned by q1 about z
     link1 -> link2    at the end of link 1 (l1 along x), turned by q2 about z
     link2 -> tool     at the end of link 2 (l2 along x), q3 along z; turned back by -(q1 + q2),
-                      so the tool frame keeps the base's orientation: the spec's second mark
+                      so the tool frame keeps the base's orientation: the second mark of docs/model.md
                       lies d_x along the base x axis at any q
     world -> camera   at t_c; its axes are the rows of R = Rz(theta) R_ideal (x right and y down
                       in the image, z along the optical axis), the optical convention Foxglove uses
@@ -95,7 +95,7 @@ def camera_rotation(theta: float) -> np.ndarray:
 
 @dataclass(frozen=True)
 class CameraModel:
-    """The true camera of a run (spec section 2): mounting, focal length, image size."""
+    """The true camera of a run (docs/model.md section 2): mounting, focal length, image size."""
 
     theta: float                           # rad, about the optical axis
     alpha: float                           # px, focal length
@@ -133,7 +133,7 @@ class CameraModel:
 
 
 def forward_kinematics(q: np.ndarray, l1: float, l2: float, h: float) -> np.ndarray:
-    """Tool position x (m) from joints q = [q1 rad, q2 rad, q3 m] (spec eq. 1)."""
+    """Tool position x (m) from joints q = [q1 rad, q2 rad, q3 m] (docs/model.md eq. 1)."""
     q = np.asarray(q, dtype=float)
     q1, q12 = q[..., 0], q[..., 0] + q[..., 1]
     return np.stack([l1 * np.cos(q1) + l2 * np.cos(q12), l1 * np.sin(q1) + l2 * np.sin(q12), h + q[..., 2]],
@@ -150,7 +150,7 @@ def tool_velocity(q: np.ndarray, q_dot: np.ndarray, l1: float, l2: float) -> np.
 
 
 def image_jacobian(q: np.ndarray, l1: float, l2: float, h: float, t_c, d_x: float) -> np.ndarray:
-    """J(q, t_c, d_x) of spec section 2, shape (..., 3, 3): w = J q' with s' = alpha Rz(theta) R_ideal w."""
+    """J(q, t_c, d_x) of docs/model.md section 2, shape (..., 3, 3): w = J q' with s' = alpha Rz(theta) R_ideal w."""
     q = np.asarray(q, dtype=float)
     x = forward_kinematics(q, l1, l2, h)
     depth = t_c[2] - x[..., 2]
@@ -194,7 +194,7 @@ def true_p(theta: float, alpha: float) -> np.ndarray:
 
 
 def lyapunov_law_b(e: np.ndarray, p_hat: np.ndarray, theta: float, alpha: float, gamma) -> np.ndarray:
-    """V = 1/2 e^T P e + 1/2 p~^T gamma p~ of spec section 3, P = diag(p1, p1, p3), per sample."""
+    """V = 1/2 e^T P e + 1/2 p~^T gamma p~ of docs/model.md section 3, P = diag(p1, p1, p3), per sample."""
     p = true_p(theta, alpha)
     P = np.array([p[0], p[0], p[2]])
     err = np.asarray(p_hat, dtype=float) - p

@@ -9,28 +9,29 @@ removed afterwards, whatever happened.
 from __future__ import annotations
 
 import datetime as _dt
-import hashlib
 import json
 import math
 import shutil
-import subprocess
 import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 from fmpy import extract
 
-from . import __version__
-from .master import Master, RunResult
-from .foxglove_view import FoxgloveView, find_roles
-from .mcap_log import McapLog
-from .scenario import Scenario
-from .slave import FMUSlave, has_feedthrough
-from .system import NS_PER_S
+from .analysis.validate import check_scenario_rules
+from .record.foxglove_view import FoxgloveView
+from .record.mcap_log import McapLog
+from .record.metadata import run_metadata
+from .runtime.master import Master
+from .runtime.protocols import RunResult
+from .runtime.slave import FMUSlave
+from .system.scenario import Scenario, load_scenario
+from .system.system import NS_PER_S
 
-__all__ = ["RunOptions", "RunSummary", "ImageErrorStats", "run_scenario", "run_metadata", "instance_parameters", "default_log_path"]
+__all__ = ["RunOptions", "RunSummary", "ImageErrorStats", "run_scenario", "prepare_scenario", "default_log_path"]
 
 
 @dataclass
@@ -78,15 +79,14 @@ class RunSummary:
 class ImageErrorStats:
     """Observer: the norm of the visual controller's image error e, for the summary."""
 
-    def __init__(self, components):
+    def __init__(self, components, controller: str | None):
+        """`controller`: the visual controller's instance name (None: nothing to measure)."""
         self.instance, self.index = None, None
         for i, c in enumerate(components):
-            names = list(c.logged_names)
-            if all(f"e[{k}]" in names for k in (1, 2, 3)) and getattr(c, "md", None) is not None \
-                    and c.md.modelName == "VisualController":
+            if c.name == controller:
+                names = list(c.logged_names)
                 self.instance = i
                 self.index = np.array([names.index(f"e[{k}]") for k in (1, 2, 3)])
-                break
         self.instances = set() if self.instance is None else {self.instance}
         self.sum_sq, self.n, self.last, self.max = 0.0, 0, None, 0.0
 
@@ -109,56 +109,12 @@ class ImageErrorStats:
         return math.sqrt(self.sum_sq / self.n) if self.n else None
 
 
-def _git_commit() -> str:
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
-                             text=True, timeout=5)
-        return out.stdout.strip() if out.returncode == 0 else ""
-    except (OSError, subprocess.SubprocessError):
-        return ""
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def _start_value(v):
-    """A model description's start value (fmpy keeps it as text) as a number or bool."""
-    if v.type == "Real":
-        return float(v.start)
-    if v.type == "Integer":
-        return int(v.start)
-    return str(v.start).lower() in ("true", "1")
-
-
-def instance_parameters(scenario: Scenario, instance: str) -> dict:
-    """Every parameter of `instance` as it runs: the FMU's start values overridden by the scenario's."""
-    md = scenario.model_descriptions[instance]
-    values = {v.name: _start_value(v) for v in md.modelVariables if v.causality == "parameter"}
-    values.update(scenario.parameters[instance])
-    return values
-
-
-def run_metadata(scenario: Scenario) -> dict[str, dict[str, str]]:
-    """What the log records about the run, as MCAP metadata records (string maps)."""
-    system = scenario.system
-    params = {name: json.dumps(instance_parameters(scenario, name)) for name in scenario.model_descriptions}
-    return {
-        "scenario": {"name": scenario.name, "file": str(scenario.path),
-                     "overrides": json.dumps(scenario.overrides), "as_run": json.dumps(scenario.data)},
-        "parameters": params,
-        "fmus": {name: f"{Path(p).name} sha256:{_sha256(p)}" for name, p in scenario.fmu_paths.items()},
-        "run": {"package": "scara-cosim", "version": __version__, "git_commit": _git_commit(),
-                "algorithm": system.algorithm, "base_step_ns": str(system.base_step_ns),
-                "fmi_version": str(scenario.data.get("fmi_version", 2)),
-                "start_ns": str(system.start_ns), "stop_ns": str(system.stop_ns), "epoch_ns": "0",
-                "seed": str(scenario.data.get("seed", 0)),
-                "instances": json.dumps([{"name": i.name, "fmu": i.fmu, "step_ns": i.step_ns,
-                                          "feedthrough": has_feedthrough(scenario.model_descriptions[i.name])}
-                                         for i in system.instances]),
-                "connections": json.dumps([str(c) for c in system.connections]),
-                "created_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")},
-    }
+def prepare_scenario(ref: str | Path, overrides: Sequence[str] = (), fmu_dir: Path | None = None) -> Scenario:
+    """Load a scenario (`system.scenario.load_scenario`) and check its validation rules too, so that
+    everything wrong with it is reported before anything runs."""
+    scenario = load_scenario(ref, overrides, fmu_dir=fmu_dir)
+    check_scenario_rules(scenario)
+    return scenario
 
 
 def default_log_path(scenario: Scenario) -> Path:
@@ -178,14 +134,14 @@ def run_scenario(scenario: Scenario, options: RunOptions = RunOptions(), progres
         components = [FMUSlave(i.name, scenario.model_descriptions[i.name], unzipped[scenario.fmu_paths[i.name]],
                                scenario.parameters[i.name], debug_logging=options.debug_logging)
                       for i in system.instances]
-        stats = ImageErrorStats(components)
+        stats = ImageErrorStats(components, system.roles.visual_controller)
         observers = [stats]
         if options.log:
             path = Path(options.output) if options.output else default_log_path(scenario)
             metadata = run_metadata(scenario)
             log = McapLog(path, components, metadata, flush_every=options.flush_every)
-            roles = find_roles(system) if scenario.log.foxglove else None
-            if roles is not None:
+            roles = system.roles
+            if scenario.log.foxglove and roles.plant is not None:
                 # before the log: the view's last messages must precede the log's end
                 parameters = {name: json.loads(v) for name, v in metadata["parameters"].items()}
                 observers.append(FoxgloveView(log, system, components, roles, parameters, scenario.log))

@@ -6,10 +6,12 @@ from pathlib import Path
 
 import pytest
 
-from cosim import build, log_reader
-from cosim.fmu_spec import COMPONENT_FOLDERS
+from cosim.fmu import build
+
+from cosim.record import reader as log_reader
+from cosim.fmu.spec import COMPONENT_FOLDERS
 from cosim.run import RunOptions, run_scenario
-from cosim.scenario import load_scenario, shipped_scenarios
+from cosim.system.scenario import load_scenario, shipped_scenarios
 
 
 @pytest.fixture(scope="session")

@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 
 from cosim.run import RunOptions, run_scenario
-from cosim.scenario import Scenario
+from cosim.system.scenario import Scenario
 
 from logread import read_log
 

@@ -1,4 +1,4 @@
-"""Fake components for driving `cosim.master.Master` without FMUs.
+"""Fake components for driving `cosim.runtime.master.Master` without FMUs.
 
 Every call a fake receives is appended to a shared `log` list as a tuple
 ``(instance name, call, *details)`` so tests can assert the order of calls:
@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cosim.master import ComponentError
+from cosim.errors import ComponentError
 
 MS = 1_000_000  # ns
 

@@ -7,7 +7,7 @@ from pathlib import Path
 from mcap.writer import CompressionType, Writer
 from orjson import dumps
 
-from cosim.log_reader import Log
+from cosim.record.reader import Log
 
 
 def rewrite(log: Log, dst: Path, edit=None, metadata=None) -> Path:

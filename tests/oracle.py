@@ -1,4 +1,4 @@
-"""Independent NumPy reference of /work/shared/spec/model.md (sections 1-4 and 6) for checking the FMUs."""
+"""Independent NumPy reference of the model in docs/model.md (sections 1-4 and 6) for checking the FMUs."""
 
 import numpy as np
 

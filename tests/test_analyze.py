@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from cosim.analyze import analyze_scenario, loop_model, max_stable_gain
+from cosim.analysis.loop import analyze_scenario, loop_model, max_stable_gain
 from cosim.run import RunOptions, run_scenario
-from cosim.scenario import load_scenario
+from cosim.system.scenario import load_scenario
 
 
 def closed_form_limit(T, d):

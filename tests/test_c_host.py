@@ -16,7 +16,7 @@ import pytest
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import oracle as o  # noqa: E402
 
-from cosim import build  # noqa: E402
+from cosim.fmu import build  # noqa: E402
 
 HOST_SOURCE = Path(__file__).parent / "host" / "fmu_host.c"
 H = 1e-3          # s, communication step

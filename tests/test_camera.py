@@ -1,4 +1,4 @@
-"""Camera FMU (spec section 2, section 6 row "camera") against the NumPy oracle."""
+"""Camera FMU (docs/model.md section 2, section 6 row "camera") against the NumPy oracle."""
 
 import os
 import re

@@ -20,8 +20,8 @@ from fmpy import read_model_description, simulate_fmu
 from fmpy.validation import validate_fmu
 
 from cosim import cli
-from cosim.closed_loop import write_closed_loop_fmu
-from cosim.scenario import load_scenario
+from cosim.export.closed_loop import write_closed_loop_fmu
+from cosim.system.scenario import load_scenario
 
 from engines import ROUND_OFF, fmu_in_ecos, fmu_in_libcosim, ours
 

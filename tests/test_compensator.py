@@ -1,4 +1,4 @@
-"""Compensator FMU (spec section 4, section 6 row "compensator") against the NumPy oracle."""
+"""Compensator FMU (docs/model.md section 4, section 6 row "compensator") against the NumPy oracle."""
 
 import os
 import re
@@ -39,7 +39,7 @@ def close(a, b, what=""):
 
 
 def test_defaults_are_the_spec_values(fmu_paths):
-    """K = 200 I, gamma_dyn^-1 = 1e-5 I, tau_f = 1 ms, X_hat(0) = 1.5 X (spec section 4)."""
+    """K = 200 I, gamma_dyn^-1 = 1e-5 I, tau_f = 1 ms, X_hat(0) = 1.5 X (docs/model.md section 4)."""
     with comp(fmu_paths) as c:
         np.testing.assert_array_equal(c.get("K"), 200.0)
         np.testing.assert_array_equal(c.get("gamma_dyn_inv"), 1e-5)
@@ -99,7 +99,7 @@ def test_steps_match_iterated_oracle(fmu_paths, h):
 
 
 def test_regressor_identity(fmu_paths):
-    """The FMU's q'_ref equals M(q, X_hat) nu + C(q, q', X_hat) q'_d (spec eq. 30) with the FMU's
+    """The FMU's q'_ref equals M(q, X_hat) nu + C(q, q', X_hat) q'_d (docs/model.md eq. 30) with the FMU's
     own nu and X_hat, after some adaptation."""
     params = random_params()
     with comp(fmu_paths, **params) as c:

@@ -22,8 +22,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cosim.scenario import load_scenario
-from cosim.ssp import PARAMETER_SET, write_ssp
+from cosim.system.scenario import load_scenario
+from cosim.export.ssp import PARAMETER_SET, write_ssp
 
 from engines import REQUIRE_ENV, ROUND_OFF, ecos_run, libcosim_run, ours, require
 

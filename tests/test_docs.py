@@ -6,8 +6,11 @@ import re
 import fmpy
 import pytest
 
-from cosim import cli, docs
-from cosim.fmu_spec import COMPONENT_FOLDERS, COMPONENTS_DIR, SpecError, load_component
+from cosim import cli
+
+from cosim.fmu import docs
+from cosim.errors import SpecError
+from cosim.fmu.spec import COMPONENT_FOLDERS, COMPONENTS_DIR, load_component
 
 FOLDERS = {"Plant": "plant", "Camera": "camera", "Target": "target",
            "VisualController": "visual_controller", "Compensator": "compensator"}

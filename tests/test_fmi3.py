@@ -19,9 +19,10 @@ import oracle as o  # noqa: E402
 from fmu_driver import ERROR, FMICallException, FMUInstance  # noqa: E402
 from logread import read_log  # noqa: E402
 
-from cosim import model_description  # noqa: E402
+from cosim.fmu import model_description  # noqa: E402
 from cosim.run import RunOptions, run_scenario  # noqa: E402
-from cosim.scenario import ScenarioError, load_scenario  # noqa: E402
+from cosim.errors import ScenarioError  # noqa: E402
+from cosim.system.scenario import load_scenario  # noqa: E402
 
 NAMES = ["Plant", "Camera", "Target", "VisualController", "Compensator"]
 
@@ -229,7 +230,6 @@ def test_fmu_state_round_trip(any_fmu_paths):
 # ---------------------------------------------------------------- command line
 def test_cli_runs_the_fmi3_build(fmu_dir, fmi3_fmu_paths, tmp_path, capsys):
     from cosim import cli
-
     out = tmp_path / "run.mcap"
     code = cli.main(["run", "tracking-kinematic", "--fmi", "3", "--set", "stop_time=0.05", "--out", str(out),
                      "--fmu-dir", str(fmu_dir), "--quiet"])
@@ -242,7 +242,6 @@ def test_cli_runs_the_fmi3_build(fmu_dir, fmi3_fmu_paths, tmp_path, capsys):
 
 def test_cli_rejects_an_unknown_fmi_version(capsys):
     from cosim import cli
-
     with pytest.raises(SystemExit) as exc:
         cli.main(["run", "tracking-kinematic", "--fmi", "4"])
     assert exc.value.code == 2
@@ -253,7 +252,6 @@ def test_cli_build_covers_both_versions(fmu_dir, fmi3_fmu_paths, capsys):
     """`build` (both versions) and `build --fmi 3` on the session's up-to-date folder: nothing is
     recompiled, and each FMU is reported where its version lives."""
     from cosim import cli
-
     capsys.readouterr()
     assert cli.main(["build", "--fmu-dir", str(fmu_dir)]) == 0
     lines = capsys.readouterr().out.splitlines()

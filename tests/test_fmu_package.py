@@ -18,8 +18,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import oracle as o  # noqa: E402
 from fmu_driver import FMUInstance  # noqa: E402
 
-from cosim import build, model_description  # noqa: E402
-from cosim.fmu_spec import COMPONENTS_DIR, load_component  # noqa: E402
+from cosim.fmu import build, model_description  # noqa: E402
+from cosim.fmu.spec import COMPONENTS_DIR, load_component  # noqa: E402
 
 FOLDERS = {"Plant": "plant", "Camera": "camera", "Target": "target",
            "VisualController": "visual_controller", "Compensator": "compensator"}

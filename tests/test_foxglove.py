@@ -17,16 +17,17 @@ import numpy as np
 import pytest
 
 import oracle
-from cosim.camera_image import ImageEncoder
+from cosim.record.image import ImageEncoder
 from cosim.cli import main as cli_main
 from cosim.geometry import CameraModel, quat_from_matrix
 from cosim.run import RunOptions, run_scenario
-from cosim.scenario import ScenarioError, load_scenario
+from cosim.errors import ScenarioError
+from cosim.system.scenario import load_scenario
 from logread import read_log
 
 REPO = Path(__file__).resolve().parent.parent
 NODE_DIR = REPO / "tests" / "node"
-SCHEMA_DIR = Path(str(resources.files("cosim") / "foxglove_schemas"))
+SCHEMA_DIR = Path(str(resources.files("cosim.record") / "schemas"))
 FOXGLOVE_TOPICS = {"/tf": "foxglove.FrameTransforms", "/scene": "foxglove.SceneUpdate",
                    "/camera/image": "foxglove.RawImage", "/camera/annotations": "foxglove.ImageAnnotations",
                    "/camera/calibration": "foxglove.CameraCalibration"}
@@ -216,7 +217,7 @@ def test_transforms_reproduce_the_tool_position_of_the_plant(logs):
 
 def test_camera_frame_and_calibration_project_the_tool_like_the_spec(logs):
     """The true tool point through /tf's camera pose and /camera/calibration's K lands where the
-    oracle's camera model (spec section 2, theta included) puts it."""
+    oracle's camera model (docs/model.md section 2, theta included) puts it."""
     log = logs["log"]
     cam = _params(log, "camera")
     calib = log["messages"]["/camera/calibration"][0][1]
@@ -375,7 +376,7 @@ def _panels(node):
 
 
 def test_layout_panels_refer_to_logged_topics_and_fields(logs):
-    layout = json.loads((resources.files("cosim") / "foxglove_layout.json").read_text())
+    layout = json.loads((resources.files("cosim.record") / "layout.json").read_text())
     log = logs["log"]
     panels = _panels(layout["layout"])
     assert sorted(panels) == sorted(layout["configById"])

@@ -1,4 +1,4 @@
-"""The co-simulation master (cosim/master.py) against spec section 6, with fake components.
+"""The co-simulation master (cosim/master.py) against docs/model.md section 6, with fake components.
 
 Conventions in the hand derivations below: tick k is t = k ms; the base step is
 1 ms unless stated; "Counter(3)" means a Counter stepping every 3 ms. A Counter's
@@ -15,8 +15,10 @@ import math
 import numpy as np
 import pytest
 
-from cosim.master import ComponentError, Master, RunResult, data_flow_order
-from cosim.system import ConfigError, Connection, Instance, System
+from cosim.errors import ComponentError, ConfigError
+from cosim.runtime.master import Master
+from cosim.runtime.protocols import RunResult
+from cosim.system.system import Connection, Instance, System, data_flow_order
 
 from fakes import MS, Counter, Failing, Gain, Recorder, RecordingObserver, component_error
 

@@ -122,7 +122,7 @@ def test_ik_inverts_fk():
 
 
 def test_ik_task_points_elbow_positive():
-    """The spec's initial positions are reachable, give q2 > 0 and q3 <= 0, and map back through fk."""
+    """The initial positions of docs/model.md are reachable, give q2 > 0 and q3 <= 0, and map back through fk."""
     for x in ([0.63, 0.22, 0.35], [0.31, -0.61, 0.45], [0.523, 0.278, 0.423]):
         q = o.ik(x)
         assert q[1] > 0.0 and q[2] <= 0.0

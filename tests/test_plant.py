@@ -1,4 +1,4 @@
-"""Plant FMU (spec section 1, section 6 row "plant") against the NumPy oracle."""
+"""Plant FMU (docs/model.md section 1, section 6 row "plant") against the NumPy oracle."""
 
 import os
 import re
@@ -37,7 +37,7 @@ def params_X(X):
 
 # ---------------------------------------------------------------- defaults
 def test_defaults_are_the_spec_values(fmu_paths):
-    """l1, l2, h, X and q0 = ik(positioning start, elbow q2 > 0) as in spec sections 1 and 5."""
+    """l1, l2, h, X and q0 = ik(positioning start, elbow q2 > 0) as in docs/model.md sections 1 and 5."""
     with plant(fmu_paths) as p:
         assert (p.get("l1"), p.get("l2"), p.get("h")) == (o.L1, o.L2, o.H)
         np.testing.assert_array_equal([p.get(n) for n in X_NAMES], o.X_TRUE)

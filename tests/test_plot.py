@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from cosim.plot import compare_figures, log_figures
-from cosim.scenario import shipped_scenarios
+from cosim.analysis.plot import compare_figures, log_figures
+from cosim.system.scenario import shipped_scenarios
 
 REPO = Path(__file__).resolve().parent.parent
 BASIC = {"features.png", "error.png", "vision_estimates.png", "image_plane.png"}

@@ -15,7 +15,7 @@ from fmpy import read_model_description
 
 import oracle
 from cosim.run import RunOptions, run_scenario
-from cosim.scenario import load_scenario, shipped_scenarios
+from cosim.system.scenario import load_scenario, shipped_scenarios
 from logread import read_log
 
 REPO = Path(__file__).resolve().parent.parent

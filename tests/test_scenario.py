@@ -4,8 +4,10 @@ from pathlib import Path
 
 import pytest
 
-from cosim import cli, slave
-from cosim.scenario import SCENARIO_DIR, load_scenario
+from cosim import cli
+
+from cosim.runtime import slave
+from cosim.system.scenario import SCENARIO_DIR, load_scenario
 
 BASE = f'extends = "{SCENARIO_DIR / "positioning-kinematic.toml"}"\n'
 

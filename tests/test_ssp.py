@@ -19,8 +19,8 @@ from lxml import etree
 
 import oracle
 from cosim import cli
-from cosim.scenario import _read, load_scenario, shipped_scenarios
-from cosim.ssp import PARAMETER_SET, SSD_NAME, write_ssp
+from cosim.system.scenario import load_scenario, read_scenario_file, shipped_scenarios
+from cosim.export.ssp import PARAMETER_SET, SSD_NAME, write_ssp
 
 SCHEMA_DIR = Path(__file__).parent / "data" / "ssp-schema"
 NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -71,7 +71,7 @@ def test_every_shipped_scenario_exports_a_schema_valid_ssd(name, tmp_path, fmu_d
 
 def test_ssd_structure_matches_the_scenario_and_the_fmus(tmp_path, fmu_dir):
     scenario, _, files = export("tracking-compensated", tmp_path, fmu_dir, ["stop_time=2"])
-    raw = _read(scenario.path)
+    raw = read_scenario_file(scenario.path)
     doc = etree.fromstring(files[SSD_NAME])
     comps = {c.get("name"): c for c in doc.find("ssd:System/ssd:Elements", NS)}
     assert list(comps) == list(raw["instances"])
@@ -128,7 +128,7 @@ def test_steps_and_experiment_in_osp_annotations(tmp_path, fmu_dir):
     assert text.startswith('<?xml version="1.0" encoding="UTF-8"?>\n<ssd:SystemStructureDescription ')
     assert 'version="1.0"' in text.splitlines()[1]
     doc = etree.fromstring(files[SSD_NAME])
-    raw = _read(load_scenario("realistic-200fps", fmu_dir=fmu_dir).path)
+    raw = read_scenario_file(load_scenario("realistic-200fps", fmu_dir=fmu_dir).path)
     for comp in doc.find("ssd:System/ssd:Elements", NS):
         hint = comp.find("ssd:Annotations/ssc:Annotation[@type='com.opensimulationplatform']/osp:StepSizeHint", NS)
         assert float(hint.get("value")) == raw["instances"][comp.get("name")]["step"]

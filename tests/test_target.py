@@ -1,4 +1,4 @@
-"""Target FMU (spec section 5, section 6 row "target") against the NumPy oracle."""
+"""Target FMU (docs/model.md section 5, section 6 row "target") against the NumPy oracle."""
 
 import os
 import sys
@@ -10,7 +10,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import oracle as o  # noqa: E402
 from fmu_driver import ERROR, FMICallException, FMUInstance  # noqa: E402
 
-CENTRE = np.array([0.540, -0.046, 0.423])  # m, spec section 5
+CENTRE = np.array([0.540, -0.046, 0.423])  # m, docs/model.md section 5
 # Same closed form in C and NumPy, values O(1) m and O(4) m/s, arguments 24 t <= 100 rad:
 # round-off of sin/cos of the same double argument is a few ulp, so 1e-13 absolute.
 TOL = 1e-13
@@ -91,7 +91,7 @@ def test_spiral_rates_and_height(fmu_paths):
 
 def test_fixed_point(fmu_paths):
     """shape = 0: x_d = centre and x_d' = 0 at every time."""
-    c2 = [0.31, -0.61, 0.45]  # the positioning target of spec section 5
+    c2 = [0.31, -0.61, 0.45]  # the positioning target of docs/model.md section 5
     for _, x, xd in walk(fmu_paths, 10, shape=0, centre=c2):
         np.testing.assert_array_equal(x, c2)
         np.testing.assert_array_equal(xd, 0.0)

@@ -10,9 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim import log_reader
-from cosim.scenario import ScenarioError, load_scenario, shipped_scenarios
-from cosim.validate import CHECKS, RuleError, check_rules, settling_metrics, validate_log
+from cosim.record import reader as log_reader
+from cosim.analysis.validate import CHECKS, check_rules, settling_metrics, validate_log
+from cosim.errors import RuleError, ScenarioError
+from cosim.run import prepare_scenario
+from cosim.system.scenario import load_scenario, shipped_scenarios
 from logedit import chain, on, rewrite
 
 REPO = Path(__file__).resolve().parent.parent
@@ -272,11 +274,15 @@ def test_malformed_rules_are_rejected_with_the_reason(rules, message):
         check_rules(rules)
 
 
-def test_a_scenario_with_a_bad_rule_fails_to_load(tmp_path, fmu_dir):
+def test_a_scenario_with_a_bad_rule_fails_before_it_runs(tmp_path, fmu_dir):
     f = tmp_path / "s.toml"
     f.write_text('extends = "positioning-kinematic"\n[validation.converged]\nlimit_pix = 2\n')
     with pytest.raises(ScenarioError, match=r"validation.converged.*limit_pix"):
-        load_scenario(f, fmu_dir=fmu_dir)
+        prepare_scenario(f, fmu_dir=fmu_dir)
+    out = tmp_path / "never.mcap"
+    run = cli("run", f, "--out", out, "--fmu-dir", fmu_dir)
+    assert run.returncode == 2 and "validation.converged" in run.stderr and "Traceback" not in run.stderr
+    assert not out.exists() and not out.with_name(out.name + ".partial").exists()
 
 
 def cli(*args):

@@ -1,4 +1,4 @@
-"""VisualController FMU (spec section 3, section 6 row "visual controller") against the oracle."""
+"""VisualController FMU (docs/model.md section 3, section 6 row "visual controller") against the oracle."""
 
 import os
 import re

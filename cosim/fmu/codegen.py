@@ -18,8 +18,8 @@ import hashlib
 import uuid
 from xml.sax.saxutils import quoteattr
 
-from . import __version__
-from .fmu_spec import ComponentSpec
+from .. import __version__
+from .spec import ComponentSpec
 
 __all__ = ["instantiation_token", "variables_header", "variables_source", "model_description",
            "UNITS", "FMI3_TYPES"]

@@ -26,8 +26,10 @@ from pathlib import Path
 
 import fmpy
 
-from . import __version__, codegen
-from .fmu_spec import COMPONENT_FOLDERS, COMPONENTS_DIR, ComponentSpec, load_component
+from .. import __version__
+from ..errors import BuildError
+from . import codegen
+from .spec import COMPONENT_FOLDERS, COMPONENTS_DIR, ComponentSpec, load_component
 
 __all__ = ["BuildError", "BuiltFMU", "build_component", "build_all", "default_fmu_dir", "fmu_file",
            "version_dir", "write_zip", "PLATFORMS", "FMI_HEADER_DIRS", "FRAMEWORK_SOURCES", "CFLAGS", "FMI_VERSIONS"]
@@ -46,9 +48,6 @@ headers (v3.0.2, kept with their licence in components/fmi/fmi3_headers)."""
 PLATFORMS = {2: "linux64", 3: "x86_64-linux"}
 """binaries/ folder names of this platform: FMI 2.0 and FMI 3.0 name it differently."""
 
-
-class BuildError(RuntimeError):
-    """A component could not be generated or compiled."""
 
 
 @dataclass(frozen=True)

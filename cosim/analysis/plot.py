@@ -14,12 +14,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .geometry import CameraModel
-from .log_reader import Log
+from ..geometry import CameraModel
+from ..record.reader import Log
+from ..roles import ROBOT_PARAMETERS
 
 __all__ = ["log_figures", "compare_figures"]
 
-X_NAMES = ("d12", "a2", "a3", "m3", "a1", "d3")
+X_NAMES = ROBOT_PARAMETERS
 FEATURES = (("x1", "px"), ("y1", "px"), ("d_I", "px"))
 
 
@@ -31,10 +32,10 @@ def _pyplot():
 
 
 def _controller(log: Log) -> str:
-    names = log.instances_of("VisualController")
-    if not names or log.channel(names[0]) is None or not len(log.channel(names[0])):
+    name = log.roles.visual_controller
+    if name is None or log.channel(name) is None or not len(log.channel(name)):
         raise ValueError(f"{log.path}: no visual controller messages to plot")
-    return names[0]
+    return name
 
 
 def _camera(log: Log, vc: str) -> CameraModel | None:
@@ -188,10 +189,9 @@ def log_figures(log: Log, out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     paths = [features_figure(log, out), error_figure(log, out), vision_estimates_figure(log, out),
              image_plane_figure(log, out)]
-    for comp in log.instances_of("Compensator"):
-        if log.channel(comp) is not None and len(log.channel(comp)):
-            paths += [velocity_error_figure(log, out, comp), robot_estimates_figure(log, out, comp)]
-            break
+    comp = log.roles.compensator
+    if comp is not None and log.channel(comp) is not None and len(log.channel(comp)):
+        paths += [velocity_error_figure(log, out, comp), robot_estimates_figure(log, out, comp)]
     return paths
 
 

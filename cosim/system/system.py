@@ -7,14 +7,14 @@ loader builds it from a TOML file. Time is integer nanoseconds throughout.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Sequence
 
-__all__ = ["Instance", "Connection", "System", "ConfigError", "NS_PER_S", "seconds_to_ns"]
+from ..errors import ConfigError
+from ..roles import Roles, find_roles
+
+__all__ = ["Instance", "Connection", "System", "NS_PER_S", "seconds_to_ns", "data_flow_order"]
 
 NS_PER_S = 1_000_000_000
-
-
-class ConfigError(ValueError):
-    """A system or scenario that cannot run: the message names the cause."""
 
 
 def seconds_to_ns(seconds: float, what: str) -> int:
@@ -58,6 +58,12 @@ class System:
     start_ns: int = 0
     algorithm: str = "gauss-seidel"          # or "jacobi"
 
+    @property
+    def roles(self) -> Roles:
+        """Which instance is the plant, the camera, the controller, ... (see `cosim.roles`)."""
+        return find_roles([(i.name, i.fmu) for i in self.instances],
+                          [(c.source, c.output, c.target, c.input) for c in self.connections])
+
     def instance(self, name: str) -> Instance:
         for inst in self.instances:
             if inst.name == name:
@@ -91,3 +97,28 @@ class System:
             if key in seen:
                 raise ConfigError(f"input {c.target}.{c.input} is driven twice: by {seen[key]} and by {c}")
             seen[key] = c
+
+
+def data_flow_order(names: Sequence[str], feedthrough: Sequence[bool],
+                    edges: Sequence[tuple[int, int]]) -> list[int]:
+    """Topological order of the instances with feedthrough (stable in declaration order).
+
+    `edges` are (source, target) instance indices of connections. Only edges into
+    a feedthrough instance constrain the order; a cycle among them is an
+    algebraic loop and raises ConfigError naming it.
+    """
+    deps = {i: set() for i, ft in enumerate(feedthrough) if ft}
+    for src, dst in edges:
+        if dst in deps and src in deps and src != dst:
+            deps[dst].add(src)
+        elif dst in deps and src == dst:
+            raise ConfigError(f"algebraic loop: {names[dst]} feeds itself through direct feedthrough")
+    order, done = [], set()
+    while len(order) < len(deps):
+        ready = [i for i in sorted(deps) if i not in done and deps[i] <= done]
+        if not ready:
+            loop = [names[i] for i in sorted(deps) if i not in done]
+            raise ConfigError("algebraic loop of direct-feedthrough connections among: " + ", ".join(loop))
+        order.append(ready[0])
+        done.add(ready[0])
+    return order

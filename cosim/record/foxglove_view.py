@@ -1,6 +1,6 @@
 """The Foxglove view: an observer adding 3-D, camera-image and plot topics to the MCAP log.
 
-Topics (JSON, official Foxglove schemas; `cosim.foxglove` builds the messages):
+Topics (JSON, official Foxglove schemas; `cosim.record.messages` builds the messages):
 
     /tf                   foxglove.FrameTransforms  world, base, link1, link2, tool, camera, target;
                                                     every `display_step` (default: the plant's step)
@@ -27,52 +27,20 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
-from . import foxglove as fx
-from .camera_image import ImageEncoder
-from .geometry import CameraModel, Transform
+from ..geometry import CameraModel, Transform
+from ..roles import Roles
+from ..system.scenario import LogSettings
+from ..system.system import System
+from . import messages as fx
+from .image import ImageEncoder
 from .mcap_log import McapLog, dumps
-from .scenario import LogSettings
-from .system import System
 
-__all__ = ["Roles", "find_roles", "FoxgloveView"]
+__all__ = ["FoxgloveView"]
 
 _MAX_PATH_POINTS = 2000
-
-
-@dataclass
-class Roles:
-    """Which instance plays which part (names; None when the system has no such part)."""
-
-    plant: str
-    camera: str | None = None            # the camera watching the plant's tool
-    target: str | None = None
-    target_camera: str | None = None     # the camera watching the target (desired features)
-    visual_controller: str | None = None
-
-
-def find_roles(system: System) -> Roles | None:
-    """Identify the parts by FMU model and connections; None when there is no Plant to draw."""
-    def by_fmu(model: str) -> list[str]:
-        return [i.name for i in system.instances if i.fmu == model]
-
-    plants = by_fmu("Plant")
-    if not plants:
-        return None
-    targets = by_fmu("Target")
-    roles = Roles(plant=plants[0], target=targets[0] if targets else None)
-    for cam in by_fmu("Camera"):
-        sources = {c.source for c in system.connections if c.target == cam and c.input.startswith("p[")}
-        if roles.plant in sources and roles.camera is None:
-            roles.camera = cam
-        elif roles.target in sources and roles.target_camera is None:
-            roles.target_camera = cam
-    controllers = by_fmu("VisualController")
-    roles.visual_controller = controllers[0] if controllers else None
-    return roles
 
 
 def _picker(names, key: str, size: int) -> np.ndarray:

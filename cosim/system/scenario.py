@@ -12,7 +12,6 @@ loaded; each problem is one ScenarioError naming the file, the key and the reaso
 
 from __future__ import annotations
 
-import copy
 import math
 import zlib
 from dataclasses import dataclass, field
@@ -22,19 +21,14 @@ from pathlib import Path
 import numpy as np
 from fmpy.model_description import ModelDescription
 
-from . import build, model_description
-from .master import data_flow_order
-from .slave import has_feedthrough
-from .system import NS_PER_S, ConfigError, Connection, Instance, System, seconds_to_ns
-from .validate import RuleError, check_rules
+from .. import config
+from ..errors import ConfigError, ScenarioError
+from ..fmu import build, model_description
+from ..fmu.model_description import has_feedthrough, start_value
+from .system import NS_PER_S, Connection, Instance, System, data_flow_order, seconds_to_ns
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib
-
-__all__ = ["Scenario", "ScenarioError", "LogSettings", "load_scenario", "shipped_scenarios", "parse_override",
-           "SCENARIO_DIR"]
+__all__ = ["Scenario", "LogSettings", "load_scenario", "read_scenario_file", "resolve_scenario", "shipped_scenarios",
+           "instance_parameters", "SCENARIO_DIR"]
 
 SCENARIO_DIR = Path(str(resources.files("cosim") / "scenarios"))
 TOP_KEYS = {"extends": str, "name": str, "description": str, "paper": str, "stop_time": float,
@@ -44,13 +38,6 @@ INSTANCE_KEYS = {"fmu": str, "step": float, "parameters": dict}
 # the [log] table: what the MCAP log holds besides the per-instance channels (see cosim.foxglove_view)
 LOG_KEYS = {"foxglove": bool, "image": bool, "display_step": float, "scene_step": float, "image_step": float}
 
-
-class ScenarioError(ConfigError):
-    """A scenario that cannot run. str() is the one-line message for the user."""
-
-    def __init__(self, file: str | Path, key: str, reason: str):
-        self.file, self.key, self.reason = str(file), key, reason
-        super().__init__(f"{file}: {key}: {reason}")
 
 
 @dataclass
@@ -89,7 +76,8 @@ def shipped_scenarios() -> dict[str, Path]:
     return {p.stem: p for p in sorted(SCENARIO_DIR.glob("*.toml")) if not p.name.startswith("_")}
 
 
-def _resolve(ref: str, relative_to: Path | None = None) -> Path:
+def resolve_scenario(ref: str, relative_to: Path | None = None) -> Path:
+    """The file a scenario reference names: next to `relative_to`, as given, or a shipped scenario."""
     candidates = []
     if relative_to is not None:
         candidates += [relative_to / ref, relative_to / f"{ref}.toml"]
@@ -101,52 +89,14 @@ def _resolve(ref: str, relative_to: Path | None = None) -> Path:
     raise ScenarioError(ref, "scenario", f"no such file or shipped scenario (shipped: {names})")
 
 
-def _merge(base: dict, over: dict) -> dict:
-    out = copy.deepcopy(base)
-    for k, v in over.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
-    return out
-
-
-def _read(path: Path, chain: tuple = ()) -> dict:
-    if path in chain:
-        raise ScenarioError(path, "extends", "extends itself through " + " -> ".join(p.name for p in chain))
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(path, "toml", str(exc)) from exc
-    except OSError as exc:
-        raise ScenarioError(path, "file", exc.strerror or str(exc)) from exc
-    if "extends" in data:
-        if not isinstance(data["extends"], str):
-            raise ScenarioError(path, "extends", "must be a scenario name or file")
-        base = _read(_resolve(data["extends"], path.parent), chain + (path,))
-        base.pop("name", None)
-        data = _merge(base, {k: v for k, v in data.items() if k != "extends"})
-    return data
-
-
-def read_toml(path: Path) -> dict:
-    """A scenario (or rules) file with its `extends` chain merged in, unchecked."""
-    return _read(Path(path).resolve())
-
-
-def parse_override(text: str) -> tuple[list[str], object]:
-    """``camera.delay_frames=2`` -> (["camera", "delay_frames"], 2); the value is TOML (strings may be bare)."""
-    if "=" not in text:
-        raise ValueError(f"--set {text!r}: expected KEY=VALUE")
-    key, raw = text.split("=", 1)
-    key, raw = key.strip(), raw.strip()
-    try:
-        value = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
-        value = raw
-    return key.split("."), value
+def read_scenario_file(path: str | Path) -> dict:
+    """A scenario file with its `extends` chain merged in (shipped bases found by name), unchecked."""
+    return config.read_toml(path, resolve_scenario)
 
 
 def _apply_override(data: dict, text: str, path: Path) -> None:
     try:
-        keys, value = parse_override(text)
+        keys, value = config.parse_override(text)
     except ValueError as exc:
         raise ScenarioError(path, "--set", str(exc)) from None
     instances = data.get("instances", {})
@@ -215,11 +165,9 @@ def _check_structure(data: dict, path: Path) -> None:
                 raise ScenarioError(path, f"{where}.{key}", "missing")
         if inst["step"] <= 0:
             raise ScenarioError(path, f"{where}.step", "must be positive")
-    try:
-        check_rules(data.get("validation", {}))
-    except RuleError as exc:
-        key, _, reason = str(exc).partition(": ")
-        raise ScenarioError(path, key, reason) from None
+    rules = data.get("validation", {})
+    if not isinstance(rules, dict) or not all(isinstance(r, dict) for r in rules.values()):
+        raise ScenarioError(path, "validation", "must be a table of named rule tables")
     for key, value in data.get("log", {}).items():
         if key not in LOG_KEYS:
             raise ScenarioError(path, f"log.{key}", f"unknown key (known: {', '.join(LOG_KEYS)})")
@@ -376,8 +324,8 @@ def _log_settings(table: dict, steps: dict[str, int], mds: dict, whole_ns, path:
 
 def load_scenario(ref: str | Path, overrides: list[str] = (), fmu_dir: Path | None = None) -> Scenario:
     """Read, merge, override and check a scenario; build missing component FMUs."""
-    path = _resolve(str(ref))
-    data = _read(path)
+    path = resolve_scenario(str(ref))
+    data = read_scenario_file(path)
     for text in overrides:
         _apply_override(data, text, path)
     data.setdefault("name", path.stem)
@@ -436,3 +384,11 @@ def load_scenario(ref: str | Path, overrides: list[str] = (), fmu_dir: Path | No
         raise ScenarioError(path, "connections", str(exc)) from None
     return Scenario(name=data["name"], path=path, data=data, system=system, fmu_paths=fmu_paths,
                     model_descriptions=mds, parameters=parameters, overrides=list(overrides), log=log)
+
+
+def instance_parameters(scenario: Scenario, instance: str) -> dict:
+    """Every parameter of `instance` as it runs: the FMU's start values overridden by the scenario's."""
+    md = scenario.model_descriptions[instance]
+    values = {v.name: start_value(v) for v in md.modelVariables if v.causality == "parameter"}
+    values.update(scenario.parameters[instance])
+    return values

@@ -29,11 +29,13 @@ from typing import Callable
 
 import numpy as np
 
-from . import geometry
-from .log_reader import Log
-from .system import NS_PER_S
+from .. import config, geometry
+from ..errors import RuleError, ScenarioError
+from ..record.reader import Log
+from ..roles import ROBOT_PARAMETERS, captured_frames
+from ..system.system import NS_PER_S
 
-__all__ = ["CHECKS", "Finding", "Report", "RuleError", "validate_log", "check_rules", "rules_for", "load_rules_file",
+__all__ = ["CHECKS", "Finding", "Report", "RuleError", "validate_log", "check_rules", "check_scenario_rules", "rules_for", "load_rules_file",
            "RULES_FILE"]
 
 RULES_FILE = Path(__file__).parent / "scenarios" / "_rules.toml"
@@ -49,9 +51,6 @@ class _Required:
 REQUIRED = _Required(float)          # a number the rule must give
 REQUIRED_TEXT = _Required(str)
 
-
-class RuleError(ValueError):
-    """A rule table is malformed: unknown check, unknown or missing parameter."""
 
 
 @dataclass
@@ -161,17 +160,25 @@ def check_rules(rules: dict, where: str = "validation") -> dict[str, dict]:
     return out
 
 
+def check_scenario_rules(scenario) -> None:
+    """Check a loaded scenario's [validation] tables; ScenarioError naming the file and key if one is malformed."""
+    try:
+        check_rules(scenario.data.get("validation", {}))
+    except RuleError as exc:
+        key, _, reason = str(exc).partition(": ")
+        raise ScenarioError(scenario.path, key, reason) from None
+
+
 def rules_for(log: Log, files=(), overrides=()) -> dict[str, dict]:
     """The rules to hold `log` to: those its run recorded (the generic file if it recorded none), then
     the rule tables of `files` merged in by name, then `overrides` ("RULE.PARAM=VALUE"), checked."""
-    from .scenario import parse_override
     rules = dict(log.scenario.get("validation") or load_rules_file(RULES_FILE))
     for path in files:
         for name, rule in load_rules_file(path).items():
             rules[name] = {**rules.get(name, {}), **rule}
     for text in overrides:
         try:
-            keys, value = parse_override(text)
+            keys, value = config.parse_override(text)
         except ValueError as exc:
             raise RuleError(str(exc)) from None
         if len(keys) != 2:
@@ -182,8 +189,8 @@ def rules_for(log: Log, files=(), overrides=()) -> dict[str, dict]:
 
 def load_rules_file(path: str | Path) -> dict:
     """The `[validation]` tables of a TOML file (a scenario file or a rules file)."""
-    from .scenario import read_toml
-    data = read_toml(Path(path))
+    from ..system.scenario import read_scenario_file
+    data = read_scenario_file(Path(path))
     return data.get("validation", {})
 
 
@@ -240,10 +247,10 @@ def _error_norm(log: Log, instance: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _controller(log: Log) -> str:
-    names = log.instances_of("VisualController")
-    if not names:
+    name = log.roles.visual_controller
+    if name is None:
         raise Skip("no VisualController instance in the log")
-    return names[0]
+    return name
 
 
 def _window(t: np.ndarray, window_s: float) -> np.ndarray:
@@ -433,7 +440,7 @@ def check_camera_delay(log: Log, p: dict, ctx: dict):
         noise = float(log.parameter(cam, "noise_std"))
         t_cam = _require(log, cam).times_ns
         p_src = _held(_require(log, src).times_ns, _require(log, src).array(out), t_cam)
-        captured = np.maximum(np.arange(len(t_cam)) - delay, 0)     # frame index delivered at step j
+        captured = captured_frames(len(t_cam), delay)
         expected = geometry.project(p_src[captured], truth.theta, truth.alpha, truth.o, truth.t_c,
                                     truth.d_x)
         s = _require(log, cam).array("s")
@@ -522,7 +529,7 @@ def check_image_jacobian(log: Log, p: dict, ctx: dict):
         s_ch = _require(log, src)
         q = _held(s_ch.times_ns, s_ch.array("q"), t_cam)
         q_dot = _held(s_ch.times_ns, s_ch.array("q_dot"), t_cam)
-        captured = np.maximum(np.arange(len(t_cam)) - int(log.parameter(cam, "delay_frames")), 0)
+        captured = captured_frames(len(t_cam), log.parameter(cam, "delay_frames"))
         J = geometry.image_jacobian(q[captured], l1, l2, h, truth.t_c, truth.d_x)
         D = truth.alpha * geometry.camera_rotation(truth.theta)
         expected = np.einsum("ij,njk,nk->ni", D, J, q_dot[captured])
@@ -536,7 +543,7 @@ def check_image_jacobian(log: Log, p: dict, ctx: dict):
 
 
 # ---------------------------------------------------------------------------------------------
-# 4. The paper's claims (spec section 5)
+# 4. The paper's claims (docs/model.md section 5)
 
 
 @check("error_below", limit_px=REQUIRED, after_s=REQUIRED)
@@ -609,9 +616,9 @@ def check_estimates_bounded(log: Log, p: dict, ctx: dict):
     errors = {"theta_hat": np.abs(th / truth.theta - 1.0), "alpha_hat": np.abs(al / truth.alpha - 1.0)}
     for comp in log.instances_of("Compensator"):
         plant, _ = _source(log, comp, "q")
-        X = np.array([float(log.parameter(plant, k)) for k in ("d12", "a2", "a3", "m3", "a1", "d3")])
+        X = np.array([float(log.parameter(plant, k)) for k in ROBOT_PARAMETERS])
         rel = np.abs(_require(log, comp).array("X_hat") / X - 1.0)
-        for k, name in enumerate(("d12", "a2", "a3", "m3", "a1", "d3")):
+        for k, name in enumerate(ROBOT_PARAMETERS):
             errors[f"X_hat[{name}]"] = rel[:, k]
     worst_name = max(errors, key=lambda n: float(errors[n].max()))
     worst = float(errors[worst_name].max())
@@ -623,11 +630,11 @@ def check_estimates_bounded(log: Log, p: dict, ctx: dict):
 @check("velocity_error", window_s=REQUIRED, max_rad_s=REQUIRED)
 def check_velocity_error(log: Log, p: dict, ctx: dict):
     """The compensator's velocity error |q' - q'_d| has RMS at most max_rad_s over the last window_s."""
-    comps = log.instances_of("Compensator")
-    if not comps:
+    comp = log.roles.compensator
+    if comp is None:
         raise Skip("no Compensator instance")
-    t = _times_s(log, comps[0])
-    err = np.linalg.norm(_require(log, comps[0]).array("q_dot_err"), axis=1)
+    t = _times_s(log, comp)
+    err = np.linalg.norm(_require(log, comp).array("q_dot_err"), axis=1)
     sel = _window(t, p["window_s"])
     rms = float(np.sqrt(np.mean(err[sel] ** 2)))
     return rms <= p["max_rad_s"], _fmt(rms, "rad/s"), f"<= {p['max_rad_s']:g} rad/s over the last {p['window_s']:g} s", \
@@ -639,7 +646,7 @@ def check_lyapunov(log: Log, p: dict, ctx: dict):
     """Law B: V = 1/2 e'Pe + 1/2 p~' gamma p~ (true parameters) never rises by more than tolerance_rel of V(0)."""
     vc = _controller(log)
     if int(log.parameter(vc, "law")) != 1:
-        raise Skip("the controller runs law A (the Lyapunov function of spec section 3 is law B's)")
+        raise Skip("the controller runs law A (the Lyapunov function of docs/model.md section 3 is law B's)")
     cam, _ = _source(log, vc, "s")
     truth = _camera_truth(log, cam)
     ch = _require(log, vc)

@@ -22,9 +22,11 @@ from xml.sax.saxutils import quoteattr
 
 from fmpy.model_description import ModelDescription, ModelVariable
 
-from . import __version__, build
-from .scenario import Scenario
-from .system import NS_PER_S, ConfigError
+from .. import __version__
+from ..errors import ConfigError
+from ..fmu import build
+from ..system.scenario import Scenario
+from ..system.system import NS_PER_S
 
 __all__ = ["system_structure", "write_ssp", "value_text", "resource_names", "SSD_NAME", "PARAMETER_SET", "NAMESPACES"]
 

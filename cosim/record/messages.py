@@ -5,7 +5,7 @@ Each builder returns one message of a Foxglove well-known schema
 ``foxglove.ImageAnnotations``) in its JSON encoding, with every required field
 present (empty arrays where there is nothing): times are ``{sec, nsec}``,
 bytes are base64 text. The official JSON schemas ship in
-`cosim/foxglove_schemas/` and are written into the log with the channels.
+`cosim/record/schemas/` and are written into the log with the channels.
 Lengths in m, image coordinates in px, times in integer ns of simulation time.
 """
 
@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from importlib import resources
 from typing import Sequence
 
-from .geometry import CameraModel, Transform, link_transforms
+from ..geometry import CameraModel, Transform, link_transforms
 
 __all__ = ["SCHEMA_NAMES", "schema_bytes", "timestamp", "PlantGeometry", "frame_transforms",
            "robot_transforms", "scene_update", "scene_entities", "camera_calibration", "raw_image",
@@ -44,7 +44,7 @@ _MARK_DIAMETER_M = 0.03
 
 def schema_bytes(name: str) -> bytes:
     """The official JSON schema of a Foxglove message, e.g. ``foxglove.RawImage`` (package data)."""
-    return (resources.files("cosim") / "foxglove_schemas" / f"{name.split('.', 1)[1]}.json").read_bytes()
+    return (resources.files("cosim.record") / "schemas" / f"{name.split('.', 1)[1]}.json").read_bytes()
 
 
 def timestamp(t_ns: int) -> dict:
@@ -73,7 +73,7 @@ def _pose(position=(0.0, 0.0, 0.0), orientation=_IDENTITY) -> dict:
 
 @dataclass(frozen=True)
 class PlantGeometry:
-    """The robot's true link lengths and column height, m (spec section 1)."""
+    """The robot's true link lengths and column height, m (docs/model.md section 1)."""
 
     l1: float
     l2: float

@@ -15,7 +15,7 @@ from pathlib import Path
 import fmpy
 from fmpy.model_description import ModelDescription
 
-__all__ = ["read", "FMI3_TO_FMI2_TYPES", "SUPPORTED_VERSIONS"]
+__all__ = ["read", "has_feedthrough", "start_value", "FMI3_TO_FMI2_TYPES", "SUPPORTED_VERSIONS"]
 
 FMI3_TO_FMI2_TYPES = {"Float64": "Real", "Int32": "Integer", "Boolean": "Boolean"}
 SUPPORTED_VERSIONS = ("2.0", "3.0")
@@ -38,3 +38,17 @@ def read(path: str | Path) -> ModelDescription:
                                  f"{', '.join(FMI3_TO_FMI2_TYPES)})")
             v.type = FMI3_TO_FMI2_TYPES[v.type]
     return md
+
+
+def has_feedthrough(md: ModelDescription) -> bool:
+    """Does some output depend directly on some input (ModelStructure; no list means it may)?"""
+    return any(u.dependencies is None or len(u.dependencies) > 0 for u in md.outputs)
+
+
+def start_value(v):
+    """A variable's start value (fmpy keeps it as text) as a float, int or bool."""
+    if v.type == "Real":
+        return float(v.start)
+    if v.type == "Integer":
+        return int(v.start)
+    return str(v.start).lower() in ("true", "1")

@@ -25,7 +25,7 @@ from typing import Sequence
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from . import __version__
+from .. import __version__
 
 __all__ = ["McapLog", "field_layout", "dumps", "STATUS_TOPIC", "PROFILE"]
 

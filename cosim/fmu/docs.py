@@ -13,7 +13,7 @@ import math
 from pathlib import Path
 
 from . import codegen
-from .fmu_spec import COMPONENT_FOLDERS, COMPONENTS_DIR, ComponentSpec, Variable, load_component
+from .spec import COMPONENT_FOLDERS, COMPONENTS_DIR, ComponentSpec, Variable, load_component
 
 __all__ = ["component_page", "page_path", "write_pages", "stale_pages"]
 

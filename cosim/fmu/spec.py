@@ -18,10 +18,12 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
+from ..errors import SpecError
+
 __all__ = ["ScalarVariable", "Variable", "ComponentSpec", "SpecError", "load_component",
            "COMPONENTS_DIR", "COMPONENT_FOLDERS", "SOURCE_KINDS"]
 
-COMPONENTS_DIR = Path(__file__).resolve().parent.parent / "components"
+COMPONENTS_DIR = Path(__file__).resolve().parents[2] / "components"
 """Where the component sources live (the repository's components/ folder)."""
 
 COMPONENT_FOLDERS = ("plant", "camera", "target", "visual_controller", "compensator")
@@ -34,12 +36,9 @@ ALLOWED_KEYS = {"name", "causality", "type", "size", "start", "unit", "display_u
 SOURCE_KINDS = ("paper", "inferred", "spec", "option")
 """Where a parameter's default comes from: the paper; a value the spec marks inferred (not in the
 paper); a value the spec fixes otherwise (semantics, scenario rules); or an option whose default
-reproduces the paper. A `source` is "<kind>: <reason and spec section>"."""
+reproduces the paper. A `source` is "<kind>: <reason and docs/model.md section>"."""
 IDENTIFIER = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
-
-class SpecError(ValueError):
-    """A variables.toml that does not describe a valid FMU."""
 
 
 @dataclass(frozen=True)

@@ -1,118 +1,29 @@
-"""The master algorithm: fixed-step, multi-rate, Gauss-Seidel or Jacobi.
+"""The master: fixed-step, multi-rate co-simulation of a checked `System`.
 
 Each instance steps at its own communication step, an integer multiple of the
 base step; between its steps its inputs are held and its outputs stay as last
 read. Time is integer nanoseconds. The master only decides what is called when:
-components hide FMI (`slave.FMUSlave` is the real one; tests use fakes) and
+components hide FMI (`runtime.slave.FMUSlave` is the real one; tests use fakes),
+the exchange order is the algorithm object's (`runtime.algorithm`), and
 observers (the MCAP log is one) receive values, they never reach back.
 
-Gauss-Seidel tick at time t (spec section 6), over the instances due at t:
-  1. read the outputs of instances without direct feedthrough;
-  2. visit instances with feedthrough in data-flow order: set inputs from the
-     sources' current outputs, read outputs;
-  3. set the inputs of instances without feedthrough;
-  4. observers see each due instance's variables;
-  5. step every due instance from t to t + its step (if that is within the stop time).
-
-Jacobi tick: read every due instance's outputs, then set every due instance's
-inputs from them, then observe, then step: each connection sees the values of
-the previous communication point.
-
-The first tick (the start time) exchanges in data-flow order under both
-algorithms, so no instance takes its first step on inputs that were never set:
-the consistent initial values that libcosim and ecos establish in initialization
-mode. Without it a Jacobi run's first step would use the outputs that
-feedthrough instances compute from their inputs' start values (zeros).
+A tick at time t, over the instances due at t: exchange (the algorithm), then
+observers see each due instance's variables, then every due instance steps from
+t to t + its step (if that is within the stop time).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Callable, Protocol, Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
-from .system import NS_PER_S, ConfigError, System
+from ..errors import ComponentError, ConfigError
+from ..system.system import NS_PER_S, System, data_flow_order
+from .algorithm import ALGORITHMS
+from .protocols import Component, Observer, RunResult
 
-__all__ = ["Component", "ComponentError", "Observer", "RunResult", "Master", "data_flow_order"]
-
-
-class ComponentError(RuntimeError):
-    """An instance returned a status worse than warning; carries its logger messages."""
-
-    def __init__(self, instance: str, call: str, status: str, messages: Sequence[str] = ()):
-        self.instance, self.call, self.status = instance, call, status
-        self.messages = list(messages)
-        detail = f": {self.messages[-1]}" if self.messages else ""
-        super().__init__(f"instance {instance}: {call} returned {status}{detail}")
-
-
-class Component(Protocol):
-    """What the master needs of an instance (an FMU, or a fake in tests)."""
-
-    name: str
-    input_names: Sequence[str]    # scalar inputs that connections may drive
-    output_names: Sequence[str]   # scalar outputs
-    logged_names: Sequence[str]   # what observers receive: inputs, outputs, locals
-    feedthrough: bool             # some output depends directly on some input
-
-    def initialize(self, start: float, stop: float) -> None: ...
-    def input_setter(self, index: np.ndarray) -> Callable[[np.ndarray], None]:
-        """A function that sets the inputs at `index` (into input_names) to its argument."""
-    def get_outputs(self) -> np.ndarray: ...
-    def get_logged(self) -> np.ndarray: ...
-    def do_step(self, t: float, h: float) -> None: ...
-    def drain_messages(self) -> list[tuple[str, str]]:
-        """Logger messages (level, text) since the last call."""
-    def close(self) -> None: ...
-
-
-class Observer(Protocol):
-    """Receives what happens; never changes it.
-
-    An observer may have an attribute ``instances`` (a set of instance indices):
-    then it only receives those instances' values, and instances no observer
-    wants are not read at all.
-    """
-
-    def on_values(self, instance: int, t_ns: int, values: np.ndarray) -> None: ...
-    def on_status(self, t_ns: int, level: str, message: str) -> None: ...
-    def on_finish(self, result: "RunResult") -> None: ...
-
-
-@dataclass
-class RunResult:
-    outcome: str                      # "complete" | "failed" | "interrupted"
-    end_ns: int                       # last communication point reached
-    error: str | None = None
-    failed_instance: str | None = None
-    messages: list[str] = field(default_factory=list)
-    steps: dict[str, int] = field(default_factory=dict)
-
-
-def data_flow_order(names: Sequence[str], feedthrough: Sequence[bool],
-                    edges: Sequence[tuple[int, int]]) -> list[int]:
-    """Topological order of the instances with feedthrough (stable in declaration order).
-
-    `edges` are (source, target) instance indices of connections. Only edges into
-    a feedthrough instance constrain the order; a cycle among them is an
-    algebraic loop and raises ConfigError naming it.
-    """
-    deps = {i: set() for i, ft in enumerate(feedthrough) if ft}
-    for src, dst in edges:
-        if dst in deps and src in deps and src != dst:
-            deps[dst].add(src)
-        elif dst in deps and src == dst:
-            raise ConfigError(f"algebraic loop: {names[dst]} feeds itself through direct feedthrough")
-    order, done = [], set()
-    while len(order) < len(deps):
-        ready = [i for i in sorted(deps) if i not in done and deps[i] <= done]
-        if not ready:
-            loop = [names[i] for i in sorted(deps) if i not in done]
-            raise ConfigError("algebraic loop of direct-feedthrough connections among: " + ", ".join(loop))
-        order.append(ready[0])
-        done.add(ready[0])
-    return order
+__all__ = ["Master"]
 
 
 class Master:
@@ -157,32 +68,14 @@ class Master:
 
     # -- one tick ---------------------------------------------------------------------------
 
-    def _read(self, i: int) -> None:
+    def read(self, i: int) -> None:
+        """Copy instance i's outputs (what its connections deliver until it is read again)."""
         self.outputs[i] = self.components[i].get_outputs()
 
-    def _write(self, i: int) -> None:
+    def write(self, i: int) -> None:
+        """Set instance i's inputs from its sources' last read outputs."""
         for src, out_idx, setter in self.feeds[i]:
             setter(self.outputs[src][out_idx])
-
-    def _exchange(self, due: list[int], initial: bool = False) -> None:
-        """Set the inputs of the due instances; `initial`: the start time, always in data-flow order."""
-        if self.system.algorithm == "jacobi" and not initial:
-            for i in due:
-                self._read(i)
-            for i in due:
-                self._write(i)
-            return
-        due_set = set(due)
-        for i in self.no_feedthrough:
-            if i in due_set:
-                self._read(i)
-        for i in self.order:
-            if i in due_set:
-                self._write(i)
-                self._read(i)
-        for i in self.no_feedthrough:
-            if i in due_set:
-                self._write(i)
 
     def _relay_messages(self, i: int, t: int) -> None:
         for level, text in self.components[i].drain_messages():
@@ -201,6 +94,7 @@ class Master:
         watchers = [[o for o in self.observers if i in getattr(o, "instances", range(len(self.components)))]
                     for i in range(len(self.components))]
         result = RunResult("complete", start, steps=steps)
+        algorithm = ALGORITHMS[sysm.algorithm]
         t = start
         try:
             for c in self.components:
@@ -209,7 +103,7 @@ class Master:
             for tick in range(n_ticks + 1):
                 t = start + tick * base
                 due = [i for i, d in enumerate(self.decimation) if tick % d == 0]
-                self._exchange(due, initial=tick == 0)
+                algorithm.exchange(self, due, tick == 0)
                 for i in due:
                     if watchers[i]:
                         values = self.components[i].get_logged()

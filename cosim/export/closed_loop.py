@@ -42,12 +42,13 @@ from fmpy.container_fmu.config import Configuration
 from fmpy.container_fmu.config import Connection as ContainerConnection
 from fmpy.model_description import CoSimulation, DefaultExperiment, ModelDescription, ModelVariable, Unknown
 
-from . import __version__, build
-from .master import data_flow_order
-from .scenario import Scenario
-from .slave import has_feedthrough
+from .. import __version__
+from ..errors import ConfigError
+from ..fmu import build
+from ..fmu.model_description import has_feedthrough
+from ..system.scenario import Scenario
+from ..system.system import NS_PER_S, data_flow_order
 from .ssp import value_text
-from .system import NS_PER_S, ConfigError
 
 __all__ = ["write_closed_loop_fmu", "rate_levels", "EXPOSED_CAUSALITIES"]
 

@@ -18,7 +18,9 @@ from mcap.reader import make_reader
 from mcap.records import Channel as ChannelRecord, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
-from .system import NS_PER_S
+from ..errors import LogError
+from ..roles import Roles, find_roles
+from ..system.system import NS_PER_S
 
 try:
     from orjson import loads as _loads
@@ -27,9 +29,6 @@ except ImportError:  # pragma: no cover
 
 __all__ = ["Channel", "Log", "LogError", "read_log"]
 
-
-class LogError(Exception):
-    """The file cannot be read as an MCAP log at all."""
 
 
 @dataclass
@@ -83,6 +82,11 @@ class Log:
 
     def instance(self, name: str) -> dict | None:
         return next((i for i in self.instances if i["name"] == name), None)
+
+    @cached_property
+    def roles(self) -> Roles:
+        """Which recorded instance is the plant, the camera, the controller, ... (see `cosim.roles`)."""
+        return find_roles([(i["name"], i["fmu"]) for i in self.instances], self.connections)
 
     def instances_of(self, fmu: str) -> list[str]:
         """Names of the instances of model `fmu` (e.g. "Camera")."""

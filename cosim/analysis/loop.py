@@ -26,8 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .scenario import Scenario
-from .system import NS_PER_S
+from ..fmu.model_description import has_feedthrough
+from ..system.scenario import Scenario, instance_parameters
+from ..system.system import NS_PER_S
 
 __all__ = ["AxisAnalysis", "LoopAnalysis", "analyze_scenario", "loop_model", "max_stable_gain"]
 
@@ -102,10 +103,6 @@ class LoopAnalysis:
         return out
 
 
-def _instance_of(scenario: Scenario, fmu: str) -> str | None:
-    return next((i.name for i in scenario.system.instances if i.fmu == fmu), None)
-
-
 def _source_of(scenario: Scenario, target: str, inp: str) -> str | None:
     return next((c.source for c in scenario.system.connections
                  if c.target == target and c.input in (inp, f"{inp}[1]")), None)
@@ -137,7 +134,6 @@ def _loop_instances(scenario: Scenario, controller: str) -> list[str]:
 
 
 def _parameter(scenario: Scenario, instance: str, name: str, index: int | None = None):
-    from .run import instance_parameters
     params = instance_parameters(scenario, instance)
     return params[name if index is None else f"{name}[{index}]"]
 
@@ -145,10 +141,9 @@ def _parameter(scenario: Scenario, instance: str, name: str, index: int | None =
 def analyze_scenario(scenario: Scenario) -> LoopAnalysis:
     """Stability, margins and convergence rate of `scenario`'s vision loop, per image axis."""
     import control
-    from .slave import has_feedthrough
 
     system = scenario.system
-    vc = _instance_of(scenario, "VisualController")
+    vc = system.roles.visual_controller
     if vc is None:
         raise ValueError(f"scenario {scenario.name} has no VisualController instance to analyze")
     camera = _source_of(scenario, vc, "s")

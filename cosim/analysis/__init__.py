@@ -1,0 +1,1 @@
+"""After a run: validation checks and report, figures, loop analysis."""

@@ -1,0 +1,79 @@
+"""Scenario and rule files: TOML with `extends`, merged key by key, and ``--set`` overrides.
+
+A file may say ``extends = "<name or file>"``: it then starts from that file
+(resolved next to it, then as given, then by the caller's resolver) and
+overrides it table by table. `--set KEY=VALUE` values are TOML, so
+``camera.delay_frames=2`` is an integer and ``lambda=[1, 2, 3]`` a list.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Callable
+
+from .errors import ScenarioError
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+__all__ = ["read_toml", "merge", "parse_override", "parse_toml_value"]
+
+Resolver = Callable[[str, Path], Path]
+"""(reference, folder of the file that names it) -> the file it names; raises ScenarioError if none."""
+
+
+def _next_to(ref: str, folder: Path) -> Path:
+    for c in (folder / ref, folder / f"{ref}.toml", Path(ref)):
+        if c.is_file():
+            return c.resolve()
+    raise ScenarioError(ref, "extends", "no such file")
+
+
+def merge(base: dict, over: dict) -> dict:
+    """`base` with `over` laid on it: tables merge key by key, anything else is replaced."""
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        out[k] = merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
+    return out
+
+
+def _read(path: Path, resolve: Resolver, chain: tuple = ()) -> dict:
+    if path in chain:
+        raise ScenarioError(path, "extends", "extends itself through " + " -> ".join(p.name for p in chain))
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(path, "toml", str(exc)) from exc
+    except OSError as exc:
+        raise ScenarioError(path, "file", exc.strerror or str(exc)) from exc
+    if "extends" in data:
+        if not isinstance(data["extends"], str):
+            raise ScenarioError(path, "extends", "must be a scenario name or file")
+        base = _read(resolve(data["extends"], path.parent), resolve, chain + (path,))
+        base.pop("name", None)
+        data = merge(base, {k: v for k, v in data.items() if k != "extends"})
+    return data
+
+
+def read_toml(path: str | Path, resolve: Resolver = _next_to) -> dict:
+    """A scenario or rules file with its `extends` chain merged in, unchecked."""
+    return _read(Path(path).resolve(), resolve)
+
+
+def parse_toml_value(raw: str):
+    """``2`` -> 2, ``[1, 2]`` -> [1, 2], ``true`` -> True; anything that is not TOML stays a string."""
+    try:
+        return tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        return raw
+
+
+def parse_override(text: str) -> tuple[list[str], object]:
+    """``camera.delay_frames=2`` -> (["camera", "delay_frames"], 2); the value is TOML (strings may be bare)."""
+    if "=" not in text:
+        raise ValueError(f"--set {text!r}: expected KEY=VALUE")
+    key, raw = text.split("=", 1)
+    return key.strip().split("."), parse_toml_value(raw.strip())

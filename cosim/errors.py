@@ -1,0 +1,61 @@
+"""Every exception scara-cosim raises on purpose, in one hierarchy.
+
+The command line maps them to exit codes: a `UserError` (the input is wrong,
+nothing was run) exits 2 with its one-line message; a `BuildError` or a run
+that a `ComponentError` ended exits 1. Anything else is a bug and keeps its
+traceback.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+__all__ = ["CosimError", "UserError", "ConfigError", "ScenarioError", "SpecError", "RuleError", "LogError",
+           "BuildError", "ComponentError"]
+
+
+class CosimError(Exception):
+    """Base of every error this package raises on purpose."""
+
+
+class UserError(CosimError, ValueError):
+    """Input that cannot be used: str() is the one-line message for the user."""
+
+
+class ConfigError(UserError):
+    """A system or scenario that cannot run: the message names the cause."""
+
+
+class ScenarioError(ConfigError):
+    """A scenario file (or an override of it) that cannot run, with the file and key named."""
+
+    def __init__(self, file: str | Path, key: str, reason: str):
+        self.file, self.key, self.reason = str(file), key, reason
+        super().__init__(f"{file}: {key}: {reason}")
+
+
+class SpecError(UserError):
+    """A component's variables.toml is malformed."""
+
+
+class RuleError(UserError):
+    """A validation rule table is malformed: unknown check, unknown or missing parameter."""
+
+
+class LogError(UserError):
+    """A file that cannot be read as an MCAP log of a run at all."""
+
+
+class BuildError(CosimError, RuntimeError):
+    """A component could not be generated or compiled."""
+
+
+class ComponentError(CosimError, RuntimeError):
+    """An instance returned a status worse than warning; carries its logger messages."""
+
+    def __init__(self, instance: str, call: str, status: str, messages: Sequence[str] = ()):
+        self.instance, self.call, self.status = instance, call, status
+        self.messages = list(messages)
+        detail = f": {self.messages[-1]}" if self.messages else ""
+        super().__init__(f"instance {instance}: {call} returned {status}{detail}")

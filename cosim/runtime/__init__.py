@@ -1,0 +1,1 @@
+"""Running a system: component and observer protocols, exchange algorithms, the master, FMU slaves."""

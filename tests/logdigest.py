@@ -1,0 +1,54 @@
+"""A digest of everything a run log says about the simulation, leaving out what depends on when and
+where it ran (creation time, git commit, package version, scenario file path, FMU checksums) and the
+scenario's prose (description, paper). Two logs with the same digest hold the same schemas, channels,
+messages (times, sequence numbers, bytes) and metadata.
+
+    python tests/logdigest.py LOG...        # print digests
+"""
+
+import hashlib
+import json
+import sys
+
+from mcap.reader import make_reader
+
+RUN_TIME = {("run", "created_utc"), ("run", "git_commit"), ("run", "version"), ("scenario", "file")}
+PROSE = ("description", "paper")
+
+
+def digest(path) -> tuple[str, int]:
+    """(sha256 hex digest, number of messages) of the log at `path`."""
+    h = hashlib.sha256()
+    n = 0
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        for sid in sorted(summary.schemas):
+            s = summary.schemas[sid]
+            h.update(f"S{s.id}{s.name}{s.encoding}".encode())
+            h.update(s.data)
+        for cid in sorted(summary.channels):
+            c = summary.channels[cid]
+            h.update(f"C{c.id}{c.topic}{c.schema_id}{c.message_encoding}{sorted(c.metadata.items())}".encode())
+        for _, channel, m in reader.iter_messages(log_time_order=False):
+            h.update(f"M{channel.topic}{m.log_time}{m.publish_time}{m.sequence}".encode())
+            h.update(m.data)
+            n += 1
+        for record in reader.iter_metadata():
+            if record.name == "fmus":
+                continue
+            meta = dict(record.metadata)
+            if record.name == "scenario" and "as_run" in meta:
+                as_run = json.loads(meta["as_run"])
+                for key in PROSE:
+                    as_run.pop(key, None)
+                meta["as_run"] = json.dumps(as_run, sort_keys=True)
+            items = sorted((k, v) for k, v in meta.items() if (record.name, k) not in RUN_TIME)
+            h.update(f"D{record.name}{items}".encode())
+    return h.hexdigest(), n
+
+
+if __name__ == "__main__":
+    for p in sys.argv[1:]:
+        d, n = digest(p)
+        print(d, n, p)
