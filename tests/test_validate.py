@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from cosim.record import reader as log_reader
-from cosim.analysis.validate import CHECKS, check_rules, settling_metrics, validate_log
+from cosim.analysis.validate import CHECKS, check_rules, rules_for, settling_metrics, validate_log
+from cosim.config import read_toml
 from cosim.errors import RuleError, ScenarioError
 from cosim.run import prepare_scenario
 from cosim.system.scenario import load_scenario, shipped_scenarios
@@ -322,3 +323,11 @@ def test_cli_run_then_validate(fmu_dir, tmp_path):
     slow = subprocess.run(args + ["--set", "stop_time=4", "--set", "visual_controller.lambda=[1, 1, 1]"], cwd=REPO,
                           capture_output=True, text=True, env=env)
     assert slow.returncode == 1 and "FAIL" in slow.stdout and "failed validation" in slow.stderr
+
+
+def test_a_log_that_recorded_no_rules_is_held_to_the_generic_ones(paper_logs):
+    import copy
+    log = copy.copy(paper_logs["positioning-kinematic"].log)
+    log.__dict__["scenario"] = {}      # as a log written elsewhere: no scenario recorded
+    generic = read_toml(Path(__file__).resolve().parents[1] / "cosim" / "scenarios" / "_rules.toml")["validation"]
+    assert set(rules_for(log)) == set(generic) and len(generic) >= 5

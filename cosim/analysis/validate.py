@@ -33,12 +33,14 @@ from .. import config, geometry
 from ..errors import RuleError, ScenarioError
 from ..record.reader import Log
 from ..roles import ROBOT_PARAMETERS, captured_frames
+from ..system.scenario import SCENARIO_DIR
 from ..system.system import NS_PER_S
 
 __all__ = ["CHECKS", "Finding", "Report", "RuleError", "validate_log", "check_rules", "check_scenario_rules", "rules_for", "load_rules_file",
            "RULES_FILE"]
 
-RULES_FILE = Path(__file__).parent / "scenarios" / "_rules.toml"
+RULES_FILE = SCENARIO_DIR / "_rules.toml"
+"""The generic rules, for a log that recorded none (e.g. one written by another tool)."""
 
 
 class _Required:
