@@ -230,7 +230,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="leave every Foxglove topic (/tf, /scene, camera) out of the log (--set log.foxglove=false)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--debug-logging", action="store_true", help="turn on the FMUs' debug logging")
-    r.add_argument("--fmu-dir", type=Path, help="where built FMUs live (default: fmus/)")
+    r.add_argument("--fmu-dir", type=Path, help="where built FMUs live (default: fmus/ in a source checkout, else a per-user cache; see docs/fmus.md)")
     r.add_argument("--fmi", type=int, choices=(2, 3),
                    help="run the components' FMI 2.0 or 3.0 build (the scenario's fmi_version, default 2)")
     r.set_defaults(func=_cmd_run)
@@ -265,7 +265,7 @@ def _parser() -> argparse.ArgumentParser:
                                    "scenario's gains and the predicted convergence rate.")
     a.add_argument("scenario", help="shipped scenario name or path to a scenario .toml")
     a.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key, as for run")
-    a.add_argument("--fmu-dir", type=Path, help="where built FMUs live (default: fmus/)")
+    a.add_argument("--fmu-dir", type=Path, help="where built FMUs live (default: fmus/ in a source checkout, else a per-user cache; see docs/fmus.md)")
     a.set_defaults(func=_cmd_analyze)
 
     s = sub.add_parser("list", help="list the shipped scenarios")
@@ -275,7 +275,7 @@ def _parser() -> argparse.ArgumentParser:
                        description="Build FMI 2.0 FMUs into fmus/ and FMI 3.0 FMUs into fmus/fmi3/.")
     b.add_argument("--force", action="store_true", help="rebuild everything")
     b.add_argument("--fmi", type=int, choices=(2, 3), help="build only this FMI version (default: both)")
-    b.add_argument("--fmu-dir", type=Path, help="output folder (default: fmus/)")
+    b.add_argument("--fmu-dir", type=Path, help="output folder (default: fmus/ in a source checkout, else a per-user cache; see docs/fmus.md)")
     b.set_defaults(func=_cmd_build)
 
     e = sub.add_parser("export", help="write a scenario as an SSP archive or as one closed-loop FMU",
@@ -286,12 +286,12 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--ssp", type=Path, metavar="OUT.ssp", help="write an SSP archive")
     e.add_argument("--fmu", type=Path, metavar="OUT.fmu", help="write the closed loop as one FMU")
     e.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key, as for 'run'")
-    e.add_argument("--fmu-dir", type=Path, help="where built FMUs live (default: fmus/)")
+    e.add_argument("--fmu-dir", type=Path, help="where built FMUs live (default: fmus/ in a source checkout, else a per-user cache; see docs/fmus.md)")
     e.set_defaults(func=_cmd_export)
 
     i = sub.add_parser("info", help="list an FMU's variables, units and causality")
     i.add_argument("fmu", help="an .fmu file or a component name (Plant, Camera, Target, ...)")
-    i.add_argument("--fmu-dir", type=Path, help="where built FMUs live (default: fmus/)")
+    i.add_argument("--fmu-dir", type=Path, help="where built FMUs live (default: fmus/ in a source checkout, else a per-user cache; see docs/fmus.md)")
     i.add_argument("--fmi", type=int, choices=(2, 3), help="for a component name: its FMI 2.0 or 3.0 build")
     i.set_defaults(func=_cmd_info)
 

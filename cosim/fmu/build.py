@@ -29,7 +29,7 @@ import fmpy
 from .. import __version__
 from ..errors import BuildError
 from . import codegen
-from .spec import COMPONENT_FOLDERS, COMPONENTS_DIR, ComponentSpec, load_component
+from .spec import COMPONENT_FOLDERS, COMPONENTS_DIR, IN_CHECKOUT, ComponentSpec, load_component
 
 __all__ = ["BuildError", "BuiltFMU", "build_component", "build_all", "default_fmu_dir", "fmu_file",
            "version_dir", "write_zip", "PLATFORMS", "FMI_HEADER_DIRS", "FRAMEWORK_SOURCES", "CFLAGS", "FMI_VERSIONS"]
@@ -58,9 +58,16 @@ class BuiltFMU:
 
 
 def default_fmu_dir() -> Path:
-    """fmus/ beside components/, or $SCARA_COSIM_FMU_DIR."""
+    """Where FMUs are built unless the caller names a folder: $SCARA_COSIM_FMU_DIR if set; in a source
+    checkout the repository's fmus/; for an installed package a per-user cache,
+    ``$XDG_CACHE_HOME/scara-cosim/<version>/fmus`` (``~/.cache`` when XDG_CACHE_HOME is unset)."""
     env = os.environ.get("SCARA_COSIM_FMU_DIR")
-    return Path(env) if env else COMPONENTS_DIR.parent / "fmus"
+    if env:
+        return Path(env)
+    if IN_CHECKOUT:
+        return COMPONENTS_DIR.parent / "fmus"
+    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return cache / "scara-cosim" / __version__ / "fmus"
 
 
 def version_dir(fmu_dir: Path | None = None, fmi_version: int = 2) -> Path:

@@ -21,10 +21,15 @@ except ModuleNotFoundError:  # Python 3.10
 from ..errors import SpecError
 
 __all__ = ["ScalarVariable", "Variable", "ComponentSpec", "SpecError", "load_component",
-           "COMPONENTS_DIR", "COMPONENT_FOLDERS", "SOURCE_KINDS"]
+           "COMPONENTS_DIR", "IN_CHECKOUT", "COMPONENT_FOLDERS", "SOURCE_KINDS"]
 
-COMPONENTS_DIR = Path(__file__).resolve().parents[2] / "components"
-"""Where the component sources live (the repository's components/ folder)."""
+_INSTALLED = Path(__file__).resolve().parents[1] / "components"     # package data of an installed wheel
+_CHECKOUT = Path(__file__).resolve().parents[2] / "components"      # the repository's folder
+COMPONENTS_DIR = _INSTALLED if _INSTALLED.is_dir() else _CHECKOUT
+"""Where the component sources live: the repository's components/ folder in a source checkout (or
+an editable install), the copy shipped inside the package by a wheel."""
+IN_CHECKOUT = COMPONENTS_DIR == _CHECKOUT
+"""True when running from a source checkout, where built FMUs go to the repository's fmus/."""
 
 COMPONENT_FOLDERS = ("plant", "camera", "target", "visual_controller", "compensator")
 """Every component, in the data-flow order of the paper's loop."""
