@@ -7,7 +7,9 @@ Generated files (written into the FMU's sources/ by `build`):
 
 - ``variables.h``: ``MODEL_VARIABLES``, the struct fields that the component's
   hand-written ``config.h`` places in its ``ModelData``, and one ``VR_*`` define
-  per scalar.
+  per scalar; the named values of enumerated parameters (``PLANT_MODE_KINEMATIC``, from
+  ``values``) and the bounds of Integer variables (``CAMERA_DELAY_FRAMES_MAX``), so C code names
+  modes and sizes arrays from the table instead of repeating literals.
 - ``variables.c``: the table the shared FMI layer uses for get/set and range
   checks, and ``model_set_start_values``.
 """
@@ -19,10 +21,10 @@ import uuid
 from xml.sax.saxutils import quoteattr
 
 from . import __version__
-from .fmu_spec import ComponentSpec
+from .fmu_spec import ComponentSpec, c_prefix
 
 __all__ = ["instantiation_token", "variables_header", "variables_source", "model_description",
-           "UNITS", "FMI3_TYPES"]
+           "c_constants", "values_text", "UNITS", "FMI3_TYPES"]
 
 # Units used by the components: name -> (SI base-unit exponents, display units).
 UNITS = {
@@ -64,6 +66,27 @@ def _c_number(value) -> str:
     return repr(float(value))
 
 
+def c_constants(spec: ComponentSpec) -> list[tuple[str, int, str]]:
+    """(name, value, comment) of the generated C constants: each named value of an enumerated
+    parameter, then the min and max of each Integer variable (bounds of the table, not literals)."""
+    prefix = c_prefix(spec.name)
+    out = []
+    for v in spec.variables:
+        for i, value in enumerate(v.values or ()):
+            out.append((f"{prefix}_{v.name.upper()}_{value.upper()}", i, f"{v.name} = {i}: {value}"))
+    for v in spec.variables:
+        if v.type == "Integer" and v.values is None:
+            for bound, tag in ((v.min, "MIN"), (v.max, "MAX")):
+                if bound is not None:
+                    out.append((f"{prefix}_{v.name.upper()}_{tag}", int(bound), f"{tag.lower()} of {v.name}"))
+    return out
+
+
+def values_text(values: tuple[str, ...]) -> str:
+    """The named values as the model description and the pages list them: '0 = a, 1 = b'."""
+    return ", ".join(f"{i} = {name}" for i, name in enumerate(values))
+
+
 def variables_header(spec: ComponentSpec) -> str:
     lines = [f"/* Generated from {spec.folder.name}/variables.toml by scara-cosim: do not edit. */",
              "#ifndef VARIABLES_H", "#define VARIABLES_H", "",
@@ -80,6 +103,11 @@ def variables_header(spec: ComponentSpec) -> str:
     for s in spec.scalars:
         tag = s.name.replace("[", "_").replace("]", "")
         lines.append(f"#define VR_{tag} {s.value_reference}")
+    constants = c_constants(spec)
+    if constants:
+        lines += ["", "/* named values of enumerated parameters and bounds of Integer variables */"]
+        width = max(len(name) for name, _, _ in constants)
+        lines += [f"#define {name:<{width}} {value} /* {comment} */" for name, value, comment in constants]
     lines += ["", "#endif", ""]
     return "\n".join(lines)
 
@@ -148,10 +176,16 @@ LOG_CATEGORIES = [
 FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean"}
 
 
-def _variable_attrs(s) -> list[str]:
+def _description(spec: ComponentSpec, s) -> str:
+    """A scalar's description; an enumerated parameter's ends with its named values."""
+    v = spec.variable(s.field)
+    return s.description if v.values is None else f"{s.description} [values: {values_text(v.values)}]"
+
+
+def _variable_attrs(spec: ComponentSpec, s) -> list[str]:
     """Name, value reference, description, causality, variability, initial: the same in FMI 2 and 3."""
     attrs = [f'name="{s.name}"', f'valueReference="{s.value_reference}"',
-             f"description={quoteattr(s.description)}", f'causality="{s.causality}"',
+             f"description={quoteattr(_description(spec, s))}", f'causality="{s.causality}"',
              f'variability="{s.variability}"']
     if s.initial:
         attrs.append(f'initial="{s.initial}"')
@@ -210,7 +244,7 @@ def _fmi2_model_description(spec: ComponentSpec, source_files: list[str], step_s
     index = {}
     for i, s in enumerate(spec.scalars, start=1):
         index[s.name] = i
-        out.append(f"    <!-- {i} --><ScalarVariable {' '.join(_variable_attrs(s))}>")
+        out.append(f"    <!-- {i} --><ScalarVariable {' '.join(_variable_attrs(spec, s))}>")
         out.append(f"      <{s.type} {' '.join(_type_attrs(s))}/>".replace(" />", "/>"))
         out.append("    </ScalarVariable>")
     out += ["  </ModelVariables>", "  <ModelStructure>"]
@@ -245,7 +279,7 @@ def _fmi3_model_description(spec: ComponentSpec, step_size: float) -> str:
             '    <Float64 name="time" valueReference="0" causality="independent" variability="continuous"'
             ' description="simulation time" unit="s"/>']
     for s in spec.scalars:
-        attrs = _variable_attrs(s) + _type_attrs(s)
+        attrs = _variable_attrs(spec, s) + _type_attrs(s)
         out.append(f"    <{FMI3_TYPES[s.type]} {' '.join(attrs)}/>")
     out += ["  </ModelVariables>", "  <ModelStructure>"]
     outputs = _output_dependencies(spec)

@@ -8,6 +8,7 @@ indexed scalars ``q[1]``, ``q[2]``, ``q[3]`` in FMI, ``double q[3]`` in C.
 
 from __future__ import annotations
 
+import enum
 import math
 import re
 from dataclasses import dataclass, field
@@ -18,8 +19,8 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-__all__ = ["ScalarVariable", "Variable", "ComponentSpec", "SpecError", "load_component",
-           "COMPONENTS_DIR", "COMPONENT_FOLDERS", "SOURCE_KINDS"]
+__all__ = ["ScalarVariable", "Variable", "ComponentSpec", "SpecError", "load_component", "parameter_enum",
+           "c_prefix", "COMPONENTS_DIR", "COMPONENT_FOLDERS", "SOURCE_KINDS"]
 
 COMPONENTS_DIR = Path(__file__).resolve().parent.parent / "components"
 """Where the component sources live (the repository's components/ folder)."""
@@ -30,12 +31,13 @@ COMPONENT_FOLDERS = ("plant", "camera", "target", "visual_controller", "compensa
 CAUSALITIES = ("parameter", "input", "output", "local")
 TYPES = ("Real", "Integer", "Boolean")
 ALLOWED_KEYS = {"name", "causality", "type", "size", "start", "unit", "display_unit",
-                "description", "source", "min", "max", "above", "depends_on"}
+                "description", "source", "min", "max", "above", "depends_on", "values"}
 SOURCE_KINDS = ("paper", "inferred", "spec", "option")
 """Where a parameter's default comes from: the paper; a value the spec marks inferred (not in the
 paper); a value the spec fixes otherwise (semantics, scenario rules); or an option whose default
 reproduces the paper. A `source` is "<kind>: <reason and spec section>"."""
 IDENTIFIER = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+VALUE_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
 
 
 class SpecError(ValueError):
@@ -81,6 +83,7 @@ class Variable:
     above: float | None
     depends_on: tuple[str, ...]
     source: str | None = None   # parameters only: where the default comes from (SOURCE_KINDS)
+    values: tuple[str, ...] | None = None   # enumerated Integer parameters: the name of 0, 1, ...
 
     @property
     def length(self) -> int:
@@ -111,6 +114,27 @@ class ComponentSpec:
             if s.name == name:
                 return s
         raise KeyError(name)
+
+    def enum(self, name: str) -> type[enum.IntEnum]:
+        """The named values of enumerated parameter `name` as an IntEnum, e.g. Plant's ``mode``
+        gives ``PlantMode`` with ``KINEMATIC = 0`` and ``DYNAMIC = 1`` (the C constants are
+        ``PLANT_MODE_KINEMATIC`` and ``PLANT_MODE_DYNAMIC``)."""
+        v = self.variable(name)
+        if v.values is None:
+            raise KeyError(f"{self.name}.{name} has no named values")
+        title = "".join(part.capitalize() for part in name.split("_"))
+        return enum.IntEnum(f"{self.name}{title}", [(n.upper(), i) for i, n in enumerate(v.values)])
+
+
+def c_prefix(model_name: str) -> str:
+    """The prefix of a model's generated C constants: VisualController -> VISUAL_CONTROLLER."""
+    return re.sub(r"(?<=[a-z0-9])(?=[A-Z])", "_", model_name).upper()
+
+
+def parameter_enum(folder: str, name: str) -> type[enum.IntEnum]:
+    """The named values of parameter `name` of component `folder` (a COMPONENT_FOLDERS entry),
+    e.g. ``parameter_enum("plant", "mode").DYNAMIC == 1``."""
+    return load_component(COMPONENTS_DIR / folder).enum(name)
 
 
 def _per_element(value, length: int, what: str, where: str) -> tuple:
@@ -167,10 +191,26 @@ def _variable(raw: dict, where: str) -> Variable:
                             f"{SOURCE_KINDS}, got {source!r}")
     elif source is not None:
         raise SpecError(f"{where}: only parameters declare a source (an {causality} has no default)")
+    low, high, values = raw.get("min"), raw.get("max"), raw.get("values")
+    if values is not None:
+        if causality != "parameter" or vtype != "Integer" or size is not None:
+            raise SpecError(f"{where}: only scalar Integer parameters declare named values")
+        if (not isinstance(values, list) or len(values) < 2
+                or not all(isinstance(n, str) and VALUE_NAME.match(n) for n in values)
+                or len(set(values)) != len(values) or {"min", "max"} & set(values)):
+            raise SpecError(f"{where}: values must list two or more distinct lower-case names "
+                            f"(not min or max) for 0, 1, ...; got {values!r}")
+        low = 0 if low is None else low
+        high = len(values) - 1 if high is None else high
+        if low != 0 or high != len(values) - 1 or raw.get("above") is not None:
+            raise SpecError(f"{where}: {len(values)} named values need min = 0 and max = {len(values) - 1}")
+        if not 0 <= start[0] < len(values):
+            raise SpecError(f"{where}: start {start[0]} is not one of the named values 0..{len(values) - 1}")
+        values = tuple(values)
     return Variable(name=name, causality=causality, type=vtype, size=size, start=start,
                     units=units, display_unit=raw.get("display_unit"),
-                    description=raw.get("description", ""), min=raw.get("min"),
-                    max=raw.get("max"), above=raw.get("above"), depends_on=depends_on, source=source)
+                    description=raw.get("description", ""), min=low,
+                    max=high, above=raw.get("above"), depends_on=depends_on, source=source, values=values)
 
 
 def _expand(variables: list[Variable]) -> list[ScalarVariable]:

@@ -18,7 +18,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import oracle as o  # noqa: E402
 from fmu_driver import FMUInstance  # noqa: E402
 
-from cosim import build, model_description  # noqa: E402
+from cosim import build, codegen, model_description  # noqa: E402
 from cosim.fmu_spec import COMPONENTS_DIR, load_component  # noqa: E402
 
 FOLDERS = {"Plant": "plant", "Camera": "camera", "Target": "target",
@@ -154,11 +154,13 @@ def test_model_description_matches_variables_toml(any_fmu_paths, name):
     assert len({v.valueReference for v in md.modelVariables}) == len(md.modelVariables)
 
 
-def test_camera_max_delay_matches_variables_toml():
-    text = (COMPONENTS_DIR / "camera" / "config.h").read_text()
-    m = re.search(r"^\s*#define\s+MAX_DELAY\s+(\d+)\b", text, re.M)
-    assert m, "MAX_DELAY not found in camera/config.h"
-    assert int(m.group(1)) == load_component(COMPONENTS_DIR / "camera").variable("delay_frames").max
+def test_camera_delay_line_is_sized_by_the_generated_max_of_delay_frames():
+    spec = load_component(COMPONENTS_DIR / "camera")
+    header = codegen.variables_header(spec)
+    m = re.search(r"^#define\s+CAMERA_DELAY_FRAMES_MAX\s+(\d+)\b", header, re.M)
+    assert m and int(m.group(1)) == spec.variable("delay_frames").max
+    config = (COMPONENTS_DIR / "camera" / "config.h").read_text()
+    assert "line[CAMERA_DELAY_FRAMES_MAX + 1]" in config and "MAX_DELAY" not in config
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -175,12 +177,13 @@ def test_fmu_zip_contents(any_fmu_paths, name):
     config = build_desc.find("BuildConfiguration")
     assert config.get("modelIdentifier") == name
     listed = {f.get("name") for f in build_desc.iter("SourceFile")}
-    assert listed == {"fmi_instance.c", f"fmi{version}_wrapper.c", "model.c", "variables.c"}
+    assert listed == {"fmi_instance.c", "solver.c", f"fmi{version}_wrapper.c", "model.c", "variables.c"}
     if version == 2:   # FMI 3.0 lists sources in buildDescription.xml only
         assert {f.get("name") for f in md.iter("File")} == listed
     assert {f"sources/{f}" for f in listed} <= files
     # every header the sources include is shipped too
-    assert {"sources/fmi_model.h", "sources/fmi_instance.h", "sources/config.h", "sources/variables.h"} <= files
+    assert {"sources/fmi_model.h", "sources/fmi_instance.h", "sources/solver.h", "sources/config.h",
+            "sources/variables.h"} <= files
 
 
 def test_source_fmu_builds_with_fmpy(any_fmu_paths, tmp_path):

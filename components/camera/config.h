@@ -4,8 +4,6 @@
 
 #include "variables.h"
 
-#define MAX_DELAY 100 /* keep equal to delay_frames' max in variables.toml (a test checks) */
-
 typedef struct {
     double s[3];      /* features [x1, y1, d_I], px, noise included */
     double s_dot[3];  /* exact feature rate at capture, px/s */
@@ -13,7 +11,7 @@ typedef struct {
 
 typedef struct {
     MODEL_VARIABLES
-    Frame line[MAX_DELAY + 1]; /* frame captured at step j lives in line[j mod (delay_frames + 1)] */
+    Frame line[CAMERA_DELAY_FRAMES_MAX + 1]; /* frame captured at step j lives in line[j mod (delay_frames + 1)] */
     long steps;                /* frames captured so far (= completed steps) */
     double noise[3];           /* noise of the frame to be captured at the current time, px */
     double period;             /* length of the last step, s */

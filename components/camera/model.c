@@ -1,4 +1,4 @@
-/* Camera: fixed pinhole camera, spec section 2.
+/* Camera: fixed pinhole camera, docs/model.md section 2.
  *   [x1, y1] = alpha/Z [Rz(theta) R_ideal (p - t_c)]_(1:2) + o,   d_I = alpha d_x / Z,   Z = z_c - z
  *   s' = alpha Rz(theta) R_ideal w,
  *   w  = [x'/Z + (x - x_c) z'/Z^2,  y'/Z + (y - y_c) z'/Z^2,  -d_x z'/Z^2]
@@ -67,8 +67,8 @@ static const Frame *frame_at(const ModelData *m, long j)
 int model_initialize(ModelInstance *self, ModelData *m, double time)
 {
     (void)time;
-    if (m->delay_frames > MAX_DELAY) {
-        model_error(self, "delay_frames = %d exceeds the maximum %d", m->delay_frames, MAX_DELAY);
+    if (m->delay_frames > CAMERA_DELAY_FRAMES_MAX) {
+        model_error(self, "delay_frames = %d exceeds the maximum %d", m->delay_frames, CAMERA_DELAY_FRAMES_MAX);
         return 1;
     }
     m->steps = 0;
@@ -92,7 +92,7 @@ int model_outputs(ModelInstance *self, ModelData *m, double time)
     }
     for (i = 0; i < 3; i++) {
         m->s[i] = delivered.s[i];
-        m->s_dot[i] = m->rate_mode == 0 ? delivered.s_dot[i]
+        m->s_dot[i] = m->rate_mode == CAMERA_RATE_MODE_EXACT ? delivered.s_dot[i]
                       : (m->steps == 0 ? 0.0 : (delivered.s[i] - previous.s[i]) / m->period);
     }
     m->in_view = m->s[0] >= 0.0 && m->s[0] < m->width && m->s[1] >= 0.0 && m->s[1] < m->height;

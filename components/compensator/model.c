@@ -1,4 +1,4 @@
-/* Compensator: adaptive dynamic compensator, spec section 4.
+/* Compensator: adaptive dynamic compensator, docs/model.md section 4.
  *   q''_d = (q'_d - w) / tau_f,           w' = (q'_d - w) / tau_f,   w(0) = q'_d(0)
  *   q'~   = q' - q'_d,                    nu = q''_d - K q'~
  *   q'_ref = Phi(q, q', v = q'_d, a = nu) X_hat     (= M_hat nu + C_hat q'_d)

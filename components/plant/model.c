@@ -1,4 +1,4 @@
-/* Plant: Bosch SR800 SCARA, spec section 1.
+/* Plant: Bosch SR800 SCARA, docs/model.md section 1.
  *   x = l1 cos q1 + l2 cos(q1+q2),  y = l1 sin q1 + l2 sin(q1+q2),  z = h + q3
  *   dynamic mode:   M(q) q'' + C(q, q') q' = q'_ref   (RK4, n_sub sub-steps)
  *   kinematic mode: q' = q'_ref                        (exact for a held input) */
@@ -38,7 +38,7 @@ int model_initialize(ModelInstance *self, ModelData *m, double time)
     int i;
     (void)time;
     /* M is positive definite for every q2 only if a1 a3 - a3^2 - a2^2 > 0. */
-    if (m->mode == 1 && m->a1 * m->a3 - m->a3 * m->a3 - m->a2 * m->a2 <= 0.0) {
+    if (m->mode == PLANT_MODE_DYNAMIC && m->a1 * m->a3 - m->a3 * m->a3 - m->a2 * m->a2 <= 0.0) {
         model_error(self, "a1 = %g, a2 = %g, a3 = %g: the inertia matrix M(q) is not positive definite "
                           "(needs a1 a3 - a3^2 - a2^2 > 0)", m->a1, m->a2, m->a3);
         return 1;
@@ -65,7 +65,7 @@ int model_step(ModelInstance *self, ModelData *m, double time, double h)
     int i, n;
     (void)self;
     (void)time;
-    if (m->mode == 0) {
+    if (m->mode == PLANT_MODE_KINEMATIC) {
         for (i = 0; i < 3; i++) {
             m->q_dot[i] = m->q_dot_ref[i];
             m->q[i] += h * m->q_dot_ref[i];

@@ -1,4 +1,4 @@
-/* Target: desired world point, spec section 5.
+/* Target: desired world point, docs/model.md section 5.
  *   point:  x_d = centre
  *   spiral: x_d(t) = centre + [r cos(w_s t) cos(w_m t), r sin(w_s t) cos(w_m t), a_z sin(w_z t)] */
 #include <math.h>
@@ -15,7 +15,7 @@ int model_outputs(ModelInstance *self, ModelData *m, double t)
     const double cs = cos(m->omega_spin * t), ss = sin(m->omega_spin * t);
     const double cm = cos(m->omega_mod * t), sm = sin(m->omega_mod * t);
     (void)self;
-    if (m->shape == 0) {
+    if (m->shape == TARGET_SHAPE_POINT) {
         int i;
         for (i = 0; i < 3; i++) {
             m->x_d[i] = m->centre[i];

@@ -1,4 +1,4 @@
-/* Visual controller: adaptive image-based kinematic controller, spec section 3.
+/* Visual controller: adaptive image-based kinematic controller, docs/model.md section 3.
  *   e = s - s_d,   rho = s_d' - lambda e
  *   law A: phi_c = [[rho1, rho2, 0], [rho2, -rho1, 0], [0, 0, rho3]]
  *   law B: phi_c = [[rho1, y1',  0], [rho2, -x1',  0], [0, 0, rho3]]
@@ -86,7 +86,7 @@ int model_outputs(ModelInstance *self, ModelData *m, double time)
     }
     m->phi[0][0] = m->rho[0];
     m->phi[1][0] = m->rho[1];
-    if (m->law == 0) {
+    if (m->law == VISUAL_CONTROLLER_LAW_A) {
         m->phi[0][1] = m->rho[1];
         m->phi[1][1] = -m->rho[0];
     } else {
