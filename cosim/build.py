@@ -34,9 +34,10 @@ __all__ = ["BuildError", "BuiltFMU", "build_component", "build_all", "default_fm
 
 FRAMEWORK_DIR = COMPONENTS_DIR / "fmi"
 FMI_VERSIONS = (2, 3)
-_CORE = ("fmi_model.h", "fmi_instance.h", "fmi_instance.c")
+_CORE = ("fmi_model.h", "fmi_instance.h", "fmi_instance.c", "solver.h", "solver.c")
 FRAMEWORK_SOURCES = {2: _CORE + ("fmi2_wrapper.c",), 3: _CORE + ("fmi3_wrapper.c",)}
-"""The shared FMI layer's files, by FMI version: the version-independent core plus one wrapper."""
+"""The shared FMI layer's files, by FMI version: the version-independent core (with the fixed-step
+solvers models may use) plus one wrapper."""
 MODEL_SOURCES = ("config.h", "model.c")
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra",
           "-Wpedantic", "-Werror")

@@ -4,6 +4,7 @@
  *   kinematic mode: q' = q'_ref                        (exact for a held input) */
 #include <math.h>
 #include "fmi_model.h"
+#include "solver.h"
 
 /* q'' = M(q)^-1 (q'_ref - C(q, q') q') with X = [d12, a2, a3, m3, a1, d3]. */
 static void acceleration(const ModelData *m, const double q[3], const double qd[3], double qdd[3])
@@ -58,13 +59,19 @@ int model_outputs(ModelInstance *self, ModelData *m, double time)
     return 0;
 }
 
+/* The dynamic model as a first-order ODE in y = [q, q']: y' = [q', q'']. */
+static void derivatives(const void *context, double t, const double y[6], double dy[6])
+{
+    int i;
+    (void)t;
+    for (i = 0; i < 3; i++) dy[i] = y[3 + i];
+    acceleration(context, y, y + 3, dy + 3);
+}
+
 int model_step(ModelInstance *self, ModelData *m, double time, double h)
 {
-    double q[3], qd[3], k1q[3], k1v[3], k2q[3], k2v[3], k3q[3], k3v[3], k4q[3], k4v[3], tmp_q[3], tmp_v[3];
-    const double dt = h / m->n_sub;
-    int i, n;
-    (void)self;
-    (void)time;
+    double y[6];
+    int i;
     if (m->mode == PLANT_MODE_KINEMATIC) {
         for (i = 0; i < 3; i++) {
             m->q_dot[i] = m->q_dot_ref[i];
@@ -73,30 +80,16 @@ int model_step(ModelInstance *self, ModelData *m, double time, double h)
         return 0;
     }
     for (i = 0; i < 3; i++) {
-        q[i] = m->q[i];
-        qd[i] = m->q_dot[i];
+        y[i] = m->q[i];
+        y[3 + i] = m->q_dot[i];
     }
-    for (n = 0; n < m->n_sub; n++) {
-        /* classic RK4 on the state (q, q') */
-        for (i = 0; i < 3; i++) k1q[i] = qd[i];
-        acceleration(m, q, qd, k1v);
-        for (i = 0; i < 3; i++) { tmp_q[i] = q[i] + 0.5 * dt * k1q[i]; tmp_v[i] = qd[i] + 0.5 * dt * k1v[i]; }
-        for (i = 0; i < 3; i++) k2q[i] = tmp_v[i];
-        acceleration(m, tmp_q, tmp_v, k2v);
-        for (i = 0; i < 3; i++) { tmp_q[i] = q[i] + 0.5 * dt * k2q[i]; tmp_v[i] = qd[i] + 0.5 * dt * k2v[i]; }
-        for (i = 0; i < 3; i++) k3q[i] = tmp_v[i];
-        acceleration(m, tmp_q, tmp_v, k3v);
-        for (i = 0; i < 3; i++) { tmp_q[i] = q[i] + dt * k3q[i]; tmp_v[i] = qd[i] + dt * k3v[i]; }
-        for (i = 0; i < 3; i++) k4q[i] = tmp_v[i];
-        acceleration(m, tmp_q, tmp_v, k4v);
-        for (i = 0; i < 3; i++) {
-            q[i] += dt / 6.0 * (k1q[i] + 2.0 * k2q[i] + 2.0 * k3q[i] + k4q[i]);
-            qd[i] += dt / 6.0 * (k1v[i] + 2.0 * k2v[i] + 2.0 * k3v[i] + k4v[i]);
-        }
+    if (rk4(derivatives, m, time, h, m->n_sub, y, 6)) {
+        model_error(self, "RK4 refused n_sub = %d sub-steps", m->n_sub);
+        return 1;
     }
     for (i = 0; i < 3; i++) {
-        m->q[i] = q[i];
-        m->q_dot[i] = qd[i];
+        m->q[i] = y[i];
+        m->q_dot[i] = y[3 + i];
     }
     return 0;
 }
