@@ -13,7 +13,7 @@ import math
 from pathlib import Path
 
 from . import codegen
-from .fmu_spec import COMPONENT_FOLDERS, COMPONENTS_DIR, ComponentSpec, Variable, load_component
+from .fmu_spec import COMPONENT_FOLDERS, COMPONENTS_DIR, ComponentSpec, Variable, c_prefix, load_component
 
 __all__ = ["component_page", "page_path", "write_pages", "stale_pages"]
 
@@ -111,6 +111,24 @@ def _table(spec: ComponentSpec, causality: str) -> list[str]:
     return lines
 
 
+def _named_values(spec: ComponentSpec) -> list[str]:
+    """The section listing each enumerated parameter's values with their C and Python names."""
+    enumerated = [v for v in spec.variables if v.values]
+    if not enumerated:
+        return []
+    out = ["## Named values", "",
+           "Enumerated parameters: the integer the FMU takes, its name, the constant model.c uses",
+           "(generated into `variables.h`) and the Python name (`cosim.fmu_spec.parameter_enum"
+           f'("{spec.folder.name}", name)`, an `enum.IntEnum`).', "",
+           "| parameter | value | name | C constant | Python |", "|---|---|---|---|---|"]
+    for v in enumerated:
+        python = spec.enum(v.name).__name__
+        for i, name in enumerate(v.values):
+            out.append(f"| `{v.name}` | {i} | {name} | `{c_prefix(spec.name)}_{v.name.upper()}_{name.upper()}` "
+                       f"| `{python}.{name.upper()}` |")
+    return out + [""]
+
+
 def component_page(spec: ComponentSpec) -> str:
     """The Markdown page of one component."""
     folder = spec.folder.name
@@ -130,13 +148,21 @@ def component_page(spec: ComponentSpec) -> str:
            f"Source: `components/{folder}/variables.toml` (declaration), `model.c` (equations),",
            "`config.h` (model data). Sources of defaults: *paper* = the paper's value;",
            "*inferred* = not in the paper, fixed by the spec; *spec* = fixed by the spec's rules;",
-           "*option* = a feature switch whose default reproduces the paper.", ""]
+           "*option* = a feature switch whose default reproduces the paper.", "",
+           "The model's initialization (`model_initialize`) may run more than once: whenever outputs",
+           "are read in initialization mode after a change, on leaving initialization, and again after",
+           "a reset. It derives the initial state from the parameters alone, so repeating it changes",
+           "nothing. With debug logging on (`loggingOn`, or `fmi2SetDebugLogging` / `fmi3SetDebugLogging`",
+           "with no categories or with `logEvents`) the FMU reports notable events, such as a reset,",
+           "in category `logEvents`; errors and warnings are reported whatever the setting.", ""]
     for causality, title, note in SECTIONS:
         variables = [v for v in spec.variables if v.causality == causality]
         if variables:
             out += [f"## {title}", "", f"{note[0].upper()}{note[1:]}.", ""] + _table(spec, causality) + [""]
             if any(v.type != "Real" and v.units for v in variables):
                 out += [INTEGER_UNIT_NOTE, ""]
+            if causality == "parameter":
+                out += _named_values(spec)
     return "\n".join(out)
 
 

@@ -16,6 +16,8 @@ typedef struct {
     double noise[3];           /* noise of the frame to be captured at the current time, px */
     double period;             /* length of the last step, s */
     unsigned long long rng;    /* splitmix64 state */
+    int clamping;              /* clip is on and the delivered point lies outside the image */
+    int was_clamping;          /* clamping at the last step, to report each start once (logEvents) */
 } ModelData;
 
 #endif

@@ -73,6 +73,7 @@ int model_initialize(ModelInstance *self, ModelData *m, double time)
     }
     m->steps = 0;
     m->period = 0.0;
+    m->clamping = m->was_clamping = 0;
     m->rng = (unsigned long long)m->seed * 0x2545F4914F6CDD1Dull + 1ull;
     draw_noise(m);
     return 0;
@@ -96,6 +97,7 @@ int model_outputs(ModelInstance *self, ModelData *m, double time)
                       : (m->steps == 0 ? 0.0 : (delivered.s[i] - previous.s[i]) / m->period);
     }
     m->in_view = m->s[0] >= 0.0 && m->s[0] < m->width && m->s[1] >= 0.0 && m->s[1] < m->height;
+    m->clamping = m->clip && !m->in_view;
     if (m->clip) {
         m->s[0] = fmin(fmax(m->s[0], 0.0), (double)m->width);
         m->s[1] = fmin(fmax(m->s[1], 0.0), (double)m->height);
@@ -107,7 +109,9 @@ int model_step(ModelInstance *self, ModelData *m, double time, double h)
 {
     Frame now;
     long j;
-    (void)time;
+    if (m->clamping && !m->was_clamping)
+        model_event(self, "t = %.6g s: the delivered point left the image; features clamped to its border", time);
+    m->was_clamping = m->clamping;
     if (capture(self, m, &now)) return 1;
     if (m->steps == 0) {
         /* the camera has been looking at the first scene for as long as the delay line reaches back */

@@ -56,22 +56,15 @@ void fmi2FreeInstance(fmi2Component c) { instance_free(c); }
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
                                const fmi2String categories[])
 {
-    ModelInstance *self = c;
-    (void)nCategories;
-    (void)categories;
-    if (!instance_allowed(self, "fmi2SetDebugLogging", ST_ANY)) return fmi2Error;
-    self->logging_on = loggingOn;
-    return fmi2OK;
+    return STATUS(instance_set_debug_logging(c, "fmi2SetDebugLogging", loggingOn, nCategories, categories));
 }
 
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
                                fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime)
 {
-    ModelInstance *self = c;
     (void)toleranceDefined;
     (void)tolerance;
-    if (!instance_allowed(self, "fmi2SetupExperiment", ST_INSTANTIATED)) return fmi2Error;
-    return STATUS(instance_setup(self, "fmi2SetupExperiment", startTime, stopTimeDefined, stopTime));
+    return STATUS(instance_setup(c, "fmi2SetupExperiment", startTime, stopTimeDefined, stopTime));
 }
 
 fmi2Status fmi2EnterInitializationMode(fmi2Component c)
@@ -131,7 +124,7 @@ fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
 {
     ModelInstance *self = c;
     (void)value;
-    if (!instance_allowed(self, "fmi2GetString", ST_READABLE)) return fmi2Error;
+    if (!instance_allowed(self, OP_GET, "fmi2GetString")) return fmi2Error;
     if (nvr == 0) return fmi2OK;
     model_error(self, "fmi2GetString: unknown value reference %u (this FMU has no strings)", (unsigned)vr[0]);
     return fmi2Error;
@@ -183,7 +176,7 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
 {
     ModelInstance *self = c;
     (void)value;
-    if (!instance_allowed(self, "fmi2SetString", ST_SETTABLE)) return fmi2Error;
+    if (!instance_allowed(self, OP_SET, "fmi2SetString")) return fmi2Error;
     if (nvr == 0) return fmi2OK;
     model_error(self, "fmi2SetString: unknown value reference %u (this FMU has no strings)", (unsigned)vr[0]);
     return fmi2Error;

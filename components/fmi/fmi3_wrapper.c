@@ -48,12 +48,7 @@ const char *fmi3GetVersion(void) { return fmi3Version; }
 fmi3Status fmi3SetDebugLogging(fmi3Instance c, fmi3Boolean loggingOn, size_t nCategories,
                                const fmi3String categories[])
 {
-    ModelInstance *self = c;
-    (void)nCategories;
-    (void)categories;
-    if (!instance_allowed(self, "fmi3SetDebugLogging", ST_ANY)) return fmi3Error;
-    self->logging_on = loggingOn;
-    return fmi3OK;
+    return STATUS(instance_set_debug_logging(c, "fmi3SetDebugLogging", loggingOn, nCategories, categories));
 }
 
 fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String instantiationToken,
@@ -117,7 +112,6 @@ fmi3Status fmi3EnterInitializationMode(fmi3Instance c, fmi3Boolean toleranceDefi
     ModelInstance *self = c;
     (void)toleranceDefined;
     (void)tolerance;
-    if (!instance_allowed(self, "fmi3EnterInitializationMode", ST_INSTANTIATED)) return fmi3Error;
     if (!instance_setup(self, "fmi3EnterInitializationMode", startTime, stopTimeDefined, stopTime))
         return fmi3Error;
     return STATUS(instance_enter_initialization(self, "fmi3EnterInitializationMode"));
@@ -262,10 +256,10 @@ fmi3Status fmi3SetBoolean(fmi3Instance c, const fmi3ValueReference vr[], size_t 
 /* A get or set of a type this FMU has no variables of: fine for no values, an error naming the
  * variable's real type otherwise. */
 static fmi3Status no_such_type(fmi3Instance c, const char *function, const fmi3ValueReference vr[], size_t nvr,
-                               int mask)
+                               Operation op)
 {
     ModelInstance *self = c;
-    if (!instance_allowed(self, function, mask)) return fmi3Error;
+    if (!instance_allowed(self, op, function)) return fmi3Error;
     if (nvr == 0) return fmi3OK;
     if (!vr) return refuse(c, function, "null value-reference array");
     if (vr[0] == VR_TIME) {
@@ -287,14 +281,14 @@ static fmi3Status no_such_type(fmi3Instance c, const char *function, const fmi3V
     {                                                                                                    \
         (void)values;                                                                                    \
         (void)nValues;                                                                                   \
-        return no_such_type(c, "fmi3Get" #T, vr, nvr, ST_READABLE);                                      \
+        return no_such_type(c, "fmi3Get" #T, vr, nvr, OP_GET);                                      \
     }                                                                                                    \
     fmi3Status fmi3Set##T(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,                    \
                           const fmi3##T values[], size_t nValues)                                        \
     {                                                                                                    \
         (void)values;                                                                                    \
         (void)nValues;                                                                                   \
-        return no_such_type(c, "fmi3Set" #T, vr, nvr, ST_SETTABLE);                                      \
+        return no_such_type(c, "fmi3Set" #T, vr, nvr, OP_SET);                                      \
     }
 
 NO_VARIABLES_OF_TYPE(Float32)
@@ -311,26 +305,26 @@ fmi3Status fmi3GetBinary(fmi3Instance c, const fmi3ValueReference vr[], size_t n
                          fmi3Binary values[], size_t nValues)
 {
     (void)valueSizes; (void)values; (void)nValues;
-    return no_such_type(c, "fmi3GetBinary", vr, nvr, ST_READABLE);
+    return no_such_type(c, "fmi3GetBinary", vr, nvr, OP_GET);
 }
 
 fmi3Status fmi3SetBinary(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, const size_t valueSizes[],
                          const fmi3Binary values[], size_t nValues)
 {
     (void)valueSizes; (void)values; (void)nValues;
-    return no_such_type(c, "fmi3SetBinary", vr, nvr, ST_SETTABLE);
+    return no_such_type(c, "fmi3SetBinary", vr, nvr, OP_SET);
 }
 
 fmi3Status fmi3GetClock(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, fmi3Clock values[])
 {
     (void)values;
-    return no_such_type(c, "fmi3GetClock", vr, nvr, ST_READABLE);
+    return no_such_type(c, "fmi3GetClock", vr, nvr, OP_GET);
 }
 
 fmi3Status fmi3SetClock(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, const fmi3Clock values[])
 {
     (void)values;
-    return no_such_type(c, "fmi3SetClock", vr, nvr, ST_SETTABLE);
+    return no_such_type(c, "fmi3SetClock", vr, nvr, OP_SET);
 }
 
 /* ---- stepping ----------------------------------------------------------------- */

@@ -7,6 +7,35 @@
 
 #include "fmi_instance.h"
 
+/* ---- the state machine ------------------------------------------------------- */
+
+#define ST_ANY (ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_COMPLETE | ST_TERMINATED | ST_ERROR)
+#define ST_READABLE (ST_INIT_MODE | ST_STEP_COMPLETE | ST_TERMINATED | ST_ERROR)
+#define ST_SETTABLE (ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_COMPLETE)
+
+/* In which states each operation is allowed: the whole FMI state machine in one table. */
+static const int ALLOWED_STATES[N_OPERATIONS] = {
+    [OP_SET_DEBUG_LOGGING] = ST_ANY,
+    [OP_SETUP_EXPERIMENT] = ST_INSTANTIATED,
+    [OP_ENTER_INITIALIZATION] = ST_INSTANTIATED,
+    [OP_EXIT_INITIALIZATION] = ST_INIT_MODE,
+    [OP_GET] = ST_READABLE,
+    [OP_SET] = ST_SETTABLE,
+    [OP_SET_PARAMETER] = ST_INSTANTIATED | ST_INIT_MODE,
+    [OP_COMPUTE_OUTPUTS] = ST_INIT_MODE | ST_STEP_COMPLETE,
+    [OP_DO_STEP] = ST_STEP_COMPLETE,
+    [OP_TERMINATE] = ST_STEP_COMPLETE | ST_ERROR,
+    [OP_RESET] = ST_ANY,
+    [OP_GET_STATE] = ST_ANY,
+    [OP_SET_STATE] = ST_ANY,
+};
+
+/* Does the table allow `op` in the instance's state? (No report: see instance_allowed.) */
+static int in_state_for(const ModelInstance *self, Operation op)
+{
+    return (self->state & ALLOWED_STATES[op]) != 0;
+}
+
 /* An FMU state: the whole instance but its name and callbacks. */
 #define SNAPSHOT_MAGIC 0x53434152u /* "SCAR" */
 typedef struct {
@@ -52,6 +81,40 @@ void model_warning(ModelInstance *self, const char *format, ...)
     va_end(args);
 }
 
+void model_event(ModelInstance *self, const char *format, ...)
+{
+    va_list args;
+    if (!self || !self->logging_on || !self->log_events) return;
+    va_start(args, format);
+    emit(self, LOG_OK, "logEvents", format, args);
+    va_end(args);
+}
+
+int instance_set_debug_logging(ModelInstance *self, const char *function, int on, size_t n_categories,
+                               const char *const categories[])
+{
+    size_t i;
+    if (!instance_allowed(self, OP_SET_DEBUG_LOGGING, function)) return 0;
+    if (n_categories > 0 && !categories) {
+        model_error(self, "%s: null category array", function);
+        return 0;
+    }
+    for (i = 0; i < n_categories; i++) {
+        const char *c = categories[i];
+        if (!c || (strcmp(c, "logEvents") != 0 && strcmp(c, "logStatusWarning") != 0 &&
+                   strcmp(c, "logStatusError") != 0)) {
+            model_error(self, "%s: unknown log category '%s' (logEvents, logStatusWarning, logStatusError)",
+                        function, c ? c : "(null)");
+            return 0;
+        }
+    }
+    self->logging_on = on;
+    if (n_categories == 0) self->log_events = on;
+    for (i = 0; i < n_categories; i++)
+        if (strcmp(categories[i], "logEvents") == 0) self->log_events = on;
+    return 1;
+}
+
 static const char *state_name(State s)
 {
     switch (s) {
@@ -63,10 +126,10 @@ static const char *state_name(State s)
     }
 }
 
-int instance_allowed(ModelInstance *self, const char *function, int mask)
+int instance_allowed(ModelInstance *self, Operation op, const char *function)
 {
     if (!self) return 0;
-    if (self->state & mask) return 1;
+    if (in_state_for(self, op)) return 1;
     model_error(self, "%s is not allowed in state '%s'", function, state_name(self->state));
     return 0;
 }
@@ -98,6 +161,7 @@ ModelInstance *instance_new(const char *name, const char *const *type_names, Log
     self->importer_logger = importer_logger;
     self->environment = environment;
     self->logging_on = logging_on;
+    self->log_events = logging_on;
     return self;
 }
 
@@ -112,6 +176,7 @@ int instance_start(ModelInstance *self, const char *token)
     model_set_start_values(&self->m);
     self->state = ST_INSTANTIATED;
     self->outputs_stale = 1;
+    model_event(self, "instantiated with the start values of %lu variables", (unsigned long)MODEL_N_VARIABLES);
     return 1;
 }
 
@@ -124,6 +189,7 @@ void instance_free(ModelInstance *self)
 
 int instance_setup(ModelInstance *self, const char *function, double start, int stop_defined, double stop)
 {
+    if (!instance_allowed(self, OP_SETUP_EXPERIMENT, function)) return 0;
     if (!isfinite(start) || (stop_defined && !(stop >= start))) {
         model_error(self, "%s: start time %g / stop time %g are not valid", function, start, stop);
         return 0;
@@ -134,7 +200,7 @@ int instance_setup(ModelInstance *self, const char *function, double start, int 
 
 int instance_enter_initialization(ModelInstance *self, const char *function)
 {
-    if (!instance_allowed(self, function, ST_INSTANTIATED)) return 0;
+    if (!instance_allowed(self, OP_ENTER_INITIALIZATION, function)) return 0;
     self->state = ST_INIT_MODE;
     self->outputs_stale = 1;
     return 1;
@@ -142,13 +208,14 @@ int instance_enter_initialization(ModelInstance *self, const char *function)
 
 int instance_exit_initialization(ModelInstance *self, const char *function)
 {
-    if (!instance_allowed(self, function, ST_INIT_MODE)) return 0;
+    if (!instance_allowed(self, OP_EXIT_INITIALIZATION, function)) return 0;
     if (model_initialize(self, &self->m, self->time)) {
         self->state = ST_ERROR;
         return 0;
     }
     self->state = ST_STEP_COMPLETE;
     self->outputs_stale = 1;
+    model_event(self, "%s: initialized at t = %.17g s", function, self->time);
     return 1;
 }
 
@@ -182,7 +249,7 @@ int instance_settable(ModelInstance *self, const VariableInfo *v, double value)
         model_error(self, "%s is calculated by the FMU and cannot be set", v->name);
         return 0;
     }
-    if (v->causality == CAUSALITY_PARAMETER && !(self->state & (ST_INSTANTIATED | ST_INIT_MODE))) {
+    if (v->causality == CAUSALITY_PARAMETER && !in_state_for(self, OP_SET_PARAMETER)) {
         model_error(self, "parameter %s is fixed after initialization", v->name);
         return 0;
     }
@@ -213,7 +280,7 @@ static int refresh(ModelInstance *self)
 {
     size_t i;
     int failed = 0;
-    if (!self->outputs_stale || !(self->state & (ST_INIT_MODE | ST_STEP_COMPLETE))) return 1;
+    if (!self->outputs_stale || !in_state_for(self, OP_COMPUTE_OUTPUTS)) return 1;
     if (self->state == ST_INIT_MODE) failed = model_initialize(self, &self->m, self->time);
     if (!failed) failed = model_outputs(self, &self->m, self->time);
     for (i = 0; !failed && i < MODEL_N_VARIABLES; i++) {
@@ -236,7 +303,7 @@ static int refresh(ModelInstance *self)
 
 int instance_begin_get(ModelInstance *self, const char *function, size_t nvr, const void *vr, const void *values)
 {
-    if (!instance_allowed(self, function, ST_READABLE)) return 0;
+    if (!instance_allowed(self, OP_GET, function)) return 0;
     if (nvr > 0 && (!vr || !values)) {
         model_error(self, "%s: null value-reference or value array", function);
         return 0;
@@ -246,7 +313,7 @@ int instance_begin_get(ModelInstance *self, const char *function, size_t nvr, co
 
 int instance_begin_set(ModelInstance *self, const char *function, size_t nvr, const void *vr, const void *values)
 {
-    if (!instance_allowed(self, function, ST_SETTABLE)) return 0;
+    if (!instance_allowed(self, OP_SET, function)) return 0;
     if (nvr > 0 && (!vr || !values)) {
         model_error(self, "%s: null value-reference or value array", function);
         return 0;
@@ -256,21 +323,24 @@ int instance_begin_set(ModelInstance *self, const char *function, size_t nvr, co
 
 int instance_terminate(ModelInstance *self, const char *function)
 {
-    if (!instance_allowed(self, function, ST_STEP_COMPLETE | ST_ERROR)) return 0;
+    if (!instance_allowed(self, OP_TERMINATE, function)) return 0;
     /* importers read final values after terminating: bring them up to date first */
     if (self->state == ST_STEP_COMPLETE && !refresh(self)) return 0;
     self->state = ST_TERMINATED;
+    model_event(self, "%s: terminated at t = %.17g s", function, self->time);
     return 1;
 }
 
 int instance_reset(ModelInstance *self, const char *function)
 {
-    if (!instance_allowed(self, function, ST_ANY)) return 0;
+    if (!instance_allowed(self, OP_RESET, function)) return 0;
     memset(&self->m, 0, sizeof self->m);
     model_set_start_values(&self->m);
     self->time = 0.0;
     self->state = ST_INSTANTIATED;
     self->outputs_stale = 1;
+    model_event(self, "%s: back to the start values; model_initialize runs again on leaving initialization",
+                function);
     return 1;
 }
 
@@ -278,7 +348,7 @@ int instance_reset(ModelInstance *self, const char *function)
 
 int instance_do_step(ModelInstance *self, const char *function, double t, double h)
 {
-    if (!instance_allowed(self, function, ST_STEP_COMPLETE)) return 0;
+    if (!instance_allowed(self, OP_DO_STEP, function)) return 0;
     if (!isfinite(h) || h <= 0.0) {
         model_error(self, "%s: communication step size %g must be positive", function, h);
         return 0;
@@ -305,7 +375,7 @@ int instance_do_step(ModelInstance *self, const char *function, double t, double
 int instance_get_state(ModelInstance *self, const char *function, void **state)
 {
     Snapshot *snap;
-    if (!instance_allowed(self, function, ST_ANY) || !state) return 0;
+    if (!instance_allowed(self, OP_GET_STATE, function) || !state) return 0;
     snap = *state ? (Snapshot *)*state : malloc(sizeof *snap);
     if (!snap) return 0;
     snap->magic = SNAPSHOT_MAGIC;
@@ -321,7 +391,7 @@ int instance_get_state(ModelInstance *self, const char *function, void **state)
 int instance_set_state(ModelInstance *self, const char *function, const void *state)
 {
     const Snapshot *snap = state;
-    if (!instance_allowed(self, function, ST_ANY)) return 0;
+    if (!instance_allowed(self, OP_SET_STATE, function)) return 0;
     if (!snap || snap->magic != SNAPSHOT_MAGIC || snap->size != sizeof *snap) {
         model_error(self, "%s: not a state of this FMU", function);
         return 0;

@@ -1,8 +1,9 @@
 /* The FMI-version-independent core of an FMU instance, shared by the FMI 2.0
  * layer (fmi2_wrapper.c) and the FMI 3.0 layer (fmi3_wrapper.c).
  *
- * It owns what both versions mean the same way: the state machine (one mask of
- * allowed states per function, checked in one place), value-reference lookup,
+ * It owns what both versions mean the same way: the state machine (one table of
+ * allowed states per operation, ALLOWED_STATES in fmi_instance.c, checked in one
+ * function, instance_allowed), debug logging by category, value-reference lookup,
  * range and finiteness checks from the generated variable table, lazy output
  * evaluation with the finite-output check, stepping and FMU-state snapshots.
  * The version layers only translate their calling conventions to these calls.
@@ -22,9 +23,24 @@ typedef enum {
     ST_ERROR = 1 << 4
 } State;
 
-#define ST_ANY (ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_COMPLETE | ST_TERMINATED | ST_ERROR)
-#define ST_READABLE (ST_INIT_MODE | ST_STEP_COMPLETE | ST_TERMINATED | ST_ERROR)
-#define ST_SETTABLE (ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_COMPLETE)
+/* What an importer's call asks of the instance. Each FMI function maps to one operation;
+ * the states each operation is allowed in are one table, ALLOWED_STATES (fmi_instance.c). */
+typedef enum {
+    OP_SET_DEBUG_LOGGING,
+    OP_SETUP_EXPERIMENT,      /* FMI 2 fmi2SetupExperiment, FMI 3 part of fmi3EnterInitializationMode */
+    OP_ENTER_INITIALIZATION,
+    OP_EXIT_INITIALIZATION,
+    OP_GET,                   /* every getter */
+    OP_SET,                   /* every setter */
+    OP_SET_PARAMETER,         /* a setter writing a parameter (refused later, once initialized) */
+    OP_COMPUTE_OUTPUTS,       /* outputs are computed (lazily, by getters and steps) */
+    OP_DO_STEP,
+    OP_TERMINATE,
+    OP_RESET,
+    OP_GET_STATE,
+    OP_SET_STATE,
+    N_OPERATIONS
+} Operation;
 
 /* Status levels of a log message; FMI 2 and FMI 3 number them alike. */
 enum { LOG_OK = 0, LOG_WARNING = 1, LOG_ERROR = 3 };
@@ -40,7 +56,8 @@ struct ModelInstance {
     LogSink sink;
     AnyFunction importer_logger;   /* the importer's callback, as the sink expects it */
     void *environment;             /* the importer's pointer passed back with each message */
-    int logging_on;
+    int logging_on;                /* debug logging (fmi2SetDebugLogging / fmi3SetDebugLogging) */
+    int log_events;                /* category logEvents enabled; messages go out only with logging_on */
     const char *const *type_names; /* the version's names of VAR_REAL, VAR_INTEGER, VAR_BOOLEAN */
     State state;
     double time;                   /* s */
@@ -62,8 +79,14 @@ void instance_free(ModelInstance *self);
 
 void instance_log(ModelInstance *self, int status, const char *category, const char *format, ...);
 
-/* Is `function` allowed in the instance's state (`mask`)? Reports when not. */
-int instance_allowed(ModelInstance *self, const char *function, int mask);
+/* Is `op` (called as `function`) allowed in the instance's state? Reports when not. The one
+ * check of the state machine: every FMI function passes through it. */
+int instance_allowed(ModelInstance *self, Operation op, const char *function);
+
+/* fmi2SetDebugLogging / fmi3SetDebugLogging: no categories means all (logEvents); listed ones
+ * are switched to `on`. Errors and warnings are always reported, whatever the setting. */
+int instance_set_debug_logging(ModelInstance *self, const char *function, int on, size_t n_categories,
+                               const char *const categories[]);
 
 /* The variable behind value reference `vr` if it has `type`; reports and
  * returns NULL otherwise. */

@@ -38,10 +38,22 @@ typedef struct ModelInstance ModelInstance;
 void model_error(ModelInstance *self, const char *format, ...);
 void model_warning(ModelInstance *self, const char *format, ...);
 
+/* A notable event worth a line in a debug log (a mode chosen, a clamp starting, ...): sent in
+ * category logEvents, and only while the importer has debug logging on with that category
+ * enabled (fmi2SetDebugLogging / fmi3SetDebugLogging, or loggingOn at instantiation). Cheap
+ * when off; never use it for errors or warnings, which are always reported. */
+void model_event(ModelInstance *self, const char *format, ...);
+
 /* Implemented by each model (model.c). Return 0 on success, non-zero after
  * reporting the reason with model_error. */
 
-/* Parameters are set: check them together and set up the initial state. */
+/* Parameters are set: check them together and set up the initial state.
+ *
+ * May run more than once per instance: the layer calls it whenever outputs are read in
+ * initialization mode after a parameter or input changed, again on leaving initialization,
+ * and again after fmi2Reset / fmi3Reset and a new initialization. It must therefore derive
+ * the whole initial state from the parameters (and `time`) alone, overwriting every internal
+ * field it relies on, so that running it twice gives the same state as running it once. */
 int model_initialize(ModelInstance *self, ModelData *m, double time);
 
 /* Compute outputs and logged locals at `time` from the state and the inputs. */

@@ -48,6 +48,10 @@ int model_initialize(ModelInstance *self, ModelData *m, double time)
         m->q[i] = m->q0[i];
         m->q_dot[i] = 0.0;
     }
+    if (m->mode == PLANT_MODE_DYNAMIC)
+        model_event(self, "dynamic mode: RK4 in %d sub-steps per communication step", m->n_sub);
+    else
+        model_event(self, "kinematic mode: q' = q'_ref, exact over each step");
     return 0;
 }
 
