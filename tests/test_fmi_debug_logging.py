@@ -10,6 +10,8 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from fmu_driver import OK, FMUInstance  # noqa: E402
 
+from cosim.fmu_spec import parameter_enum  # noqa: E402
+
 NAMES = ["Plant", "Camera", "Target", "VisualController", "Compensator"]
 
 
@@ -73,8 +75,9 @@ def test_camera_reports_the_start_of_clamping(any_fmu_paths):
     assert len(clamps) == 1, clamps
 
 
-CASES = {"Plant": {"mode": 1, "q_dot_ref": [0.3, -0.2, 0.05]},
-         "Camera": {"noise_std": 0.5, "seed": 7, "delay_frames": 2, "rate_mode": 1, "p": [0.5, -0.1, 0.4],
+CASES = {"Plant": {"mode": parameter_enum("plant", "mode").DYNAMIC, "q_dot_ref": [0.3, -0.2, 0.05]},
+         "Camera": {"noise_std": 0.5, "seed": 7, "delay_frames": 2,
+                    "rate_mode": parameter_enum("camera", "rate_mode").DIFFERENCE, "p": [0.5, -0.1, 0.4],
                     "p_dot": [0.1, 0.0, 0.0]},
          "Target": {},
          "VisualController": {"s": [300.0, 250.0, 50.0], "q": [-0.17, 1.18, -0.2]},

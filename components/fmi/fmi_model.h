@@ -4,7 +4,8 @@
  * plus any internal state, plain data only so that FMU states are memcpy copies)
  * and model.c with the three functions below. It never sees FMI types, states
  * or callbacks; it reports problems through model_error / model_warning and a
- * non-zero return value. */
+ * non-zero return value, and notable events through model_event (debug logging).
+ * A model that integrates an ODE over the step uses the shared solver.h. */
 #ifndef FMI_MODEL_H
 #define FMI_MODEL_H
 
