@@ -203,9 +203,8 @@ def test_readme_commands_run_in_zsh(readme_runs):
 # ----------------------------------------------------------------------------------------------
 # No pointer to the project-external spec; links that resolve
 
-# TODO(integrator): remove these exclusions once the docstrings in cosim/**/*.py, the tests
-# (tests/**) and the C sources' header comments (components/**/*.c) say "docs/model.md section N".
-NOT_YET_CHECKED = ("cosim/**/*.py", "tests/**", "components/**/*.c")
+# the tests that look for the phrase have to spell it
+NOT_YET_CHECKED = ("tests/test_readme.py", "tests/test_codegen_modes.py")
 
 
 @lru_cache(maxsize=1)
@@ -229,8 +228,8 @@ def _excluded(path: str) -> bool:
 
 
 def test_exclusions_match_what_they_say():
-    assert _excluded("cosim/geometry.py") and _excluded("cosim/fmu/build.py") and _excluded("tests/host/fmu_host.c")
-    assert _excluded("components/camera/model.c")
+    assert _excluded("tests/test_readme.py") and not _excluded("cosim/geometry.py")
+    assert not _excluded("components/camera/model.c") and not _excluded("tests/oracle.py")
     assert not _excluded("README.md") and not _excluded("cosim/scenarios/_loop.toml")
     assert not _excluded("components/camera/variables.toml") and not _excluded("docs/model.md")
 

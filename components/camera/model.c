@@ -1,4 +1,4 @@
-/* Camera: fixed pinhole camera, spec section 2.
+/* Camera: fixed pinhole camera, docs/model.md section 2.
  *   [x1, y1] = alpha/Z [Rz(theta) R_ideal (p - t_c)]_(1:2) + o,   d_I = alpha d_x / Z,   Z = z_c - z
  *   s' = alpha Rz(theta) R_ideal w,
  *   w  = [x'/Z + (x - x_c) z'/Z^2,  y'/Z + (y - y_c) z'/Z^2,  -d_x z'/Z^2]
@@ -67,12 +67,13 @@ static const Frame *frame_at(const ModelData *m, long j)
 int model_initialize(ModelInstance *self, ModelData *m, double time)
 {
     (void)time;
-    if (m->delay_frames > MAX_DELAY) {
-        model_error(self, "delay_frames = %d exceeds the maximum %d", m->delay_frames, MAX_DELAY);
+    if (m->delay_frames > CAMERA_DELAY_FRAMES_MAX) {
+        model_error(self, "delay_frames = %d exceeds the maximum %d", m->delay_frames, CAMERA_DELAY_FRAMES_MAX);
         return 1;
     }
     m->steps = 0;
     m->period = 0.0;
+    m->clamping = m->was_clamping = 0;
     m->rng = (unsigned long long)m->seed * 0x2545F4914F6CDD1Dull + 1ull;
     draw_noise(m);
     return 0;
@@ -92,10 +93,11 @@ int model_outputs(ModelInstance *self, ModelData *m, double time)
     }
     for (i = 0; i < 3; i++) {
         m->s[i] = delivered.s[i];
-        m->s_dot[i] = m->rate_mode == 0 ? delivered.s_dot[i]
+        m->s_dot[i] = m->rate_mode == CAMERA_RATE_MODE_EXACT ? delivered.s_dot[i]
                       : (m->steps == 0 ? 0.0 : (delivered.s[i] - previous.s[i]) / m->period);
     }
     m->in_view = m->s[0] >= 0.0 && m->s[0] < m->width && m->s[1] >= 0.0 && m->s[1] < m->height;
+    m->clamping = m->clip && !m->in_view;
     if (m->clip) {
         m->s[0] = fmin(fmax(m->s[0], 0.0), (double)m->width);
         m->s[1] = fmin(fmax(m->s[1], 0.0), (double)m->height);
@@ -107,7 +109,9 @@ int model_step(ModelInstance *self, ModelData *m, double time, double h)
 {
     Frame now;
     long j;
-    (void)time;
+    if (m->clamping && !m->was_clamping)
+        model_event(self, "t = %.6g s: the delivered point left the image; features clamped to its border", time);
+    m->was_clamping = m->clamping;
     if (capture(self, m, &now)) return 1;
     if (m->steps == 0) {
         /* the camera has been looking at the first scene for as long as the delay line reaches back */
