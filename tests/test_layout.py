@@ -99,4 +99,4 @@ def test_no_import_cycle_between_modules():
 
 def test_the_checker_sees_imports_inside_functions():
     # a function-level import is how a circle hides; the walk must find it
-    assert "record.reader" in GRAPH["cli"] and "system.scenario" in GRAPH["analysis.validate"]
+    assert "record.reader" in GRAPH["cli"] and "system.scenario" in GRAPH["analysis.rules"]
