@@ -1,4 +1,9 @@
-"""Rewrite a run's log with deliberate damage, to show that each validation rule can fail."""
+"""Deliberate damage to a run's log, to show that each validation rule can fail.
+
+`edited` changes an in-memory copy of a parsed `Log` (what validation reads), so a broken case
+costs what its edit costs; only damage to the bytes themselves (the readable rule) needs a file,
+and `rewrite` writes one.
+"""
 
 import copy
 import json
@@ -7,17 +12,47 @@ from pathlib import Path
 from mcap.writer import CompressionType, Writer
 from orjson import dumps
 
-from cosim.record.reader import Log
+from cosim.record.reader import Channel, Log
+
+
+def _edited_messages(topic, ch, edit, decode):
+    """(log_times, messages) of channel `ch` through `edit`, messages of `decode` topics copied first."""
+    times, messages = [], []
+    for k, (log_time, msg) in enumerate(zip(ch.log_times, ch.messages)):
+        out = edit(topic, k, log_time, copy.deepcopy(msg) if topic in decode else msg)
+        if out is not None:
+            times.append(out[0])
+            messages.append(out[1])
+    return times, messages
+
+
+def edited(log: Log, edit=None, metadata=None) -> Log:
+    """A copy of `log` as if written through `edit(topic, index, log_time, message) -> (log_time, message) | None`
+    and read back: what `rewrite` then `read_log` give, without the file.
+
+    `index` counts the topic's messages from 0; returning None drops the message. The edit sees the
+    messages of every topic, but gets copies only of those in `edit.topics` (set by `on` and `chain`),
+    and may change only those. A topic it leaves alone keeps its channel (and the channel's cached arrays);
+    `log` itself is never changed. `metadata(records)` may change a copy of the metadata.
+    """
+    decode = getattr(edit, "topics", set())
+    records = copy.deepcopy(log.metadata)
+    if metadata:
+        metadata(records)
+    channels = {}
+    for topic, ch in log.channels.items():
+        times, messages = ch.log_times, ch.messages
+        if edit is not None:
+            times, messages = _edited_messages(topic, ch, edit, decode)
+        unchanged = times == ch.log_times and all(a is b for a, b in zip(messages, ch.messages)) \
+            and len(messages) == len(ch.messages)
+        channels[topic] = ch if unchanged else Channel(topic, ch.schema, ch.schema_name, times, messages)
+    # a rewritten file's summary counts what was written; the re-encoded file is undamaged
+    return Log(log.path, channels, records, {t: len(c) for t, c in channels.items()}, [])
 
 
 def rewrite(log: Log, dst: Path, edit=None, metadata=None) -> Path:
-    """Write `log` (as read by cosim.log_reader) to `dst` through
-    `edit(topic, index, log_time, message) -> (log_time, message) | None`.
-
-    `index` counts the topic's messages from 0; returning None drops the message. The edit gets
-    copies of the messages of the topics in `edit.topics` (set by `on` and `chain`), so `log`
-    itself is never changed. `metadata(records)` may change a copy of the metadata before it is written.
-    """
+    """Write `log` (as read by cosim.record.reader) to `dst` through `edit` (see `edited`)."""
     decode = getattr(edit, "topics", set())
     records = copy.deepcopy(log.metadata)
     if metadata:

@@ -1,4 +1,9 @@
-"""Validation from the log alone: every shipped log passes, and every rule fails on a log broken for it."""
+"""Validation from the log alone: every shipped log passes, and every rule fails on a log broken for it.
+
+A broken log is an in-memory copy of a parsed log with the damage edited in (logedit.edited): what
+the rules read, without re-encoding it. Only damage to the bytes (the readable rule) is written to a
+file, and that from a short run.
+"""
 
 import json
 import math
@@ -11,12 +16,14 @@ import numpy as np
 import pytest
 
 from cosim.record import reader as log_reader
-from cosim.analysis.validate import CHECKS, check_rules, rules_for, settling_metrics, validate_log
+from cosim import cli as cosim_cli
+from cosim.analysis.checks.base import _Required
+from cosim.analysis.validate import CHECKS, RULES_FILE, check_rules, rules_for, settling_metrics, validate_log
 from cosim.config import read_toml
 from cosim.errors import RuleError, ScenarioError
-from cosim.run import prepare_scenario
+from cosim.run import RunOptions, prepare_scenario, run_scenario
 from cosim.system.scenario import load_scenario, shipped_scenarios
-from logedit import chain, on, rewrite
+from logedit import chain, edited, on
 
 REPO = Path(__file__).resolve().parent.parent
 COMPARED = ("tracking-dynamic", "tracking-kinematic")
@@ -24,6 +31,20 @@ COMPARED = ("tracking-dynamic", "tracking-kinematic")
 
 def path_of(paper_logs, name) -> Path:
     return paper_logs[name][1].log_path
+
+
+SHORT_S = 0.5
+
+
+@pytest.fixture(scope="module")
+def short_logs(fmu_dir, tmp_path_factory) -> dict[str, Path]:
+    """Two shipped scenarios run for SHORT_S seconds: files to damage byte by byte."""
+    out = tmp_path_factory.mktemp("short")
+    paths = {}
+    for name in ("positioning-kinematic", "tracking-kinematic"):
+        scenario = load_scenario(name, [f"stop_time={SHORT_S}"], fmu_dir=fmu_dir)
+        paths[name] = run_scenario(scenario, RunOptions(output=out / f"{name}.mcap")).log_path
+    return paths
 
 
 def report_for(log, compare=(), overrides=None):
@@ -160,10 +181,9 @@ BROKEN = {
 
 
 @pytest.mark.parametrize("case", list(BROKEN))
-def test_rule_fails_on_a_log_broken_for_it(paper_logs, tmp_path, case):
+def test_rule_fails_on_a_log_broken_for_it(paper_logs, case):
     source, edit, meta, expected = BROKEN[case]    # the unbroken logs pass: see the first test
-    broken = rewrite(paper_logs[source].log, tmp_path / "broken.mcap", edit, meta)
-    report = report_for(broken)
+    report = report_for(edited(paper_logs[source].log, edit, meta))
     # the rule made for the damage fails, and nothing unrelated does
     assert expected <= failed(report) and failed(report) <= expected | {"readable"}, report.table()
 
@@ -177,8 +197,8 @@ def test_every_check_has_a_log_broken_for_it(paper_logs):
     assert covered | {"readable", "compare_rms"} == set(CHECKS)
 
 
-def test_damaged_bytes_fail_the_readable_rule(paper_logs, tmp_path):
-    data = bytearray(path_of(paper_logs, "positioning-kinematic").read_bytes())
+def test_damaged_bytes_fail_the_readable_rule(short_logs, tmp_path):
+    data = bytearray(short_logs["positioning-kinematic"].read_bytes())
     k = len(data) // 3
     data[k:k + 16] = bytes(b ^ 0xFF for b in data[k:k + 16])
     bad = tmp_path / "flipped.mcap"
@@ -190,13 +210,15 @@ def test_damaged_bytes_fail_the_readable_rule(paper_logs, tmp_path):
     assert statuses(report)["readable"] == "fail"
 
 
-def test_truncated_log_is_read_as_far_as_it_goes(paper_logs, tmp_path):
-    data = path_of(paper_logs, "tracking-kinematic").read_bytes()
+def test_truncated_log_is_read_as_far_as_it_goes(short_logs, tmp_path):
+    whole = short_logs["tracking-kinematic"]
+    data = whole.read_bytes()
     cut = tmp_path / "cut.mcap.partial"
     cut.write_bytes(data[: len(data) // 2])
     log = log_reader.read_log(cut)
     assert log.problems and log.partial
-    assert 0 < len(log.channel("plant")) < 12_567
+    n_plant = len(log_reader.read_log(whole).channel("plant"))
+    assert n_plant > 100 and 0 < len(log.channel("plant")) < n_plant
     rules = check_rules({k: {"check": k} for k in ("readable", "complete", "message_counts")})
     st = statuses(validate_log(log, rules))
     assert st == {"readable": "fail", "complete": "fail", "message_counts": "fail"}
@@ -331,3 +353,79 @@ def test_a_log_that_recorded_no_rules_is_held_to_the_generic_ones(paper_logs):
     log.__dict__["scenario"] = {}      # as a log written elsewhere: no scenario recorded
     generic = read_toml(Path(__file__).resolve().parents[1] / "cosim" / "scenarios" / "_rules.toml")["validation"]
     assert set(rules_for(log)) == set(generic) and len(generic) >= 5
+
+
+# -- the JSON report holds numbers, and they are what the rules say they are --------------------------
+
+
+def test_json_report_holds_numbers_equal_to_a_direct_computation(paper_logs, tmp_path):
+    path = path_of(paper_logs, "positioning-kinematic")
+    extra = tmp_path / "rules.toml"
+    extra.write_text('[validation.rms_late]\ncheck = "rms_error"\nwindow_s = 2.0\nmax_px = 1.0\n')
+    out = tmp_path / "r.json"
+    assert cosim_cli.main(["validate", str(path), "--rules", str(extra), "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    findings = {f["rule"]: f for f in report["findings"]}
+    for f in report["findings"]:
+        assert f["status"] in ("pass", "fail", "skip") and isinstance(f["detail"], str)
+        assert f["measurements"] or f["status"] == "skip", f
+        for m in f["measurements"]:
+            assert type(m["value"]) in (int, float) and type(m["limit"]) in (int, float), m
+            assert m["relation"] in ("<=", ">=", "==") and isinstance(m["unit"], str) and m["holds"] is True, m
+    # recomputed from the log's controller channel with NumPy alone
+    ch = paper_logs["positioning-kinematic"].log.channel("visual_controller")
+    t, e = ch.array("t"), np.linalg.norm(ch.array("e"), axis=1)
+    (converged,) = findings["converged"]["measurements"]
+    rules = paper_logs["positioning-kinematic"].scenario.data["validation"]
+    after = rules["converged"]["after_s"]
+    assert converged == {**converged, "unit": "px", "relation": "<=", "limit": rules["converged"]["limit_px"]}
+    assert converged["value"] == pytest.approx(np.abs(e[t >= after - 1e-9]).max(), rel=1e-12, abs=1e-300)
+    (rms,) = findings["rms_late"]["measurements"]
+    assert rms["unit"] == "px" and rms["limit"] == 1.0 and rms["relation"] == "<="
+    assert rms["value"] == pytest.approx(np.sqrt(np.mean(e[t >= t[-1] - 2.0 - 1e-9] ** 2)), rel=1e-12)
+    # a count is an integer: no channel has a wrong message count
+    (counts,) = findings["message_counts"]["measurements"]
+    assert counts["value"] == 0 and type(counts["value"]) is int
+    # settling: two quantities of one rule, each with its own unit and limit
+    by_name = {m["name"]: m for m in findings["settling"]["measurements"]}
+    assert by_name["settling time"]["unit"] == "s" and by_name["overshoot"]["unit"] == "%"
+    assert by_name["overshoot"]["limit"] == rules["settling"]["max_overshoot_pct"]
+
+
+def test_a_failed_measurement_fails_its_rule_and_the_table_shows_it(paper_logs):
+    log = paper_logs["positioning-kinematic"].log
+    report = validate_log(log, check_rules({"fk": {"check": "forward_kinematics", "tolerance_m": 0.0,
+                                                   "tolerance_m_s": 1.0}}))
+    (finding,) = report.findings
+    position, velocity = finding.measurements
+    assert finding.status == ("fail" if position.value > 0 else "pass") and velocity.holds
+    assert "m/s (velocity)" in finding.measured and "<= 0 m" in finding.limit and "<= 1 m/s" in finding.limit
+    assert finding.status.upper() in report.table()
+
+
+# -- a default is written once: in the check's declaration ------------------------------------------
+
+
+def rules_files():
+    return sorted([RULES_FILE, *RULES_FILE.parent.glob("[!_]*.toml"), *RULES_FILE.parent.glob("_*.toml")])
+
+
+@pytest.mark.parametrize("path", rules_files(), ids=lambda p: p.name)
+def test_no_rules_file_repeats_a_default_of_its_check(path):
+    tables = read_toml(path).get("validation", {})
+    for name, rule in tables.items():
+        kind = rule.get("check") or check_rules(rules_for_name(name))[name]["check"]
+        defaults = {k: v for k, v in CHECKS[kind].params.items() if not isinstance(v, _Required) and v is not None}
+        repeated = {k: v for k, v in rule.items() if k in defaults and v == defaults[k]}
+        assert not repeated, f"{path.name}: validation.{name} repeats the default(s) {repeated} of {kind!r}"
+
+
+def rules_for_name(name):
+    """The rule `name` as the generic file declares it (a scenario may change a generic rule by name only)."""
+    return {name: read_toml(RULES_FILE)["validation"][name]}
+
+
+def test_every_parameter_is_a_default_or_required_or_optional():
+    for check in CHECKS.values():
+        for k, v in check.params.items():
+            assert v is None or isinstance(v, (_Required, int, float, str)), (check.name, k, v)
