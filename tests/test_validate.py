@@ -313,7 +313,7 @@ def cli(*args):
                           text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
 
 
-def test_cli_validate_table_json_and_exit_codes(paper_logs, tmp_path):
+def test_cli_validate_table_json_and_exit_codes(paper_logs, short_logs, tmp_path):
     log = path_of(paper_logs, "tracking-compensated")
     ok = cli("validate", log, "--compare", path_of(paper_logs, "tracking-dynamic"),
              "--compare", path_of(paper_logs, "tracking-kinematic"), "--json", tmp_path / "r.json")
@@ -329,8 +329,9 @@ def test_cli_validate_table_json_and_exit_codes(paper_logs, tmp_path):
     extra.write_text('[validation.strict]\ncheck = "error_below"\nlimit_px = 0.01\nafter_s = 1.0\n')
     added = cli("validate", log, "--rules", extra)
     assert added.returncode == 1 and "strict" in added.stdout
-    for bad in (("validate", tmp_path / "none.mcap"), ("validate", extra), ("validate", log, "--set", "x=1"),
-                ("validate", log, "--set", "no-equals-sign")):
+    short = short_logs["positioning-kinematic"]    # a bad rule is refused whatever the log's length
+    for bad in (("validate", tmp_path / "none.mcap"), ("validate", extra), ("validate", short, "--set", "x=1"),
+                ("validate", short, "--set", "no-equals-sign")):
         r = cli(*bad)
         assert r.returncode == 2 and "Traceback" not in r.stderr and r.stderr.count("\n") == 1, r.stderr
 
@@ -407,7 +408,8 @@ def test_a_failed_measurement_fails_its_rule_and_the_table_shows_it(paper_logs):
 
 
 def rules_files():
-    return sorted([RULES_FILE, *RULES_FILE.parent.glob("[!_]*.toml"), *RULES_FILE.parent.glob("_*.toml")])
+    """The generic rules file and every shipped scenario file (each may hold [validation] tables)."""
+    return sorted(RULES_FILE.parent.glob("*.toml"))
 
 
 @pytest.mark.parametrize("path", rules_files(), ids=lambda p: p.name)
