@@ -1,0 +1,65 @@
+"""The README's results table says what `validate` measures on fresh logs of the shipped scenarios.
+
+Each row below names a number the table quotes, the rule and measurement it comes from, and how
+the table rounds it; the test validates the suite's own full-length runs and checks the README
+holds that number, rounded that way, in that row's text.
+"""
+
+from pathlib import Path
+
+import pytest
+
+from cosim.analysis.validate import rules_for, validate_log
+
+README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+
+COMPARE = {"tracking-compensated": ("tracking-dynamic", "tracking-kinematic")}
+
+# (scenario, rule, measurement name, README text with {} for the rounded value, format of the value)
+QUOTED = [
+    ("positioning-kinematic", "converged", "", "max \\|e\\| after 3 s: {} px", "{:.2g}"),
+    ("positioning-kinematic", "settling", "settling time", "settling {} s", "{:.2g}"),
+    ("positioning-dynamic", "converged", "", "max \\|e\\| after 40 s: {} px", "{:.2g}"),
+    ("positioning-dynamic", "residual", "", "RMS over the last 10 s: {} px", "{:.2g}"),
+    ("positioning-dynamic", "estimates_settled", "alpha", "{} % (dynamic)", "{:.1f}", 100),
+    ("tracking-kinematic", "tracking", "", "RMS \\|e\\| over the last 4 s: {} px", "{:.2g}"),
+    ("tracking-kinematic", "estimates_converge", "alpha", "alpha_hat error down to {} %", "{:.0f}", 100),
+    ("tracking-kinematic", "estimates_converge", "theta", "theta_hat's to {} %", "{:.0f}", 100),
+    ("tracking-dynamic", "poor_tracking", "", "RMS {} px", "{:.0f}"),
+    ("tracking-compensated", "tracking", "", "RMS {} px, ", "{:.3g}"),
+    ("tracking-compensated", "better_than_uncompensated", None, "{}x better than tracking-dynamic", "{:.0f}"),
+    ("tracking-compensated", "velocity_error", "", "velocity error {} rad/s RMS", "{:.2g}"),
+    ("realistic-200fps", "tracking", "", "RMS {} px", "{:.2g}"),
+]
+
+
+@pytest.fixture(scope="module")
+def reports(paper_logs):
+    out = {}
+    for name in {row[0] for row in QUOTED}:
+        log = paper_logs[name].log
+        out[name] = validate_log(log, rules_for(log), [paper_logs[c].log for c in COMPARE.get(name, ())])
+    return out
+
+
+def measured(report, rule, name):
+    (finding,) = [f for f in report.findings if f.rule == rule]
+    assert finding.status == "pass", f"{rule}: {finding.status} {finding.detail}"
+    values = [m.value for m in finding.measurements if name is None or m.name == name]
+    assert len(values) == 1, (rule, name, finding.measurements)
+    return float(values[0])
+
+
+@pytest.mark.parametrize("row", QUOTED, ids=[f"{r[0]}:{r[1]}:{r[2] or 'value'}" for r in QUOTED])
+def test_the_results_table_quotes_what_validate_measures(reports, row):
+    scenario, rule, name, text, fmt, *scale = row
+    value = measured(reports[scenario], rule, name) * (scale[0] if scale else 1)
+    quoted = text.format(fmt.format(value))
+    assert quoted in README, f"README should say {quoted!r} ({scenario}: {rule} measures {value!r})"
+
+
+def test_the_lyapunov_row_is_what_validate_measures(paper_logs):
+    log = paper_logs["positioning-law-b"].log
+    report = validate_log(log, rules_for(log))
+    assert measured(report, "lyapunov", "largest rise") == 0.0
+    assert "V never rises (largest step: 0 of V(0))" in README
