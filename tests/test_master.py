@@ -458,6 +458,32 @@ def test_keyboard_interrupt_ends_the_run_as_interrupted_and_closes_everything():
     assert obs.finished == [result]
 
 
+@pytest.mark.parametrize("k", [0, 1, 4, 10])
+def test_stop_requested_at_tick_k_ends_the_run_there_as_interrupted(k):
+    # asked once before each tick; from tick k on it answers: ticks 0 .. k-1 ran, tick k did not
+    log, obs, asked = [], RecordingObserver(), []
+    c, g, r, rated = chain(log)
+
+    def stop_requested():
+        asked.append(len(asked))
+        return "interrupted by SIGTERM" if len(asked) > k else None
+
+    result = make_master(rated, CHAIN, observers=[obs], stop_ms=10).run(stop_requested=stop_requested)
+    assert result.outcome == "interrupted" and result.error == "interrupted by SIGTERM"
+    assert result.end_ns == k * MS and len(asked) == k + 1
+    assert result.steps == {"Counter": k, "Gain": k, "Recorder": k}
+    assert obs.times(0) == [t * MS for t in range(k)]
+    assert [x.closed for x in (c, g, r)] == [1, 1, 1]
+    assert obs.statuses == [(k * MS, "error", "interrupted by SIGTERM")] and obs.finished == [result]
+
+
+def test_stop_never_requested_runs_to_the_end_asking_once_per_tick():
+    asked = []
+    _, _, _, rated = chain([])
+    result = make_master(rated, CHAIN, stop_ms=5).run(stop_requested=lambda: asked.append(1))
+    assert result.outcome == "complete" and result.end_ns == 5 * MS and len(asked) == 6
+
+
 def test_unexpected_exception_in_a_component_fails_the_run_and_closes_everything():
     obs = RecordingObserver()
     err = ValueError("not a ComponentError")

@@ -10,6 +10,12 @@ observers (the MCAP log is one) receive values, they never reach back.
 A tick at time t, over the instances due at t: exchange (the algorithm), then
 observers see each due instance's variables, then every due instance steps from
 t to t + its step (if that is within the stop time).
+
+Stopping early: `run(stop_requested=...)` is asked once per tick, before the
+tick; when it answers (a reason, e.g. "interrupted by SIGTERM") the run ends
+there as "interrupted", between two ticks, so no observer is ever cut off half
+way through a message. The caller decides what asks for a stop (`cosim.run`
+turns stop signals into such requests).
 """
 
 from __future__ import annotations
@@ -84,10 +90,16 @@ class Master:
 
     # -- the run ------------------------------------------------------------------------------
 
-    def run(self, progress: Callable[[int], None] | None = None, progress_every: int = 500) -> RunResult:
+    def run(self, progress: Callable[[int], None] | None = None, progress_every: int = 500,
+            stop_requested: Callable[[], str | None] | None = None) -> RunResult:
         """Initialize, step to the stop time, close every component; never raises for a
         component failure or Ctrl-C: the result says how the run ended. Every observer is
-        finished even if another one raises there; that error is raised afterwards."""
+        finished even if another one raises there; that error is raised afterwards.
+
+        `stop_requested`, if given, is called once before each tick: None means go on; a
+        string ends the run at that tick (not stepped, not observed) as "interrupted", with the
+        string as its error. A KeyboardInterrupt raised anywhere in the loop ends it the same
+        way, but wherever it struck (prefer `stop_requested`)."""
         sysm = self.system
         start, stop, base = sysm.start_ns, sysm.stop_ns, sysm.base_step_ns
         steps = {c.name: 0 for c in self.components}
@@ -102,6 +114,11 @@ class Master:
             n_ticks = (stop - start) // base
             for tick in range(n_ticks + 1):
                 t = start + tick * base
+                if stop_requested is not None:
+                    reason = stop_requested()
+                    if reason is not None:
+                        result.outcome, result.error, result.end_ns = "interrupted", reason, t
+                        break
                 due = [i for i, d in enumerate(self.decimation) if tick % d == 0]
                 algorithm.exchange(self, due, tick == 0)
                 for i in due:
