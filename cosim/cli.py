@@ -1,13 +1,16 @@
 """scara-cosim: the command line. It parses arguments and delegates; nothing else.
 
 Exit codes: 0 success, 1 the run failed (an FMU error, a build failure),
-2 a usage or configuration error, 130 interrupted.
+2 a usage or configuration error, 128 + the signal's number when a stop signal
+ended a run (130 Ctrl-C/SIGINT, 143 SIGTERM, 129 SIGHUP; the log is finished
+first, as a ``.partial`` file marked interrupted), 130 too for Ctrl-C elsewhere.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -22,15 +25,20 @@ def _error(message: str, code: int) -> int:
 
 
 class _Progress:
-    """A one-line progress bar on stderr; silent unless stderr is a terminal (and not CI)."""
+    """Progress on stderr: a one-line bar (`enabled`, for a terminal), or with `lines` one plain line
+    per report ("progress t = 1.500 s  2.5 %"), for scripts and tests that wait for a run to be under way."""
 
-    def __init__(self, stop_ns: int, enabled: bool):
+    def __init__(self, stop_ns: int, enabled: bool, lines: bool = False):
         self.stop_ns = max(stop_ns, 1)
-        self.enabled = enabled
+        self.enabled = enabled and not lines
+        self.lines = lines
 
     def __call__(self, t_ns: int) -> None:
-        if self.enabled:
-            frac = t_ns / self.stop_ns
+        frac = t_ns / self.stop_ns
+        if self.lines:
+            sys.stderr.write(f"progress t = {t_ns / 1e9:.3f} s  {100 * frac:.1f} %\n")
+            sys.stderr.flush()
+        elif self.enabled:
             bar = "#" * int(30 * frac)
             sys.stderr.write(f"\r[{bar:<30}] {100 * frac:5.1f} %  t = {t_ns / 1e9:8.3f} s")
             sys.stderr.flush()
@@ -59,7 +67,7 @@ def _cmd_run(args) -> int:
         overrides.append("log.foxglove=false")
     scenario = _load(args, overrides)
     interactive = sys.stderr.isatty() and not os.environ.get("CI") and not args.quiet
-    progress = _Progress(scenario.system.stop_ns, interactive)
+    progress = _Progress(scenario.system.stop_ns, interactive, lines=args.progress_lines)
     options = RunOptions(output=args.out, log=not args.no_log, debug_logging=args.debug_logging)
     summary = run_scenario(scenario, options, progress=progress)
     progress.done()
@@ -74,7 +82,10 @@ def _cmd_run(args) -> int:
         if summary.outcome == "complete" and not report.passed:
             return _error("the run completed but failed validation", EXIT_FAILED)
     if summary.outcome == "interrupted":
-        return EXIT_INTERRUPTED
+        return 128 + summary.stop_signal if summary.stop_signal else EXIT_INTERRUPTED
+    if summary.stop_signal:
+        print(f"scara-cosim: note: {signal.Signals(summary.stop_signal).name} arrived after the last step; "
+              "the run completed", file=sys.stderr)
     if summary.outcome != "complete":
         for m in summary.result.messages:
             print(f"  {summary.result.failed_instance}: {m}", file=sys.stderr)
@@ -212,7 +223,9 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     r = sub.add_parser("run", help="run a scenario and write its MCAP log",
-                       description="Run a shipped scenario (see 'list') or a scenario TOML file.")
+                       description="Run a shipped scenario (see 'list') or a scenario TOML file. Ctrl-C (SIGINT), SIGTERM "
+                    "and SIGHUP stop the run between two steps; the log is then finished, as <log>.partial "
+                    "marked interrupted, and the exit status is 128 + the signal's number (130, 143, 129).")
     r.add_argument("scenario", help="shipped scenario name or path to a scenario .toml")
     r.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a scenario key: INSTANCE.PARAMETER=VALUE (e.g. camera.delay_frames=2), "
@@ -229,6 +242,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--no-foxglove", action="store_true",
                    help="leave every Foxglove topic (/tf, /scene, camera) out of the log (--set log.foxglove=false)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--progress-lines", action="store_true",
+                   help="report progress as plain lines on stderr ('progress t = 1.500 s  2.5 %%', every 500 "
+                        "base steps), even when stderr is not a terminal; for scripts")
     r.add_argument("--debug-logging", action="store_true", help="turn on the FMUs' debug logging")
     r.add_argument("--fmu-dir", type=Path, help="where built FMUs live (default: fmus/)")
     r.add_argument("--fmi", type=int, choices=(2, 3),

@@ -4,6 +4,12 @@ This is the execution layer: it decides nothing about stepping (the master
 does) and formats nothing into the log (the observers do). It owns the
 lifetimes: FMUs are extracted once per file into a temporary folder that is
 removed afterwards, whatever happened.
+
+Stop signals: while a run is under way (in the main thread), SIGINT (Ctrl-C),
+SIGTERM and SIGHUP do not raise anything; they only ask the master to stop,
+and it does so between two ticks (`StopSignals`). So no observer, and no MCAP
+writer in the middle of a chunk, is ever cut off: the log is finished with
+every message it was given, marked "interrupted" with the signal's name.
 """
 
 from __future__ import annotations
@@ -12,7 +18,9 @@ import datetime as _dt
 import json
 import math
 import shutil
+import signal
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,7 +39,11 @@ from .runtime.slave import FMUSlave
 from .system.scenario import Scenario, load_scenario
 from .system.system import NS_PER_S
 
-__all__ = ["RunOptions", "RunSummary", "ImageErrorStats", "run_scenario", "prepare_scenario", "default_log_path"]
+__all__ = ["RunOptions", "RunSummary", "ImageErrorStats", "StopSignals", "STOP_SIGNALS", "run_scenario",
+           "prepare_scenario", "default_log_path"]
+
+# the signals that stop a run cleanly (SIGHUP does not exist on Windows)
+STOP_SIGNALS = tuple(s for s in (getattr(signal, n, None) for n in ("SIGINT", "SIGTERM", "SIGHUP")) if s is not None)
 
 
 @dataclass
@@ -55,6 +67,7 @@ class RunSummary:
     log_path: Path | None
     result: RunResult
     counts: dict[str, int] = field(default_factory=dict)
+    stop_signal: int | None = None    # the first stop signal received during the run, if any
 
     @property
     def real_time_factor(self) -> float:
@@ -109,6 +122,47 @@ class ImageErrorStats:
         return math.sqrt(self.sum_sq / self.n) if self.n else None
 
 
+class StopSignals:
+    """A context in which stop signals only ask for a stop, to be acted on between ticks.
+
+    Inside ``with StopSignals() as stop:`` (in the main thread; elsewhere nothing is installed
+    and `stop()` stays None) each of `signals` whose handler was not SIG_IGN gets a handler
+    that records the first signal and does nothing else; `stop()` is then the reason to give
+    the master ("interrupted by SIGTERM"), `signum` the signal. Later signals (a second Ctrl-C
+    while the log is being finished) are ignored. On leaving, the previous handlers are back.
+    """
+
+    def __init__(self, signals: Sequence[int] = STOP_SIGNALS):
+        self.signals = tuple(signals)
+        self.signum: int | None = None
+        self._previous: dict[int, object] = {}
+
+    def __enter__(self) -> "StopSignals":
+        if threading.current_thread() is threading.main_thread():
+            for s in self.signals:
+                previous = signal.getsignal(s)
+                if previous is not signal.SIG_IGN:   # e.g. SIGHUP under nohup stays ignored
+                    self._previous[s] = previous
+                    signal.signal(s, self._handle)
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        for s, previous in self._previous.items():
+            # None: a handler not installed from Python; the default is the best we can restore
+            signal.signal(s, signal.SIG_DFL if previous is None else previous)
+        self._previous.clear()
+
+    def _handle(self, signum, frame) -> None:
+        if self.signum is None:
+            self.signum = signum
+
+    def __call__(self) -> str | None:
+        if self.signum is None:
+            return None
+        name = signal.Signals(self.signum).name
+        return f"interrupted by {name}" + (" (Ctrl-C)" if self.signum == signal.SIGINT else "")
+
+
 def prepare_scenario(ref: str | Path, overrides: Sequence[str] = (), fmu_dir: Path | None = None) -> Scenario:
     """Load a scenario (`system.scenario.load_scenario`) and check its validation rules too, so that
     everything wrong with it is reported before anything runs."""
@@ -122,8 +176,21 @@ def default_log_path(scenario: Scenario) -> Path:
     return Path(scenario.output.format(name=scenario.name, utc=utc))
 
 
-def run_scenario(scenario: Scenario, options: RunOptions = RunOptions(), progress=None) -> RunSummary:
-    """Run `scenario` to its stop time (or the first failure) and summarize it."""
+def run_scenario(scenario: Scenario, options: RunOptions = RunOptions(), progress=None,
+                 stop_requested=None) -> RunSummary:
+    """Run `scenario` to its stop time (or the first failure, or a stop signal: see `StopSignals`)
+    and summarize it. `stop_requested`: the caller's own stop request, asked between ticks as the
+    master does (None: go on; a string: stop, with that reason)."""
+    with StopSignals() as signals:
+        def stop():
+            return signals() or (stop_requested() if stop_requested is not None else None)
+        summary = _run(scenario, options, progress, stop)
+    # a signal after the last tick (while closing, finishing the log) stopped nothing: still recorded
+    summary.stop_signal = signals.signum
+    return summary
+
+
+def _run(scenario: Scenario, options: RunOptions, progress, stop) -> RunSummary:
     system = scenario.system
     workdir = Path(tempfile.mkdtemp(prefix="scara-cosim-"))
     log = None
@@ -148,7 +215,7 @@ def run_scenario(scenario: Scenario, options: RunOptions = RunOptions(), progres
             observers.append(log)
         master = Master(system, components, observers)
         start = time.perf_counter()
-        result = master.run(progress=progress)
+        result = master.run(progress=progress, stop_requested=stop)
         wall = time.perf_counter() - start
     except BaseException:
         if log is not None:
