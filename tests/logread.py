@@ -23,3 +23,43 @@ def read_log(path: Path) -> dict:
         for md in reader.iter_metadata():
             out["metadata"][md.name] = dict(md.metadata)
     return out
+
+
+def counted_messages(path: Path) -> dict[str, int]:
+    """Messages per topic actually in the file, counted twice and checked: through the summary's
+    chunk indexes (a seeking reader, CRCs validated) and record by record from the start (a
+    streaming reader, which needs no index). Asserts the file is an indexed MCAP whose summary
+    statistics and both counts agree; returns the count per topic."""
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None, f"{path}: no summary section"
+        assert summary.chunk_indexes or not summary.statistics.message_count, f"{path}: no chunk index"
+        indexed: dict[str, int] = {}
+        for _, channel, _ in reader.iter_messages(log_time_order=False):
+            indexed[channel.topic] = indexed.get(channel.topic, 0) + 1
+        stats = {summary.channels[cid].topic: n for cid, n in summary.statistics.channel_message_counts.items()}
+    streamed = streamed_counts(path)
+    nonzero = {t: n for t, n in stats.items() if n}
+    assert indexed == streamed == nonzero, (path, indexed, streamed, nonzero)
+    return indexed
+
+
+def streamed_counts(path: Path) -> dict[str, int]:
+    """Messages per topic, read record by record from the start (no index needed; CRCs checked)."""
+    from mcap.reader import NonSeekingReader
+
+    with open(path, "rb") as f:
+        streamed: dict[str, int] = {}
+        for _, channel, _ in NonSeekingReader(f, validate_crcs=True).iter_messages():
+            streamed[channel.topic] = streamed.get(channel.topic, 0) + 1
+    return streamed
+
+
+def outcome_record(path: Path) -> dict[str, str]:
+    """The log's ``outcome`` metadata record."""
+    with open(path, "rb") as f:
+        for md in make_reader(f).iter_metadata():
+            if md.name == "outcome":
+                return dict(md.metadata)
+    raise AssertionError(f"{path}: no outcome record")

@@ -6,7 +6,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +15,7 @@ from fmpy import read_model_description
 import oracle
 from cosim.run import RunOptions, run_scenario
 from cosim.system.scenario import load_scenario, shipped_scenarios
-from logread import read_log
+from logread import counted_messages, outcome_record, read_log
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -151,22 +150,35 @@ def test_cli_fmu_failure_exits_1_without_traceback(fmu_dir, tmp_path):
     assert "Traceback" not in r.stderr and "depth" in r.stderr and "camera" in r.stderr
 
 
-def test_ctrl_c_finishes_the_log_as_partial(fmu_dir, tmp_path):
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP], ids=lambda s: s.name)
+def test_ctrl_c_finishes_the_log_as_partial(fmu_dir, tmp_path, signum):
+    """Ctrl-C (and SIGTERM, SIGHUP) once the run is under way: exit 128 + the signal, and a complete,
+    indexed .partial log marked interrupted that holds every message its outcome record counts."""
     out = tmp_path / "int.mcap"
     env = {**os.environ, "SCARA_COSIM_FMU_DIR": str(fmu_dir)}
-    proc = subprocess.Popen([sys.executable, "-m", "cosim", "run", "positioning-dynamic", "--out", str(out)],
+    proc = subprocess.Popen([sys.executable, "-m", "cosim", "run", "positioning-dynamic", "--progress-lines",
+                             "--out", str(out)],
                             cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    partial = tmp_path / "int.mcap.partial"
-    deadline = time.time() + 60
-    while not (partial.exists() and partial.stat().st_size > 50_000) and time.time() < deadline:
-        time.sleep(0.1)
-    proc.send_signal(signal.SIGINT)
-    stdout, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == 130, stderr
+    try:
+        # wait for the run to be under way: its second progress line (t = 0.5 s)
+        lines = []
+        while len([x for x in lines if x.startswith("progress ")]) < 2:
+            line = proc.stderr.readline()
+            assert line, f"the run ended before it reported progress: {''.join(lines)}"
+            lines.append(line)
+        proc.send_signal(signum)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 128 + signum, stderr
     assert "Traceback" not in stderr and not out.exists()
-    log = read_log(partial)
-    assert log["metadata"]["outcome"]["outcome"] == "interrupted"
-    assert 0 < log["counts"]["/plant"] < 60001
+    partial = tmp_path / "int.mcap.partial"
+    outcome = outcome_record(partial)
+    assert outcome["outcome"] == "interrupted" and signum.name in outcome["error"]
+    assert f"interrupted (interrupted by {signum.name}" in stdout
+    claimed = {t: n for t, n in json.loads(outcome["message_counts"]).items() if n}
+    assert counted_messages(partial) == claimed
+    assert 500 <= claimed["/plant"] < 60001
 
 
 def test_master_jacobi_runs_the_paper_system(fmu_dir, tmp_path):
