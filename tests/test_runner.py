@@ -156,8 +156,11 @@ def test_ctrl_c_finishes_the_log_as_partial(fmu_dir, tmp_path, signum):
     indexed .partial log marked interrupted that holds every message its outcome record counts."""
     out = tmp_path / "int.mcap"
     env = {**os.environ, "SCARA_COSIM_FMU_DIR": str(fmu_dir)}
+    # default dispositions in the child: a shell without job control starts background jobs (such as
+    # this test session) with SIGINT ignored, and an ignored signal stays ignored, by design
+    defaults = lambda: [signal.signal(s, signal.SIG_DFL) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)]
     proc = subprocess.Popen([sys.executable, "-m", "cosim", "run", "positioning-dynamic", "--progress-lines",
-                             "--out", str(out)],
+                             "--out", str(out)], preexec_fn=defaults,
                             cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         # wait for the run to be under way: its second progress line (t = 0.5 s)

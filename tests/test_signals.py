@@ -39,6 +39,20 @@ def check_log(path) -> tuple[dict, dict]:
 
 
 @pytest.fixture
+def known_handlers():
+    """Python's own handlers while the test runs (SIGINT raises KeyboardInterrupt), whatever the session
+    started with: a shell without job control starts background jobs with SIGINT ignored."""
+    previous = {s: signal.getsignal(s) for s in STOP_SIGNALS}
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    for s in STOP_SIGNALS:
+        if s != signal.SIGINT:
+            signal.signal(s, signal.SIG_DFL)
+    yield
+    for s, h in previous.items():
+        signal.signal(s, h)
+
+
+@pytest.fixture
 def stray_signals():
     """Catch stop signals that land outside a run (a timer firing just after a run ended):
     they must not kill the test process; the runs install their own handlers over these."""
@@ -172,7 +186,8 @@ def test_signals_at_random_moments_never_lose_a_logged_message(fmu_dir, tmp_path
     assert len(interrupted) >= DELIVERIES * 3 // 5
 
 
-def test_without_the_handlers_a_signal_inside_a_chunk_loses_messages(fmu_dir, tmp_path, monkeypatch):
+def test_without_the_handlers_a_signal_inside_a_chunk_loses_messages(fmu_dir, tmp_path, monkeypatch,
+                                                                    known_handlers):
     """The test above can see the bug: with KeyboardInterrupt raised inside the chunk code (the old
     behaviour), the outcome record promises messages the file does not hold."""
     scenario = load_scenario("positioning-dynamic", ["stop_time=0.4"], fmu_dir=fmu_dir)
@@ -186,7 +201,7 @@ def test_without_the_handlers_a_signal_inside_a_chunk_loses_messages(fmu_dir, tm
     assert sum(claimed.values()) > sum(in_file.values())
 
 
-def test_handlers_are_restored_after_a_run_and_ignored_signals_stay_ignored():
+def test_handlers_are_restored_after_a_run_and_ignored_signals_stay_ignored(known_handlers):
     before = {s: signal.getsignal(s) for s in STOP_SIGNALS}
     hup = getattr(signal, "SIGHUP", None)
     try:
