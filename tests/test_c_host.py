@@ -18,6 +18,8 @@ import oracle as o  # noqa: E402
 
 from cosim.fmu import build  # noqa: E402
 
+pytestmark = pytest.mark.slow   # compiles a C host, and needs the FMI 3.0 builds too
+
 HOST_SOURCE = Path(__file__).parent / "host" / "fmu_host.c"
 H = 1e-3          # s, communication step
 STEPS = 50

@@ -25,6 +25,8 @@ from cosim.system.scenario import load_scenario
 
 from engines import ROUND_OFF, fmu_in_ecos, fmu_in_libcosim, ours
 
+pytestmark = pytest.mark.slow   # every test exports (and compiles) a closed-loop FMU
+
 SIGNALS = [("plant", "q"), ("visual_controller", "e"), ("visual_controller", "p_hat")]
 CASE = ("positioning-kinematic", ["stop_time=1"])
 

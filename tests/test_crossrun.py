@@ -83,6 +83,7 @@ def _run_all(name, overrides, fmu_dir, tmp_path_factory):
     return _RUNS[key]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(CASES))
 def test_libcosim_agrees_with_our_jacobi_master(case, fmu_dir, tmp_path_factory, agreement):
     scenario, ssp, n_steps, mine = _run_all(*CASES[case], fmu_dir, tmp_path_factory)
@@ -93,6 +94,7 @@ def test_libcosim_agrees_with_our_jacobi_master(case, fmu_dir, tmp_path_factory,
         assert d <= TOLERANCE[signal], (signal, d)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(CASES))
 def test_ecos_agrees_with_our_jacobi_master(case, fmu_dir, tmp_path_factory, agreement):
     scenario, ssp, n_steps, mine = _run_all(*CASES[case], fmu_dir, tmp_path_factory)
@@ -106,6 +108,7 @@ def test_ecos_agrees_with_our_jacobi_master(case, fmu_dir, tmp_path_factory, agr
 MULTI_RATE = ("realistic-200fps", ["stop_time=0.5"])
 
 
+@pytest.mark.slow
 def test_multi_rate_libcosim_holds_like_our_master(fmu_dir, tmp_path_factory, agreement):
     scenario, ssp, n_steps, mine = _run_all(*MULTI_RATE, fmu_dir, tmp_path_factory)
     assert scenario.system.instance("visual_controller").step_ns == 5 * scenario.system.base_step_ns
@@ -116,6 +119,7 @@ def test_multi_rate_libcosim_holds_like_our_master(fmu_dir, tmp_path_factory, ag
         assert d <= TOLERANCE[signal], (signal, d)
 
 
+@pytest.mark.slow
 def test_multi_rate_ecos_transfers_every_base_tick(fmu_dir, tmp_path_factory, agreement):
     scenario, ssp, n_steps, mine = _run_all(*MULTI_RATE, fmu_dir, tmp_path_factory)
     theirs = ecos_run(ssp, SIGNALS, n_steps, scenario.system.base_step_ns / 1e9, PARAMETER_SET)

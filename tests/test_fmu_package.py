@@ -183,6 +183,7 @@ def test_fmu_zip_contents(any_fmu_paths, name):
     assert {"sources/fmi_model.h", "sources/fmi_instance.h", "sources/config.h", "sources/variables.h"} <= files
 
 
+@pytest.mark.slow
 def test_source_fmu_builds_with_fmpy(any_fmu_paths, tmp_path):
     """fmpy.build.build_platform_binary compiles the shipped sources of the Camera (FMI 2.0 and
     3.0); the rebuilt binary gives the oracle's outputs. One component only (cmake costs ~2 s a
@@ -212,6 +213,7 @@ def test_source_fmu_builds_with_fmpy(any_fmu_paths, tmp_path):
         np.testing.assert_allclose(c.get("s_dot"), o.project_rate(p, pd, theta=0.3), rtol=0, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_builds_are_byte_identical(fmu_paths, tmp_path):
     """build_component(force=True) twice gives the same bytes; every component's rebuild in
     another folder equals the session's build (no path or time stamp leaks into the FMU)."""
@@ -261,6 +263,7 @@ def test_logger_message_is_not_a_format_string(fmu_paths, tmp_path):
     assert "{bad-%d%%}" in r.stdout, r.stdout
 
 
+@pytest.mark.slow
 def test_fmi3_build_is_byte_identical(fmi3_fmu_paths, tmp_path):
     """The FMI 3.0 build is as reproducible as the FMI 2.0 one: a forced rebuild of the Camera in
     another folder equals the session's FMI 3.0 Camera byte for byte."""

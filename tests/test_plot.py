@@ -10,11 +10,15 @@ import pytest
 from matplotlib.image import imread
 
 from cosim.analysis.plot import compare_figures, log_figures
-from cosim.system.scenario import shipped_scenarios
+from cosim.run import RunOptions, run_scenario
+from cosim.system.scenario import load_scenario, shipped_scenarios
 
 REPO = Path(__file__).resolve().parent.parent
 BASIC = {"features.png", "error.png", "vision_estimates.png", "image_plane.png"}
 WITH_COMPENSATOR = BASIC | {"velocity_error.png", "robot_estimates.png"}
+# the default run draws the tracking logs (the other tests here read them anyway): with and without the
+# compensator's figures; every other shipped log's figures are a slow test
+QUICK = {"tracking-kinematic", "tracking-dynamic", "tracking-compensated"}
 
 
 def _is_picture(path):
@@ -22,7 +26,8 @@ def _is_picture(path):
     return img.ndim == 3 and img.shape[0] > 300 and img.shape[1] > 500 and float(img[..., :3].std()) > 0.05
 
 
-@pytest.mark.parametrize("name", list(shipped_scenarios()))
+@pytest.mark.parametrize("name", [n if n in QUICK else pytest.param(n, marks=pytest.mark.slow)
+                                  for n in shipped_scenarios()])
 def test_every_shipped_log_gives_its_figures(paper_logs, tmp_path, name):
     scenario, _, log = paper_logs[name]
     paths = log_figures(log, tmp_path)
@@ -50,11 +55,14 @@ def test_compare_overlays_several_logs(paper_logs, tmp_path):
     assert ink(paths[0]) > 1.2 * ink(single[0])
 
 
-def test_cli_plot(paper_logs, tmp_path):
+def test_cli_plot(fmu_dir, tmp_path):
+    # the command's wiring, not the figures (above): short logs, read again in the subprocess
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    log = paper_logs["tracking-compensated"][1].log_path
-    r = subprocess.run([sys.executable, "-m", "cosim", "plot", str(log), "--compare",
-                        str(paper_logs["tracking-dynamic"][1].log_path), "--out", str(tmp_path / "fig")],
+    logs = [run_scenario(load_scenario(name, ["stop_time=0.5"], fmu_dir=fmu_dir),
+                         RunOptions(output=tmp_path / f"{name}.mcap")).log_path
+            for name in ("tracking-compensated", "tracking-dynamic")]
+    r = subprocess.run([sys.executable, "-m", "cosim", "plot", str(logs[0]), "--compare", str(logs[1]),
+                        "--out", str(tmp_path / "fig")],
                        capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr
     assert len(r.stdout.split()) == 8 and all(Path(p).is_file() for p in r.stdout.split())

@@ -186,7 +186,9 @@ def test_ctrl_c_finishes_the_log_as_partial(fmu_dir, tmp_path, signum):
 
 def test_master_jacobi_runs_the_paper_system(fmu_dir, tmp_path):
     """Jacobi adds one step per connection (positioning: the tracking gains do not survive that)."""
-    _, summary = run("positioning-kinematic", tmp_path, ["algorithm=jacobi", "stop_time=3"], fmu_dir)
+    # no Foxglove topics: only the instances' channels are looked at
+    _, summary = run("positioning-kinematic", tmp_path, ["algorithm=jacobi", "stop_time=3", "log.foxglove=false"],
+                     fmu_dir)
     log = read_log(summary.log_path)
     assert log["metadata"]["run"]["algorithm"] == "jacobi"
     x = np.array([m["x"] for _, m in log["messages"]["/plant"]])
