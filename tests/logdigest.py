@@ -1,7 +1,9 @@
 """A digest of everything a run log says about the simulation, leaving out what depends on when and
 where it ran (creation time, git commit, package version, scenario file path, FMU checksums) and the
 scenario's prose (description, paper). Two logs with the same digest hold the same schemas, channels,
-messages (times, sequence numbers, bytes) and metadata.
+messages (times, sequence numbers, bytes) and metadata. The messages are read with
+cosim.record.reader.iter_chunk_messages (test_log_identity thereby checks it against digests taken
+with mcap's own reader).
 
     python tests/logdigest.py LOG...        # print digests
 """
@@ -11,6 +13,8 @@ import json
 import sys
 
 from mcap.reader import make_reader
+
+from cosim.record.reader import iter_chunk_messages
 
 RUN_TIME = {("run", "created_utc"), ("run", "git_commit"), ("run", "version"), ("scenario", "file")}
 PROSE = ("description", "paper")
@@ -30,10 +34,17 @@ def digest(path) -> tuple[str, int]:
         for cid in sorted(summary.channels):
             c = summary.channels[cid]
             h.update(f"C{c.id}{c.topic}{c.schema_id}{c.message_encoding}{sorted(c.metadata.items())}".encode())
-        for _, channel, m in reader.iter_messages(log_time_order=False):
-            h.update(f"M{channel.topic}{m.log_time}{m.publish_time}{m.sequence}".encode())
-            h.update(m.data)
-            n += 1
+        if summary.chunk_indexes:   # the same messages in the same order as mcap's iter_messages, faster
+            topics = {cid: c.topic for cid, c in summary.channels.items()}
+            for cid, sequence, log_time, publish_time, data in iter_chunk_messages(f, summary, validate_crcs=False):
+                h.update(f"M{topics[cid]}{log_time}{publish_time}{sequence}".encode())
+                h.update(data)
+                n += 1
+        else:
+            for _, channel, m in reader.iter_messages(log_time_order=False):
+                h.update(f"M{channel.topic}{m.log_time}{m.publish_time}{m.sequence}".encode())
+                h.update(m.data)
+                n += 1
         for record in reader.iter_metadata():
             if record.name == "fmus":
                 continue

@@ -9,11 +9,14 @@ needed. A damaged file is read as far as it goes and the damage is recorded in
 from __future__ import annotations
 
 import json
+import struct
+import zlib
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 
 import numpy as np
+import zstandard
 from mcap.reader import make_reader
 from mcap.records import Channel as ChannelRecord, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
@@ -27,7 +30,7 @@ try:
 except ImportError:  # pragma: no cover
     _loads = json.loads
 
-__all__ = ["Channel", "Log", "LogError", "read_log"]
+__all__ = ["Channel", "Log", "LogError", "read_log", "iter_chunk_messages"]
 
 
 
@@ -160,16 +163,89 @@ def _decode_schema(schema) -> dict | None:
 
 def _add(channels, topic, schema, message, problems):
     """Append one message; `schema` is the raw record (decoded once, with the channel)."""
+    _add_data(channels, topic, schema, message.log_time, message.data, problems)
+
+
+def _add_data(channels, topic, schema, log_time, data, problems):
     ch = channels.get(topic)
     if ch is None:
         ch = channels[topic] = Channel(topic, _decode_schema(schema), schema.name if schema is not None else "")
     try:
-        body = _loads(message.data)
+        body = _loads(data)
     except ValueError as exc:
-        problems.append(f"{topic}: message at {message.log_time} ns is not JSON ({exc})")
+        problems.append(f"{topic}: message at {log_time} ns is not JSON ({exc})")
         return
-    ch.log_times.append(message.log_time)
+    ch.log_times.append(log_time)
     ch.messages.append(body)
+
+
+_CHUNK_HEAD = struct.Struct("<QQQII")   # message start and end time, uncompressed size and CRC, compression length
+_U64 = struct.Struct("<Q")
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_CHUNK, _MESSAGE = 0x06, 0x05
+
+
+def iter_chunk_messages(f, summary, validate_crcs: bool = True):
+    """(channel id, sequence, log time, publish time, data) of every message in the chunks that
+    `summary` indexes, in the order of mcap's ``iter_messages(log_time_order=False)`` (chunk by chunk
+    as indexed, records in chunk order), several times faster: records are cut out of each
+    decompressed chunk with `struct` instead of one Python object each. Raises ValueError (or
+    struct.error, KeyError) on anything it does not expect; callers then read with mcap itself."""
+    for index in summary.chunk_indexes:
+        f.seek(index.chunk_start_offset)
+        record = f.read(index.chunk_length)
+        if len(record) != index.chunk_length or record[0] != _CHUNK:
+            raise ValueError(f"no chunk record at offset {index.chunk_start_offset}")
+        end = 9 + _U64.unpack_from(record, 1)[0]
+        _, _, size, crc, name_length = _CHUNK_HEAD.unpack_from(record, 9)
+        pos = 9 + _CHUNK_HEAD.size
+        compression = record[pos:pos + name_length].decode()
+        pos += name_length
+        data_length = _U64.unpack_from(record, pos)[0]
+        pos += 8
+        if pos + data_length > end or end > len(record):
+            raise ValueError(f"chunk at offset {index.chunk_start_offset} is cut short")
+        data = record[pos:pos + data_length]
+        if compression == "zstd":
+            data = zstandard.decompress(data, size)
+        elif compression:
+            raise ValueError(f"compression {compression!r} is left to mcap")
+        if len(data) != size:
+            raise ValueError(f"chunk at offset {index.chunk_start_offset}: {len(data)} bytes, not {size}")
+        if validate_crcs and crc and zlib.crc32(data) != crc:
+            raise ValueError(f"chunk at offset {index.chunk_start_offset}: CRC mismatch")
+        pos, n = 0, len(data)
+        while pos < n:
+            opcode = data[pos]
+            start = pos + 9
+            pos = start + _U64.unpack_from(data, pos + 1)[0]
+            if pos > n:
+                raise ValueError(f"chunk at offset {index.chunk_start_offset}: a record runs past its end")
+            if opcode == _MESSAGE:
+                if pos - start < _MESSAGE_HEAD.size:
+                    raise ValueError(f"chunk at offset {index.chunk_start_offset}: a message record too short")
+                channel, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, start)
+                yield channel, sequence, log_time, publish_time, data[start + _MESSAGE_HEAD.size:pos]
+
+
+def _read_chunks_fast(f, summary, channels, problems) -> bool:
+    """The messages of an indexed file through `iter_chunk_messages`; False (nothing added) if that
+    cannot read it, and mcap's reader is to do it instead."""
+    found: dict[str, Channel] = {}
+    noted: list[str] = []
+    topics: dict[int, tuple] = {}   # channel id -> (topic, schema record), looked up as mcap does
+    try:
+        for cid, _, log_time, _, data in iter_chunk_messages(f, summary, validate_crcs=True):
+            if cid not in topics:
+                ch = summary.channels[cid]
+                topics[cid] = (ch.topic, summary.schemas[ch.schema_id] if ch.schema_id else None)
+            topic, schema = topics[cid]
+            _add_data(found, topic, schema, log_time, data, noted)
+    except (ValueError, KeyError, struct.error, zstandard.ZstdError):
+        return False
+    channels.update(found)
+    problems.extend(noted)
+    return True
 
 
 def _read_indexed(f, channels, metadata, problems):
@@ -180,8 +256,9 @@ def _read_indexed(f, channels, metadata, problems):
         problems.append("no summary section (the writer did not finish)")
     elif summary.statistics is not None:
         counts = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
-    for schema, channel, message in reader.iter_messages(log_time_order=False):
-        _add(channels, channel.topic, schema, message, problems)
+    if not (summary is not None and summary.chunk_indexes and _read_chunks_fast(f, summary, channels, problems)):
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            _add(channels, channel.topic, schema, message, problems)
     for md in reader.iter_metadata():
         metadata[md.name] = dict(md.metadata)
     return counts
