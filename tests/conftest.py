@@ -1,4 +1,6 @@
-"""Shared fixtures: the component FMUs are built once per test session."""
+"""Shared fixtures: the component FMUs are built once per test session, and so are the shipped scenarios'
+full-length runs (`paper_logs`), in two other processes while the tests that do not need them run:
+the modules that use them are run last."""
 
 import functools
 from concurrent.futures import ThreadPoolExecutor
@@ -10,8 +12,8 @@ from cosim.fmu import build
 
 from cosim.record import reader as log_reader
 from cosim.fmu.spec import COMPONENT_FOLDERS
-from cosim.run import RunOptions, run_scenario
-from cosim.system.scenario import load_scenario, shipped_scenarios
+from cosim.system.scenario import load_scenario
+from paperruns import PaperRuns
 
 
 @pytest.fixture(scope="session")
@@ -46,15 +48,38 @@ class PaperRun:
         return iter((self.scenario, self.summary, self.log))
 
 
+def _uses_paper_logs(item) -> bool:
+    return "paper_logs" in getattr(item, "fixturenames", ())
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """Modules with a test on the full-length logs go last, each kept whole (module fixtures are set up
+    once), in their order: the runs started by `_paper_runs_ahead` then have the most time to finish."""
+    late = {getattr(item, "module", None) for item in items if _uses_paper_logs(item)}
+    items[:] = ([i for i in items if getattr(i, "module", None) not in late]
+                + [i for i in items if getattr(i, "module", None) in late])
+    config.stash[_WANTED] = bool(late)
+
+
+_WANTED = pytest.StashKey[bool]()
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _paper_runs_ahead(request, tmp_path_factory):
+    """If a selected test wants `paper_logs`: start its runs now, in the background."""
+    if not request.config.stash.get(_WANTED, False):
+        yield None
+        return
+    runs = PaperRuns(request.getfixturevalue("fmu_dir"), tmp_path_factory.mktemp("logs"))
+    yield runs
+    runs.close()
+
+
 @pytest.fixture(scope="session")
-def paper_logs(fmu_dir, tmp_path_factory) -> dict[str, PaperRun]:
-    """Every shipped scenario run once, full length."""
-    out = tmp_path_factory.mktemp("logs")
-    logs = {}
-    for name in shipped_scenarios():
-        scenario = load_scenario(name, fmu_dir=fmu_dir)
-        logs[name] = PaperRun(scenario, run_scenario(scenario, RunOptions(output=out / f"{name}.mcap")))
-    return logs
+def paper_logs(fmu_dir, _paper_runs_ahead) -> dict[str, PaperRun]:
+    """Every shipped scenario run once, full length (in other processes: see `_paper_runs_ahead`)."""
+    summaries = _paper_runs_ahead.summaries()
+    return {name: PaperRun(load_scenario(name, fmu_dir=fmu_dir), summary) for name, summary in summaries.items()}
 
 
 @pytest.fixture(scope="session")
