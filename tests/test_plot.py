@@ -21,6 +21,18 @@ WITH_COMPENSATOR = BASIC | {"velocity_error.png", "robot_estimates.png"}
 QUICK = {"tracking-kinematic", "tracking-dynamic", "tracking-compensated"}
 
 
+@pytest.fixture(scope="module")
+def figures(paper_logs, tmp_path_factory):
+    """name -> the PNGs of that shipped log, drawn once for the module."""
+    drawn = {}
+
+    def draw(name):
+        if name not in drawn:
+            drawn[name] = log_figures(paper_logs[name].log, tmp_path_factory.mktemp(name))
+        return drawn[name]
+    return draw
+
+
 def _is_picture(path):
     img = imread(path)
     return img.ndim == 3 and img.shape[0] > 300 and img.shape[1] > 500 and float(img[..., :3].std()) > 0.05
@@ -28,18 +40,17 @@ def _is_picture(path):
 
 @pytest.mark.parametrize("name", [n if n in QUICK else pytest.param(n, marks=pytest.mark.slow)
                                   for n in shipped_scenarios()])
-def test_every_shipped_log_gives_its_figures(paper_logs, tmp_path, name):
-    scenario, _, log = paper_logs[name]
-    paths = log_figures(log, tmp_path)
+def test_every_shipped_log_gives_its_figures(paper_logs, figures, name):
+    scenario = paper_logs[name].scenario
+    paths = figures(name)
     expected = WITH_COMPENSATOR if "compensator" in scenario.data["instances"] else BASIC
     assert {p.name for p in paths} == expected
     for p in paths:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and _is_picture(p), p
 
 
-def test_figures_change_with_the_data(paper_logs, tmp_path):
-    a = log_figures(paper_logs["tracking-kinematic"].log, tmp_path / "a")
-    b = log_figures(paper_logs["tracking-dynamic"].log, tmp_path / "b")
+def test_figures_change_with_the_data(figures):
+    a, b = figures("tracking-kinematic"), figures("tracking-dynamic")
     for pa, pb in zip(a, b):
         ia, ib = imread(pa), imread(pb)
         assert ia.shape != ib.shape or np.abs(ia - ib).mean() > 1e-3, pa.name
