@@ -295,6 +295,10 @@ def _parser() -> argparse.ArgumentParser:
     i.add_argument("--fmi", type=int, choices=(2, 3), help="for a component name: its FMI 2.0 or 3.0 build")
     i.set_defaults(func=_cmd_info)
 
+    from .study.cli import add_parsers
+
+    add_parsers(sub)    # sweep, sweep-plot
+
     d = sub.add_parser("docs", help="write each component's page (components/<name>/README.md)",
                        description="Generate one page per component FMU from its variables.toml.")
     d.add_argument("--check", action="store_true", help="write nothing; exit 1 if a page is out of date")

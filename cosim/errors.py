@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
-__all__ = ["CosimError", "UserError", "ConfigError", "ScenarioError", "SpecError", "RuleError", "LogError",
+__all__ = ["CosimError", "UserError", "ConfigError", "ScenarioError", "StudyError", "SpecError", "RuleError", "LogError",
            "BuildError", "ComponentError"]
 
 
@@ -29,6 +29,14 @@ class ConfigError(UserError):
 
 class ScenarioError(ConfigError):
     """A scenario file (or an override of it) that cannot run, with the file and key named."""
+
+    def __init__(self, file: str | Path, key: str, reason: str):
+        self.file, self.key, self.reason = str(file), key, reason
+        super().__init__(f"{file}: {key}: {reason}")
+
+
+class StudyError(ConfigError):
+    """A study file (cosim.study) that cannot run, with the file and key named."""
 
     def __init__(self, file: str | Path, key: str, reason: str):
         self.file, self.key, self.reason = str(file), key, reason

@@ -41,6 +41,7 @@ class RunOptions:
     progress: bool = False
     debug_logging: bool = False
     flush_every: int = 1000
+    observers: tuple = ()             # extra observers: callables (components, system) -> Observer
 
 
 @dataclass
@@ -135,7 +136,7 @@ def run_scenario(scenario: Scenario, options: RunOptions = RunOptions(), progres
                                scenario.parameters[i.name], debug_logging=options.debug_logging)
                       for i in system.instances]
         stats = ImageErrorStats(components, system.roles.visual_controller)
-        observers = [stats]
+        observers = [stats] + [make(components, system) for make in options.observers]
         if options.log:
             path = Path(options.output) if options.output else default_log_path(scenario)
             metadata = run_metadata(scenario)

@@ -22,6 +22,7 @@ LAYERS = [
     {"analysis"},
     {"export"},
     {"run"},
+    {"study", "studies"},
     {"cli"},
     {"__main__"},
 ]

@@ -1,0 +1,1 @@
+"""Shipped study files (docs/studies.md); data only."""

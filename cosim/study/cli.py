@@ -1,0 +1,141 @@
+"""The `sweep` and `sweep-plot` commands: their arguments, the progress line, the end-of-study lines.
+
+`cosim.cli` adds these parsers (`add_parsers`) and maps errors to exit codes as
+for every command: a wrong study file or level is a UserError (exit 2).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+__all__ = ["add_parsers", "sweep", "sweep_plot", "Progress"]
+
+
+class Progress:
+    """Rows done on stderr: a bar with an ETA on a terminal, else one plain line every `every` rows."""
+
+    def __init__(self, enabled: bool = True, tty: bool | None = None, every: int | None = None, stream=None):
+        self.stream = stream or sys.stderr
+        self.enabled = enabled
+        self.tty = self.stream.isatty() and not os.environ.get("CI") if tty is None else tty
+        self.every, self.start = every, None
+
+    def __call__(self, done: int, total: int) -> None:
+        if not self.enabled or total == 0:
+            return
+        now = time.monotonic()
+        if self.start is None:
+            self.start = now
+        elapsed = now - self.start
+        eta = "--:--" if done == 0 else _clock(elapsed * (total - done) / done)
+        text = f"{done}/{total} rows  {_clock(elapsed)} elapsed  ETA {eta}"
+        if self.tty:
+            bar = "#" * int(30 * done / total)
+            self.stream.write(f"\r[{bar:<30}] {text}" + (" " * 4 + "\n" if done == total else ""))
+            self.stream.flush()
+        else:
+            every = self.every or max(1, total // 10)
+            if done and (done % every == 0 or done == total):
+                print(f"sweep: {text}", file=self.stream, flush=True)
+
+
+def _clock(seconds: float) -> str:
+    m, s = divmod(int(round(seconds)), 60)
+    h, m = divmod(m, 60)
+    return f"{h}:{m:02d}:{s:02d}" if h else f"{m:02d}:{s:02d}"
+
+
+def sweep(args) -> int:
+    from .execute import StudyOptions, run_study
+    from .spec import read_study
+
+    study = read_study(args.study)
+    out = args.out or Path("studies") / study.name
+    options = StudyOptions(out=out, in_process=args.in_process, workers=args.workers, scheduler=args.scheduler,
+                           logs=args.logs, fmu_dir=args.fmu_dir, progress=Progress(not args.quiet))
+    result = run_study(study, options)
+    resume = f"scara-cosim sweep {args.study}" + (f" --out {args.out}" if args.out else "")
+    if result.interrupted:
+        print(f"scara-cosim: interrupted: {len(result.table)} of {result.rows} rows are kept in {out}; "
+              f"resume with: {resume}", file=sys.stderr)
+        return 130
+    t = result.table
+    failed = int((t["outcome"] != "complete").sum()) if len(t) else 0
+    diverged = int(t["diverged"].fillna(True).astype(bool).sum()) if len(t) else 0
+    print(f"study      {study.name} ({study.scenario}, design {study.design})")
+    print(f"rows       {result.rows} ({result.computed} run now, {result.skipped} already in the table)")
+    print(f"diverged   {diverged} (runs failed: {failed})")
+    print(f"table      {out / 'table.parquet'}")
+    if args.plot:
+        from .plot import study_figures
+        for p in study_figures(t, out / "figures"):
+            print(f"figure     {p}")
+    return 0
+
+
+def sweep_plot(args) -> int:
+    import pandas as pd
+
+    from ..errors import UserError
+    from .plot import histogram, stability_map
+
+    path = args.table / "table.parquet" if args.table.is_dir() else args.table
+    try:
+        table = pd.read_parquet(path)
+    except (OSError, ValueError) as exc:
+        raise UserError(f"{path}: not a readable study table: {exc}") from None
+    out = args.out or path.with_name(path.stem + "-figures")
+    paths = []
+    try:
+        if args.x and args.y:
+            paths.append(stability_map(table, args.x, args.y, args.color, out, boundary=args.boundary,
+                                       period_s=args.period))
+        for metric in args.hist or []:
+            paths.append(histogram(table, metric, out))
+    except KeyError as exc:
+        raise UserError(f"{path}: {exc.args[0]}") from None
+    if not paths:
+        raise UserError("sweep-plot: give --x KEY --y KEY (a stability map) and/or --hist METRIC")
+    for p in paths:
+        print(p)
+    return 0
+
+
+def add_parsers(sub) -> None:
+    """Add `sweep` and `sweep-plot` to the command line's subparsers."""
+    w = sub.add_parser("sweep", help="run a study: many runs of one scenario over factors, one table row per run",
+                       description="Run every row of a study file (docs/studies.md) on Dask (an embedded "
+                                   "LocalCluster unless --scheduler) or --in-process; rows go to "
+                                   "OUT/parts/*.parquet as they finish and OUT/table.parquet at the end. "
+                                   "A rerun skips the rows already there.")
+    w.add_argument("study", type=Path, help="a study .toml (shipped ones: cosim/studies/)")
+    w.add_argument("--out", type=Path, help="the study's folder (default: studies/<study name>)")
+    w.add_argument("--workers", type=int, metavar="N", help="embedded cluster size (default: the machine's cores)")
+    w.add_argument("--scheduler", metavar="ADDRESS", help="use an existing Dask scheduler (tcp://host:8786); "
+                   "its workers must see this machine's paths to the FMUs and scenario files")
+    w.add_argument("--in-process", action="store_true", help="no Dask: one run after the other in this process")
+    w.add_argument("--logs", action="store_true", help="write every run's MCAP log into OUT/logs/")
+    w.add_argument("--plot", action="store_true", help="write the study's figures into OUT/figures/ afterwards")
+    w.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    w.add_argument("--fmu-dir", type=Path, help="where built FMUs live (default: fmus/ in a source checkout, "
+                                                "else a per-user cache; see docs/fmus.md)")
+    w.set_defaults(func=sweep)
+
+    p = sub.add_parser("sweep-plot", help="figures of a study table: stability map, histograms",
+                       description="A stability map (--x, --y, coloured by --color, diverged runs marked) "
+                                   "and/or histograms of metrics (--hist) from a study's table.")
+    p.add_argument("table", type=Path, help="a study's table.parquet or its folder")
+    p.add_argument("--x", metavar="KEY", help="factor on the x axis (e.g. camera.delay_frames)")
+    p.add_argument("--y", metavar="KEY", help="factor on the y axis (e.g. lambda)")
+    p.add_argument("--color", metavar="METRIC", default="rms_e_px", help="metric for the colour (default rms_e_px)")
+    p.add_argument("--boundary", action="store_true",
+                   help="draw the loop analysis's largest stable lambda (cosim.analysis.loop.max_stable_gain) "
+                        "against frame delay: needs x a delay in frames and y lambda")
+    p.add_argument("--period", type=float, default=0.001, metavar="SECONDS",
+                   help="controller and camera period for --boundary (default 0.001)")
+    p.add_argument("--hist", action="append", metavar="METRIC", help="a histogram of this metric; repeatable")
+    p.add_argument("--out", type=Path, metavar="DIR", help="folder for the PNGs (default: <table>-figures/)")
+    p.set_defaults(func=sweep_plot)

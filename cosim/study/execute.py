@@ -1,0 +1,262 @@
+"""Run a study: check every level first, then one task per row, in-process or on Dask; rows to Parquet.
+
+Each task is a plain function of picklable arguments (`run_row`): it loads its
+scenario with its overrides and instantiates its own FMUs, so any worker that
+sees the same file system can run it. The FMU files travel by that file
+system: `check_study` loads the scenario once per level before anything is
+submitted, which builds any missing FMU into the FMU folder once; every task
+then names that folder by its absolute path.
+
+The study's folder holds ``parts/<key>.parquet`` (one file per finished row,
+written by the submitting process as the row arrives) and ``table.parquet``
+(all rows, rewritten at the end and on interruption). A rerun skips every row
+whose key already has a part: a killed study resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from ..errors import ScenarioError, StudyError
+from ..run import RunOptions, prepare_scenario, run_scenario
+from ..system.scenario import load_scenario
+from .metrics import METRIC_COLUMNS, SignalRecorder, metrics_from, truth_of
+from .spec import Row, Study, design_rows, read_study, toml_value
+
+__all__ = ["StudyOptions", "StudyResult", "check_study", "run_row", "run_study", "study_rows", "read_table",
+           "TABLE", "PARTS"]
+
+TABLE, PARTS = "table.parquet", "parts"
+
+
+@dataclass
+class StudyOptions:
+    out: Path | None = None            # the study's folder (default: studies/<study name>)
+    in_process: bool = False           # no Dask: rows one after the other here
+    workers: int | None = None         # embedded LocalCluster size (default: the machine's cores)
+    scheduler: str | None = None       # address of an existing Dask scheduler
+    logs: bool = False                 # write each run's MCAP log into <out>/logs/
+    fmu_dir: Path | None = None
+    progress: Callable[[int, int], None] | None = None   # (rows done, rows to do)
+    retries: int = 2                   # Dask retries of a task that raised (a lost worker is resubmitted anyway)
+
+
+@dataclass
+class StudyResult:
+    table: object                      # pandas.DataFrame, one row per run, ordered by row index
+    out: Path
+    rows: int                          # rows in the design
+    skipped: int                       # already in the table before this run
+    computed: int                      # run now
+    interrupted: bool = False
+    counts: dict = field(default_factory=dict)
+
+
+def _load_checked(study: Study, overrides: list[str], key: str, fmu_dir):
+    try:
+        return prepare_scenario(study.scenario_ref, overrides, fmu_dir=fmu_dir)
+    except ScenarioError as exc:
+        raise StudyError(study.path, key, exc.reason if exc.key.startswith("--set") else
+                         f"{exc.key}: {exc.reason}") from None
+    except Exception as exc:    # a validation rule or system check that a level breaks
+        raise StudyError(study.path, key, str(exc)) from None
+
+
+def check_study(study: Study, fmu_dir: Path | None = None) -> list[Row]:
+    """Load the scenario with the base overrides and with every factor level (a range: both ends),
+    so that a wrong key or level is one StudyError naming the study file and the factor, before
+    anything runs; the rows of the design."""
+    try:
+        load_scenario(study.scenario_ref, [], fmu_dir=fmu_dir)
+    except ScenarioError as exc:
+        raise StudyError(study.path, "scenario", str(exc)) from None
+    base = _load_checked(study, study.base, "set", fmu_dir)
+    for f in study.factors:
+        for v in f.extremes():
+            _load_checked(study, study.base + [f"{k}={toml_value(v)}" for k in f.keys],
+                          f"factors.{f.name} (level {toml_value(v)})", fmu_dir)
+    rows = design_rows(study, base_seed=int(base.data.get("seed", 0)))
+    if not rows:
+        raise StudyError(study.path, "factors", "empty design: no rows")
+    return rows
+
+
+def run_row(scenario_ref: str, row: Row, metrics: dict, fmu_dir: str | None, log_path: str | None) -> dict:
+    """One run of the study, as a table row; never raises for a run that failed (the row says why)."""
+    start = time.perf_counter()
+    out = {"index": row.index, "key": row.key, "seed": row.seed, "overrides": list(row.overrides),
+           "outcome": "error", "error": None, "sim_time_s": math.nan, "wall_time_s": math.nan,
+           "log": log_path, "worker_pid": os.getpid()}
+    out.update({f"factor:{k}": v for k, v in row.values.items()})
+    out.update({c: math.nan for c in METRIC_COLUMNS})
+    try:
+        scenario = prepare_scenario(scenario_ref, row.overrides, fmu_dir=Path(fmu_dir) if fmu_dir else None)
+        recorders = []
+
+        def recorder(components, system):
+            recorders.append(SignalRecorder(components, system))
+            return recorders[-1]
+
+        options = RunOptions(output=Path(log_path) if log_path else None, log=bool(log_path), observers=(recorder,))
+        summary = run_scenario(scenario, options)
+        out.update(outcome=summary.outcome, error=summary.result.error, sim_time_s=summary.sim_time_s,
+                   log=str(summary.log_path) if summary.log_path else None)
+        out.update(metrics_from(recorders[0].series(), truth_of(scenario), summary.outcome, summary.sim_time_s,
+                                metrics))
+    except KeyboardInterrupt:
+        raise
+    except Exception as exc:
+        out["error"] = f"{type(exc).__name__}: {exc}"
+        out["traceback"] = traceback.format_exc(limit=5)
+        out["diverged"] = True
+    out["wall_time_s"] = time.perf_counter() - start
+    return out
+
+
+def study_rows(study: Study, rows: list[Row], out: Path, logs: bool) -> list[tuple[Row, str | None]]:
+    """(row, log path or None) of the rows not yet in the study's folder."""
+    done = {p.stem for p in (out / PARTS).glob("*.parquet")}
+    todo = [r for r in rows if r.key not in done]
+    return [(r, str(out / "logs" / f"{study.name}-{r.index:05d}-{r.key}.mcap") if logs else None) for r in todo]
+
+
+def _write_part(out: Path, record: dict) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    record = {k: v for k, v in record.items() if k != "traceback"} | {"traceback": record.get("traceback")}
+    table = pa.Table.from_pylist([record])
+    tmp = out / PARTS / f".{record['key']}.parquet.tmp"
+    pq.write_table(table, tmp)
+    os.replace(tmp, out / PARTS / f"{record['key']}.parquet")   # a part is there whole or not at all
+
+
+def read_table(out: Path, keys: set[str] | None = None):
+    """Every finished row of a study's folder as a pandas DataFrame ordered by row index
+    (only the rows whose key is in `keys`, if given)."""
+    import pandas as pd
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    parts = sorted((Path(out) / PARTS).glob("*.parquet"))
+    if keys is not None:
+        parts = [p for p in parts if p.stem in keys]
+    if not parts:
+        return pd.DataFrame()
+    table = pa.concat_tables([pq.read_table(p) for p in parts], promote_options="permissive")
+    return table.to_pandas().sort_values("index", kind="stable").reset_index(drop=True)
+
+
+def _write_table(out: Path, frame, study: Study) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pa.Table.from_pandas(frame, preserve_index=False)
+    meta = dict(table.schema.metadata or {})
+    meta.update({b"scara-cosim.study": str(study.path).encode(), b"scara-cosim.scenario": study.scenario.encode()})
+    tmp = out / f".{TABLE}.tmp"
+    pq.write_table(table.replace_schema_metadata(meta), tmp)
+    os.replace(tmp, out / TABLE)
+
+
+def _dask_client(options: StudyOptions, study: Study):
+    from dask.distributed import Client, LocalCluster
+
+    if options.scheduler:
+        try:
+            return Client(options.scheduler, timeout="5s"), None
+        except (OSError, TimeoutError) as exc:
+            raise StudyError(study.path, "--scheduler", f"cannot reach {options.scheduler}: {exc}") from None
+    n = options.workers or os.cpu_count() or 1
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                           silence_logs="error")
+    return Client(cluster), cluster
+
+
+def _each_in_process(study, todo, options, fmu_dir):
+    for row, log in todo:
+        yield run_row(study.scenario_ref, row, study.metrics, fmu_dir, log)
+
+
+def _each_on_dask(client, study, todo, options, fmu_dir):
+    from dask.distributed import as_completed
+
+    futures = [client.submit(run_row, study.scenario_ref, row, study.metrics, fmu_dir, log,
+                             key=f"row-{row.key}", pure=False, retries=options.retries)
+               for row, log in todo]
+    try:
+        for fut in as_completed(futures):
+            try:
+                yield fut.result()
+            except Exception as exc:     # lost more often than Dask allows (KilledWorker): still a row
+                row, log = next((r, lg) for (r, lg), f in zip(todo, futures) if f is fut)
+                record = {"index": row.index, "key": row.key, "seed": row.seed, "overrides": list(row.overrides),
+                          "outcome": "error", "error": f"{type(exc).__name__}: {exc}", "diverged": True}
+                record.update({f"factor:{k}": v for k, v in row.values.items()})
+                yield record
+    finally:
+        for f in futures:
+            f.cancel()
+
+
+def run_study(study: Study | str | Path, options: StudyOptions = StudyOptions()) -> StudyResult:
+    """Check the study, run every row not yet in its folder, return the whole table.
+
+    Ctrl-C or SIGTERM stops it between rows: every finished row stays in the folder (rerun to
+    resume) and the result says interrupted."""
+    if not isinstance(study, Study):
+        study = read_study(study)
+    fmu_dir = Path(options.fmu_dir).resolve() if options.fmu_dir else None
+    rows = check_study(study, fmu_dir)
+    out = Path(options.out) if options.out else Path("studies") / study.name
+    (out / PARTS).mkdir(parents=True, exist_ok=True)
+    if options.logs:
+        (out / "logs").mkdir(exist_ok=True)
+    todo = study_rows(study, rows, out, options.logs)
+    skipped = len(rows) - len(todo)
+    client = cluster = None
+    if todo and not options.in_process:
+        client, cluster = _dask_client(options, study)
+    done, interrupted = 0, False
+    previous = signal.getsignal(signal.SIGTERM)
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        signal.signal(signal.SIGTERM, on_term)
+    except ValueError:              # not the main thread: leave signals alone
+        previous = None
+    try:
+        each = (_each_in_process(study, todo, options, str(fmu_dir) if fmu_dir else None) if client is None else
+                _each_on_dask(client, study, todo, options, str(fmu_dir) if fmu_dir else None))
+        if options.progress:
+            options.progress(0, len(todo))
+        for record in each:
+            _write_part(out, record)
+            done += 1
+            if options.progress:
+                options.progress(done, len(todo))
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        if previous is not None:
+            try:
+                signal.signal(signal.SIGTERM, previous)
+            except ValueError:
+                pass
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    frame = read_table(out, {r.key for r in rows})
+    if len(frame):
+        _write_table(out, frame, study)
+    return StudyResult(table=frame, out=out, rows=len(rows), skipped=skipped, computed=done, interrupted=interrupted)

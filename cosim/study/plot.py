@@ -1,0 +1,113 @@
+"""Figures of a study table: a stability map over two factors, histograms of a metric (PNG files).
+
+Drawing only: the table (`cosim.study.run_study`) has every number. The
+stability map can carry the loop analysis's predicted limit,
+`cosim.analysis.loop.max_stable_gain(T, d)` for a delay of d frames.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["column", "stability_map", "histogram", "study_figures", "predicted_boundary"]
+
+
+def column(table, key: str) -> str:
+    """The table's column for a factor or metric name (factors are stored as 'factor:KEY')."""
+    for c in (key, f"factor:{key}"):
+        if c in table.columns:
+            return c
+    known = ", ".join(c.removeprefix("factor:") for c in table.columns if c.startswith("factor:"))
+    raise KeyError(f"no column {key!r} (factors: {known or 'none'}; metrics: see docs/studies.md)")
+
+
+def _figure():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def predicted_boundary(delays, period_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(delay in frames, largest stable lambda 1/s) of the ideal loop, for each whole delay in range."""
+    from ..analysis.loop import max_stable_gain
+    d = np.arange(int(math.floor(min(delays))), int(math.ceil(max(delays))) + 1)
+    return d, np.array([max_stable_gain(period_s, int(k)) for k in d])
+
+
+def stability_map(table, x: str, y: str, color: str, out: Path, boundary: bool = False,
+                  period_s: float = 0.001) -> Path:
+    """Each (x, y) cell coloured by the mean of `color` over its replicates (log scale); a cell where
+    any replicate diverged is marked with a cross. Returns the PNG's path."""
+    xc, yc, cc = column(table, x), column(table, y), column(table, color)
+    groups = table.groupby([xc, yc], sort=True)
+    cells = groups[cc].mean().reset_index()
+    diverged = groups["diverged"].apply(lambda s: bool(s.fillna(True).astype(bool).any())).reset_index()
+    plt = _figure()
+    fig, ax = plt.subplots(figsize=(6.4, 4.8))
+    values = cells[cc].to_numpy(dtype=float)
+    ok = np.isfinite(values) & (values > 0)
+    from matplotlib.colors import LogNorm
+    norm = LogNorm(vmin=values[ok].min(), vmax=values[ok].max()) if ok.sum() and values[ok].min() < values[ok].max() else None
+    sc = ax.scatter(cells[xc][ok], cells[yc][ok], c=values[ok], norm=norm, cmap="viridis", marker="s", s=140)
+    if ok.any():
+        fig.colorbar(sc, ax=ax, label=color)
+    bad = diverged["diverged"].to_numpy(bool)
+    if bad.any():
+        ax.scatter(diverged[xc][bad], diverged[yc][bad], marker="x", c="red", s=80, label="diverged")
+    if boundary:
+        d, lam = predicted_boundary(table[xc].to_numpy(float), period_s)
+        ax.step(d, lam, where="mid", color="black", lw=1.5, label=f"predicted limit (T = {period_s:g} s)")
+    yv = table[yc].to_numpy(float)
+    if np.all(yv > 0) and yv.max() / yv.min() > 20:
+        ax.set_yscale("log")
+    ax.set_xlabel(x)
+    ax.set_ylabel(y)
+    ax.set_title(f"{color} over {x} and {y}")
+    if bad.any() or boundary:
+        ax.legend(loc="best", fontsize="small")
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"map-{_slug(x)}-{_slug(y)}-{_slug(color)}.png"
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def histogram(table, metric: str, out: Path, bins: int = 20) -> Path:
+    """A histogram of `metric` over the rows with a finite value; the title counts the others."""
+    mc = column(table, metric)
+    v = table[mc].to_numpy(dtype=float)
+    finite = np.isfinite(v)
+    plt = _figure()
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    ax.hist(v[finite], bins=bins, color="tab:blue", edgecolor="white")
+    ax.set_xlabel(metric)
+    ax.set_ylabel("runs")
+    n_div = int(table["diverged"].fillna(True).astype(bool).sum())
+    ax.set_title(f"{metric}: {finite.sum()} runs ({len(v) - finite.sum()} without a value, {n_div} diverged)")
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"hist-{_slug(metric)}.png"
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def study_figures(table, out: Path) -> list[Path]:
+    """The default figures: a map of the first two factors (if there are two), histograms of the
+    RMS and final error."""
+    factors = [c.removeprefix("factor:") for c in table.columns if c.startswith("factor:")]
+    paths = []
+    if len(factors) >= 2:
+        scalar = all(np.isscalar(v) for v in table[f"factor:{factors[0]}"]) and \
+            all(np.isscalar(v) for v in table[f"factor:{factors[1]}"])
+        if scalar:
+            paths.append(stability_map(table, factors[0], factors[1], "rms_e_px", out))
+    paths += [histogram(table, m, out) for m in ("rms_e_px", "final_e_px")]
+    return paths
+
+
+def _slug(text: str) -> str:
+    return "".join(ch if ch.isalnum() else "_" for ch in text)
