@@ -15,6 +15,7 @@ whose key already has a part: a killed study resumes where it stopped.
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import signal
@@ -160,7 +161,7 @@ def _write_table(out: Path, frame, study: Study) -> None:
 
     table = pa.Table.from_pandas(frame, preserve_index=False)
     meta = dict(table.schema.metadata or {})
-    meta.update({b"scara-cosim.study": str(study.path).encode(), b"scara-cosim.scenario": study.scenario.encode()})
+    meta.update({b"scara-cosim.study": str(study.path.resolve()).encode(), b"scara-cosim.scenario": study.scenario.encode()})
     tmp = out / f".{TABLE}.tmp"
     pq.write_table(table.replace_schema_metadata(meta), tmp)
     os.replace(tmp, out / TABLE)
@@ -176,7 +177,7 @@ def _dask_client(options: StudyOptions, study: Study):
             raise StudyError(study.path, "--scheduler", f"cannot reach {options.scheduler}: {exc}") from None
     n = options.workers or os.cpu_count() or 1
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs="error")
+                           silence_logs=logging.ERROR)
     return Client(cluster), cluster
 
 
@@ -216,14 +217,11 @@ def run_study(study: Study | str | Path, options: StudyOptions = StudyOptions())
     fmu_dir = Path(options.fmu_dir).resolve() if options.fmu_dir else None
     rows = check_study(study, fmu_dir)
     out = Path(options.out) if options.out else Path("studies") / study.name
-    (out / PARTS).mkdir(parents=True, exist_ok=True)
-    if options.logs:
-        (out / "logs").mkdir(exist_ok=True)
     todo = study_rows(study, rows, out, options.logs)
     skipped = len(rows) - len(todo)
     client = cluster = None
     if todo and not options.in_process:
-        client, cluster = _dask_client(options, study)
+        client, cluster = _dask_client(options, study)    # before anything is written: may be unreachable
     done, interrupted = 0, False
     previous = signal.getsignal(signal.SIGTERM)
 
@@ -235,6 +233,9 @@ def run_study(study: Study | str | Path, options: StudyOptions = StudyOptions())
     except ValueError:              # not the main thread: leave signals alone
         previous = None
     try:
+        (out / PARTS).mkdir(parents=True, exist_ok=True)
+        if options.logs:
+            (out / "logs").mkdir(exist_ok=True)
         each = (_each_in_process(study, todo, options, str(fmu_dir) if fmu_dir else None) if client is None else
                 _each_on_dask(client, study, todo, options, str(fmu_dir) if fmu_dir else None))
         if options.progress:

@@ -203,7 +203,7 @@ def read_study(path: str | Path) -> Study:
         if c.is_file():
             ref = str(c.resolve())
             break
-    return Study(scenario_ref=ref, path=path.resolve(), name=path.stem, scenario=data["scenario"], base=list(base), factors=factors,
+    return Study(scenario_ref=ref, path=path, name=path.stem, scenario=data["scenario"], base=list(base), factors=factors,
                  design=design, samples=samples, seed=seed, replicates=replicates, metrics=metrics,
                  description=description if isinstance(description, str) else "")
 

@@ -1,0 +1,229 @@
+"""Studies: a study file runs one row per run, the same on Dask as in-process, resumably, and bad input
+stops it before anything runs."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from cosim.cli import main
+from cosim.record.reader import read_log
+from cosim.study import StudyOptions, read_study, run_study
+from cosim.study import execute
+from cosim.study.spec import design_rows
+
+REPO = Path(__file__).resolve().parents[1]
+
+SMALL = """
+scenario = "positioning-kinematic"
+set = ["stop_time=0.3", "log.foxglove=false"]
+[factors]
+"camera.delay_frames" = [0, 2]
+lambda = {keys = ["visual_controller.lambda[1]", "visual_controller.lambda[2]", "visual_controller.lambda[3]"], levels = [10.0, 100.0, 1500.0]}
+[metrics]
+window_s = 0.1
+"""
+
+VARYING = ["wall_time_s", "worker_pid"]
+
+
+def write(tmp_path, text, name="study.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+@pytest.fixture(scope="module")
+def in_process_table(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("study")
+    result = run_study(write(tmp, SMALL), StudyOptions(out=tmp / "out", in_process=True))
+    return result
+
+
+def test_a_grid_study_has_one_row_per_combination_with_its_factors_and_metrics(in_process_table):
+    t = in_process_table.table
+    assert len(t) == 6 and list(t["index"]) == list(range(6))
+    assert sorted(set(zip(t["factor:camera.delay_frames"], t["factor:lambda"]))) == \
+        sorted((d, lam) for d in (0, 2) for lam in (10.0, 100.0, 1500.0))
+    assert (in_process_table.out / "table.parquet").is_file()
+    assert len(list((in_process_table.out / "parts").glob("*.parquet"))) == 6
+    stable = t[t["factor:lambda"] == 100.0]
+    assert (stable["outcome"] == "complete").all() and not stable["diverged"].any()
+    assert (stable["time_to_px_s"] < 0.1).all()
+    # lambda T = 1.5 with a 2-frame delay (or beyond the camera's view): a row with its error, not a lost task
+    wild = t[(t["factor:lambda"] == 1500.0)]
+    assert wild["diverged"].all() and wild["error"].notna().all()
+
+
+def test_a_dask_cluster_of_two_workers_gives_the_in_process_table(in_process_table, tmp_path):
+    result = run_study(write(tmp_path, SMALL), StudyOptions(out=tmp_path / "out", workers=2))
+    a, b = in_process_table.table.drop(columns=VARYING), result.table.drop(columns=VARYING)
+    pd.testing.assert_frame_equal(a, b)
+    assert result.table["worker_pid"].nunique() >= 1 and os.getpid() not in set(result.table["worker_pid"])
+
+
+def test_rerunning_a_study_runs_nothing_already_in_its_table(in_process_table, monkeypatch):
+    calls = []
+    original = execute.run_row
+    monkeypatch.setattr(execute, "run_row", lambda *a: calls.append(a) or original(*a))
+    again = run_study(in_process_table.out.parent / "study.toml",
+                      StudyOptions(out=in_process_table.out, in_process=True))
+    assert calls == [] and again.skipped == 6 and again.computed == 0
+    pd.testing.assert_frame_equal(again.table, in_process_table.table)
+
+
+def test_a_partly_done_study_runs_only_the_missing_rows(tmp_path, monkeypatch):
+    study = write(tmp_path, SMALL)
+    first = run_study(study, StudyOptions(out=tmp_path / "out", in_process=True))
+    for key in first.table["key"][:2]:
+        (tmp_path / "out" / "parts" / f"{key}.parquet").unlink()
+    calls = []
+    original = execute.run_row
+    monkeypatch.setattr(execute, "run_row", lambda *a: calls.append(a[1].key) or original(*a))
+    again = run_study(study, StudyOptions(out=tmp_path / "out", in_process=True))
+    assert sorted(calls) == sorted(first.table["key"][:2]) and len(again.table) == 6
+
+
+def test_the_metrics_agree_with_the_runs_log(tmp_path):
+    text = SMALL.replace('"camera.delay_frames" = [0, 2]', '"camera.delay_frames" = [1]').replace(
+        "levels = [10.0, 100.0, 1500.0]", "levels = [10.0]")
+    result = run_study(write(tmp_path, text), StudyOptions(out=tmp_path / "out", in_process=True, logs=True))
+    row = result.table.iloc[0]
+    log = read_log(row["log"])
+    ch = log.channels["/visual_controller"]
+    t = ch.times_ns / 1e9
+    norm = np.linalg.norm(ch.array("e"), axis=1)
+    window = t >= t[-1] - 0.1
+    assert row["rms_e_px"] == pytest.approx(np.sqrt(np.mean(norm[window] ** 2)), rel=1e-12)
+    assert row["final_e_px"] == pytest.approx(norm[-1], rel=1e-12)
+    assert row["max_e_px"] == pytest.approx(norm.max(), rel=1e-12)
+    assert row["alpha_hat_rel_err"] == pytest.approx(ch.array("alpha_hat")[-1] / 820.0 - 1, rel=1e-12)
+    assert Path(row["log"]).parent == tmp_path / "out" / "logs"
+
+
+def test_sampled_designs_and_replicates_give_distinct_seeds_in_range(tmp_path):
+    text = """
+scenario = "positioning-kinematic"
+design = "lhs"
+samples = 5
+seed = 7
+replicates = 2
+[factors]
+"camera.delay_frames" = {min = 0, max = 3}
+"camera.theta_deg" = {min = 5.0, max = 15.0}
+"""
+    study = read_study(write(tmp_path, text))
+    rows = design_rows(study)
+    assert len(rows) == 10 and len({r.key for r in rows}) == 10
+    assert {r.seed for r in rows} == {7, 8}
+    assert all(isinstance(r.values["camera.delay_frames"], int) and 0 <= r.values["camera.delay_frames"] <= 3
+               for r in rows)
+    assert all(5.0 <= r.values["camera.theta_deg"] <= 15.0 for r in rows)
+    assert [r.key for r in design_rows(read_study(write(tmp_path, text)))] == [r.key for r in rows]
+    sobol = read_study(write(tmp_path, text.replace('"lhs"', '"sobol"').replace("samples = 5", "samples = 4")))
+    assert len(design_rows(sobol)) == 8
+
+
+BAD = {
+    "unknown key": ('scenario = "positioning-kinematic"\nbogus = 1\n', "bogus"),
+    "factor naming no parameter": ('scenario = "positioning-kinematic"\n[factors]\n"camera.nonsense" = [1, 2]\n',
+                                   "factors.camera.nonsense"),
+    "level out of range": ('scenario = "positioning-kinematic"\n[factors]\n"camera.delay_frames" = [0, 500]\n',
+                           "factors.camera.delay_frames"),
+    "range out of range": ('scenario = "positioning-kinematic"\ndesign = "random"\nsamples = 3\n[factors]\n'
+                           '"camera.noise_std" = {min = -1.0, max = 1.0}\n', "factors.camera.noise_std"),
+    "empty levels": ('scenario = "positioning-kinematic"\n[factors]\n"camera.delay_frames" = []\n',
+                     "factors.camera.delay_frames"),
+    "no samples": ('scenario = "positioning-kinematic"\ndesign = "lhs"\nsamples = 0\n[factors]\n'
+                   '"camera.delay_frames" = {min = 0, max = 2}\n', "samples"),
+    "unknown scenario": ('scenario = "no-such-scenario"\n', "scenario"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_a_bad_study_file_is_one_line_naming_file_and_key_exit_2_and_nothing_run(case, tmp_path, capsys,
+                                                                               monkeypatch):
+    text, key = BAD[case]
+    study = write(tmp_path, text)
+    monkeypatch.setattr(execute, "run_row", lambda *a: pytest.fail("a run started"))
+    assert main(["sweep", str(study), "--out", str(tmp_path / "out"), "--in-process"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(study) in err[0] and f": {key}" in err[0], err
+    assert not (tmp_path / "out").exists()
+
+
+def test_an_unreachable_scheduler_is_exit_2_and_nothing_run(tmp_path, capsys):
+    study = write(tmp_path, 'scenario = "positioning-kinematic"\n[factors]\n"camera.delay_frames" = [0]\n')
+    assert main(["sweep", str(study), "--out", str(tmp_path / "out"), "--scheduler", "tcp://127.0.0.1:9"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(study) in err[0] and "--scheduler" in err[0]
+    assert not (tmp_path / "out").exists()
+
+
+SLOWER = """
+scenario = "positioning-kinematic"
+set = ["stop_time=1.5", "log.foxglove=false"]
+[factors]
+"camera.delay_frames" = [0, 1, 2, 3]
+lambda = {keys = ["visual_controller.lambda[1]", "visual_controller.lambda[2]", "visual_controller.lambda[3]"], levels = [10.0, 20.0, 40.0, 80.0]}
+"""
+
+
+def test_killing_a_worker_mid_study_loses_no_row(tmp_path):
+    from dask.distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        pids = list(client.run(os.getpid).values())
+        seen_before_kill = []
+
+        def progress(done, total):
+            if done == 2 and not seen_before_kill:
+                seen_before_kill.extend(p.stem for p in (tmp_path / "out" / "parts").glob("*.parquet"))
+                os.kill(pids[0], signal.SIGKILL)
+
+        result = run_study(write(tmp_path, SLOWER), StudyOptions(out=tmp_path / "out", scheduler=cluster.scheduler_address,
+                                                                 progress=progress))
+    t = result.table
+    assert len(seen_before_kill) == 2 and set(seen_before_kill) <= set(t["key"])
+    assert len(t) == 16 and (t["outcome"] == "complete").all() and t["error"].isna().all()
+
+
+def test_sigterm_keeps_every_finished_row_and_says_how_to_resume(tmp_path):
+    study = write(tmp_path, SLOWER)
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "cosim", "sweep", str(study), "--out", str(out), "--in-process"],
+                            stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=REPO)
+    deadline = time.monotonic() + 60
+    while len(list((out / "parts").glob("*.parquet"))) < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    kept = pd.read_parquet(out / "table.parquet")
+    assert 2 <= len(kept) < 16 and f"scara-cosim sweep {study} --out {out}" in err
+    again = run_study(study, StudyOptions(out=out, in_process=True))
+    assert again.skipped == len(kept) and len(again.table) == 16
+
+
+def test_sweep_plot_draws_a_stability_map_with_the_predicted_limit_and_a_histogram(in_process_table, tmp_path,
+                                                                                    capsys):
+    assert main(["sweep-plot", str(in_process_table.out), "--x", "camera.delay_frames", "--y", "lambda",
+                 "--boundary", "--hist", "rms_e_px", "--out", str(tmp_path / "fig")]) == 0
+    paths = [Path(p) for p in capsys.readouterr().out.split()]
+    assert len(paths) == 2 and all(p.is_file() and p.stat().st_size > 1000 for p in paths)
+    assert main(["sweep-plot", str(in_process_table.out), "--x", "nope", "--y", "lambda"]) == 2
+
+
+def test_the_shipped_studies_read_and_are_modest():
+    studies = sorted((REPO / "cosim" / "studies").glob("*.toml"))
+    assert len(studies) >= 2
+    for p in studies:
+        rows = design_rows(read_study(p))
+        assert 10 <= len(rows) <= 100, p
