@@ -32,6 +32,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
 SHORT_STOP = "--set stop_time=0.2"
+SHORT_SWEEP_STOP = "--set stop_time=0.05"
 SHELLS = ("bash", "zsh")
 TIMEOUT_S = 240
 
@@ -58,11 +59,13 @@ def readme_commands(text: str | None = None) -> list[str]:
 
 
 def _shortened(command: str) -> str:
-    """`scara-cosim run ...` with a short stop time (last --set wins), the comment kept after it."""
-    if not command.startswith("scara-cosim run "):
+    """`scara-cosim run ...` with a short stop time (last --set wins), the comment kept after it;
+    `scara-cosim sweep ...` with a shorter one still (a study is dozens of runs)."""
+    if not command.startswith(("scara-cosim run ", "scara-cosim sweep ")):
         return command
+    short = SHORT_STOP if command.startswith("scara-cosim run ") else SHORT_SWEEP_STOP
     code, sep, comment = command.partition(" #")
-    return f"{code.rstrip()} {SHORT_STOP}" + (f"  #{comment}" if sep else "")
+    return f"{code.rstrip()} {short}" + (f"  #{comment}" if sep else "")
 
 
 def _validates(command: str) -> bool:

@@ -52,12 +52,13 @@ def sweep(args) -> int:
     from .execute import StudyOptions, run_study
     from .spec import read_study
 
-    study = read_study(args.study)
+    study = read_study(args.study, args.set or [])
     out = args.out or Path("studies") / study.name
     options = StudyOptions(out=out, in_process=args.in_process, workers=args.workers, scheduler=args.scheduler,
                            logs=args.logs, fmu_dir=args.fmu_dir, progress=Progress(not args.quiet))
     result = run_study(study, options)
-    resume = f"scara-cosim sweep {args.study}" + (f" --out {args.out}" if args.out else "")
+    resume = " ".join([f"scara-cosim sweep {args.study}"] + [f"--set '{s}'" for s in args.set or []]
+                      + ([f"--out {args.out}"] if args.out else []))
     if result.interrupted:
         print(f"scara-cosim: interrupted: {len(result.table)} of {result.rows} rows are kept in {out}; "
               f"resume with: {resume}", file=sys.stderr)
@@ -111,7 +112,11 @@ def add_parsers(sub) -> None:
                                    "LocalCluster unless --scheduler) or --in-process; rows go to "
                                    "OUT/parts/*.parquet as they finish and OUT/table.parquet at the end. "
                                    "A rerun skips the rows already there.")
-    w.add_argument("study", type=Path, help="a study .toml (shipped ones: cosim/studies/)")
+    w.add_argument("study", type=Path, help="a study .toml, or a shipped study's name (cosim/studies/: "
+                                            "stability-map, mounting-errors)")
+    w.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="a base override after the study's own `set` (e.g. stop_time=0.1); repeatable. "
+                        "It changes every row's key: those rows are new ones")
     w.add_argument("--out", type=Path, help="the study's folder (default: studies/<study name>)")
     w.add_argument("--workers", type=int, metavar="N", help="embedded cluster size (default: the machine's cores)")
     w.add_argument("--scheduler", metavar="ADDRESS", help="use an existing Dask scheduler (tcp://host:8786); "

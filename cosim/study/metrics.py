@@ -21,9 +21,10 @@ from ..system.system import NS_PER_S
 
 __all__ = ["SignalRecorder", "metrics_from", "series_from_log", "truth_of", "DEFAULTS", "METRIC_COLUMNS"]
 
-DEFAULTS = {"window_s": None, "settle_px": 1.0, "diverge_px": 1.0e4}
+DEFAULTS = {"window_s": None, "settle_px": 1.0, "diverge_px": 1.0e3}
 """window_s: the RMS and mean window at the run's end (None: the whole run); settle_px: the |e| bound
-of time_to_px; diverge_px: |e| beyond this counts as divergence (the image is 640 x 480 px)."""
+of time_to_px; diverge_px: |e| beyond this counts as divergence (the image is 640 x 480 px, so the
+tool point has left it)."""
 
 METRIC_COLUMNS = ["final_e_px", "rms_e_px", "max_e_px", "time_to_px_s", "diverged", "diverged_at_s",
                   "max_joint_speed_rad_s", "max_q3_speed_m_s", "theta_hat_err_deg", "alpha_hat_rel_err",

@@ -49,7 +49,9 @@ def stability_map(table, x: str, y: str, color: str, out: Path, boundary: bool =
     plt = _figure()
     fig, ax = plt.subplots(figsize=(6.4, 4.8))
     values = cells[cc].to_numpy(dtype=float)
-    ok = np.isfinite(values) & (values > 0)
+    ok = np.isfinite(values)
+    positive = values[ok & (values > 0)]
+    values = np.where(ok, np.maximum(values, positive.min() if positive.size else 1e-15), np.nan)  # log scale: 0 -> floor
     from matplotlib.colors import LogNorm
     norm = LogNorm(vmin=values[ok].min(), vmax=values[ok].max()) if ok.sum() and values[ok].min() < values[ok].max() else None
     sc = ax.scatter(cells[xc][ok], cells[yc][ok], c=values[ok], norm=norm, cmap="viridis", marker="s", s=140)

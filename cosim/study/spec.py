@@ -14,6 +14,7 @@ import hashlib
 import json
 import math
 from dataclasses import dataclass, field
+from importlib import resources
 from itertools import product
 from pathlib import Path
 
@@ -22,7 +23,10 @@ import numpy as np
 from ..config import tomllib
 from ..errors import StudyError
 
-__all__ = ["Factor", "Study", "Row", "read_study", "design_rows", "toml_value", "DESIGNS", "METRIC_KEYS"]
+__all__ = ["Factor", "Study", "Row", "read_study", "design_rows", "toml_value", "shipped_studies", "DESIGNS",
+           "METRIC_KEYS", "STUDY_DIR"]
+
+STUDY_DIR = Path(str(resources.files("cosim") / "studies"))
 
 DESIGNS = ("grid", "random", "lhs", "sobol")
 TOP_KEYS = {"scenario", "description", "set", "factors", "design", "samples", "seed", "replicates", "metrics"}
@@ -141,14 +145,22 @@ def _factor(path: Path, name: str, spec) -> Factor:
     return Factor(name, keys, low=low, high=high, log=log)
 
 
-def read_study(path: str | Path) -> Study:
-    """A study file, its structure checked (not yet its levels: see `execute.check_study`)."""
+def shipped_studies() -> dict[str, Path]:
+    """The studies shipped with the package (cosim/studies/*.toml), by name."""
+    return {p.stem: p for p in sorted(STUDY_DIR.glob("*.toml"))}
+
+
+def read_study(path: str | Path, extra_set: list[str] = ()) -> Study:
+    """A study file or a shipped study's name, its structure checked (not yet its levels: see
+    `execute.check_study`); `extra_set`: overrides after the file's own `set` (the last one wins)."""
     path = Path(path)
+    if not path.is_file() and str(path) in shipped_studies():
+        path = shipped_studies()[str(path)]
     try:
         with open(path, "rb") as f:
             data = tomllib.load(f)
     except FileNotFoundError:
-        raise StudyError(path, "file", "no such file") from None
+        raise StudyError(path, "file", f"no such file or shipped study (shipped: {', '.join(shipped_studies())})") from None
     except tomllib.TOMLDecodeError as exc:
         raise StudyError(path, "file", f"not valid TOML: {exc}") from None
     for key in data:
@@ -203,7 +215,8 @@ def read_study(path: str | Path) -> Study:
         if c.is_file():
             ref = str(c.resolve())
             break
-    return Study(scenario_ref=ref, path=path, name=path.stem, scenario=data["scenario"], base=list(base), factors=factors,
+    return Study(scenario_ref=ref, path=path, name=path.stem, scenario=data["scenario"], base=list(base) + list(extra_set),
+                 factors=factors,
                  design=design, samples=samples, seed=seed, replicates=replicates, metrics=metrics,
                  description=description if isinstance(description, str) else "")
 

@@ -1,0 +1,59 @@
+"""Speed-up of a study from 1 to 2 Dask workers (and in-process), 200 short runs.
+
+    python benchmarks/bench_study.py [--workers 1 2] [--stop 0.3]
+
+The study: positioning-kinematic, stop time 0.3 s, 5 frame delays x 40 gains. Each configuration runs
+into a fresh folder; the wall time covers the whole `run_study` (checking the levels, starting the
+LocalCluster, every row, the combined table). Prints the wall times, the speed-up over 1 worker and
+the 1-minute load average before and after (other processes on the machine lower the speed-up).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+from cosim.study import StudyOptions, run_study
+
+STUDY = """
+scenario = "positioning-kinematic"
+set = ["stop_time={stop}", "log.foxglove=false"]
+[factors]
+"camera.delay_frames" = [0, 1, 2, 3, 4]
+[factors.lambda]
+keys = ["visual_controller.lambda[1]", "visual_controller.lambda[2]", "visual_controller.lambda[3]"]
+levels = [{levels}]
+"""
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--stop", type=float, default=0.3)
+    ap.add_argument("--in-process", action="store_true", help="also time the in-process runner")
+    args = ap.parse_args()
+    levels = ", ".join(f"{10.0 * k:.1f}" for k in range(1, 41))
+    with tempfile.TemporaryDirectory() as tmp:
+        study = Path(tmp) / "bench.toml"
+        study.write_text(STUDY.format(stop=args.stop, levels=levels))
+        configs = [("in-process", None)] if args.in_process else []
+        configs += [(f"{n} worker(s)", n) for n in args.workers]
+        times = {}
+        for label, n in configs:
+            load = os.getloadavg()[0]
+            start = time.perf_counter()
+            result = run_study(study, StudyOptions(out=Path(tmp) / label.replace(" ", "_"), in_process=n is None,
+                                                   workers=n))
+            times[label] = time.perf_counter() - start
+            print(f"{label:14s} {times[label]:7.2f} s  rows {len(result.table)}  "
+                  f"load {load:.2f} -> {os.getloadavg()[0]:.2f}", flush=True)
+        base = times.get(f"{args.workers[0]} worker(s)")
+        for label, t in times.items():
+            print(f"speed-up {label:14s} {base / t:5.2f}x over {args.workers[0]} worker(s)")
+
+
+if __name__ == "__main__":
+    main()
