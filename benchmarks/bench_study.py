@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -34,6 +35,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--stop", type=float, default=0.3)
     ap.add_argument("--in-process", action="store_true", help="also time the in-process runner")
+    ap.add_argument("--repeat", type=int, default=1, help="interleaved repetitions (the median is reported)")
     args = ap.parse_args()
     levels = ", ".join(f"{10.0 * k:.1f}" for k in range(1, 41))
     with tempfile.TemporaryDirectory() as tmp:
@@ -41,19 +43,22 @@ def main() -> None:
         study.write_text(STUDY.format(stop=args.stop, levels=levels))
         configs = [("in-process", None)] if args.in_process else []
         configs += [(f"{n} worker(s)", n) for n in args.workers]
-        times = {}
-        for label, n in configs:
-            load = os.getloadavg()[0]
-            start = time.perf_counter()
-            result = run_study(study, StudyOptions(out=Path(tmp) / label.replace(" ", "_"), in_process=n is None,
-                                                   workers=n))
-            times[label] = time.perf_counter() - start
-            print(f"{label:14s} {times[label]:7.2f} s  rows {len(result.table)}  "
-                  f"load {load:.2f} -> {os.getloadavg()[0]:.2f}", flush=True)
-        base = times.get(f"{args.workers[0]} worker(s)")
-        for label, t in times.items():
-            print(f"speed-up {label:14s} {base / t:5.2f}x over {args.workers[0]} worker(s)")
-
+        times: dict[str, list[float]] = {}
+        for rep in range(args.repeat):
+            for label, n in configs:        # interleaved, so that the machine's load drifts over all alike
+                load = os.getloadavg()[0]
+                start = time.perf_counter()
+                result = run_study(study, StudyOptions(out=Path(tmp) / f"{label.replace(' ', '_')}-{rep}",
+                                                       in_process=n is None, workers=n))
+                wall = time.perf_counter() - start
+                times.setdefault(label, []).append(wall)
+                print(f"{label:14s} {wall:7.2f} s  rows {len(result.table)}  mean task "
+                      f"{result.table['wall_time_s'].mean() * 1e3:6.1f} ms  load {load:.2f} -> "
+                      f"{os.getloadavg()[0]:.2f}", flush=True)
+        median = {label: statistics.median(v) for label, v in times.items()}
+        base = median.get(f"{args.workers[0]} worker(s)")
+        for label, t in median.items():
+            print(f"median {label:14s} {t:7.2f} s  speed-up {base / t:5.2f}x over {args.workers[0]} worker(s)")
 
 if __name__ == "__main__":
     main()
