@@ -225,8 +225,13 @@ def run_study(study: Study | str | Path, options: StudyOptions = StudyOptions())
     done, interrupted = 0, False
     previous = signal.getsignal(signal.SIGTERM)
 
+    writing = {"now": False, "stop": False}
+
     def on_term(signum, frame):
-        raise KeyboardInterrupt
+        if writing["now"]:          # a row being written is finished: stop right after it
+            writing["stop"] = True
+        else:
+            raise KeyboardInterrupt
 
     try:
         signal.signal(signal.SIGTERM, on_term)
@@ -241,8 +246,12 @@ def run_study(study: Study | str | Path, options: StudyOptions = StudyOptions())
         if options.progress:
             options.progress(0, len(todo))
         for record in each:
+            writing["now"] = True
             _write_part(out, record)
+            writing["now"] = False
             done += 1
+            if writing["stop"]:
+                raise KeyboardInterrupt
             if options.progress:
                 options.progress(done, len(todo))
     except KeyboardInterrupt:
