@@ -195,19 +195,24 @@ def test_killing_a_worker_mid_study_loses_no_row(tmp_path):
     assert len(t) == 16 and (t["outcome"] == "complete").all() and t["error"].isna().all()
 
 
-def test_sigterm_keeps_every_finished_row_and_says_how_to_resume(tmp_path):
+@pytest.mark.parametrize("sig, runner", [(signal.SIGTERM, ["--in-process"]), (signal.SIGINT, ["--workers", "2"])],
+                         ids=["sigterm-in-process", "ctrl-c-on-dask"])
+def test_a_signal_keeps_every_finished_row_and_says_how_to_resume(sig, runner, tmp_path):
     study = write(tmp_path, SLOWER)
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "cosim", "sweep", str(study), "--out", str(out), "--in-process"],
-                            stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=REPO)
+    # a new session: the signal goes to the whole group, workers too, as Ctrl-C in a terminal does
+    proc = subprocess.Popen([sys.executable, "-m", "cosim", "sweep", str(study), "--out", str(out), *runner],
+                            stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=REPO,
+                            start_new_session=True)
     deadline = time.monotonic() + 60
     while len(list((out / "parts").glob("*.parquet"))) < 2 and time.monotonic() < deadline:
         time.sleep(0.05)
-    proc.send_signal(signal.SIGTERM)
+    os.killpg(proc.pid, sig)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     kept = pd.read_parquet(out / "table.parquet")
     assert 2 <= len(kept) < 16 and f"scara-cosim sweep {study} --out {out}" in err
+    assert "Traceback" not in err
     again = run_study(study, StudyOptions(out=out, in_process=True))
     assert again.skipped == len(kept) and len(again.table) == 16
 

@@ -176,8 +176,18 @@ def _dask_client(options: StudyOptions, study: Study):
         except (OSError, TimeoutError) as exc:
             raise StudyError(study.path, "--scheduler", f"cannot reach {options.scheduler}: {exc}") from None
     n = options.workers or os.cpu_count() or 1
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=logging.ERROR)
+    # the worker processes inherit an ignored SIGINT: Ctrl-C (sent to the whole process group) stops
+    # this process, which then closes the cluster, instead of every worker printing a traceback
+    try:
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:          # not the main thread
+        previous = None
+    try:
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=logging.ERROR)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
     return Client(cluster), cluster
 
 
