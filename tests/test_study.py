@@ -128,6 +128,10 @@ replicates = 2
     assert [r.key for r in design_rows(read_study(write(tmp_path, text)))] == [r.key for r in rows]
     sobol = read_study(write(tmp_path, text.replace('"lhs"', '"sobol"').replace("samples = 5", "samples = 4")))
     assert len(design_rows(sobol)) == 8
+    # only a discrete factor: a point drawn twice runs once
+    discrete = read_study(write(tmp_path, 'scenario = "positioning-kinematic"\ndesign = "random"\nsamples = 20\n'
+                                          '[factors]\n"camera.delay_frames" = [0, 1]\n'))
+    assert len(design_rows(discrete)) == 2
 
 
 BAD = {
@@ -143,6 +147,8 @@ BAD = {
     "no samples": ('scenario = "positioning-kinematic"\ndesign = "lhs"\nsamples = 0\n[factors]\n'
                    '"camera.delay_frames" = {min = 0, max = 2}\n', "samples"),
     "unknown scenario": ('scenario = "no-such-scenario"\n', "scenario"),
+    "repeated grid level": ('scenario = "positioning-kinematic"\n[factors]\n"camera.delay_frames" = [1, 1]\n',
+                            "factors"),
 }
 
 

@@ -86,6 +86,8 @@ def check_study(study: Study, fmu_dir: Path | None = None) -> list[Row]:
     rows = design_rows(study, base_seed=int(base.data.get("seed", 0)))
     if not rows:
         raise StudyError(study.path, "factors", "empty design: no rows")
+    if len({r.key for r in rows}) < len(rows) and study.design == "grid":
+        raise StudyError(study.path, "factors", "a level repeats: some rows would be the same run")
     return rows
 
 
@@ -125,7 +127,8 @@ def study_rows(study: Study, rows: list[Row], out: Path, logs: bool) -> list[tup
     """(row, log path or None) of the rows not yet in the study's folder."""
     done = {p.stem for p in (out / PARTS).glob("*.parquet")}
     todo = [r for r in rows if r.key not in done]
-    return [(r, str(out / "logs" / f"{study.name}-{r.index:05d}-{r.key}.mcap") if logs else None) for r in todo]
+    logs_dir = (out / "logs").resolve()     # absolute: the workers write the logs
+    return [(r, str(logs_dir / f"{study.name}-{r.index:05d}-{r.key}.mcap") if logs else None) for r in todo]
 
 
 def _write_part(out: Path, record: dict) -> None:

@@ -247,7 +247,7 @@ def design_rows(study: Study, base_seed: int = 0) -> list[Row]:
     else:
         points = [{f.name: f.at(u) for f, u in zip(study.factors, unit)} for unit in _unit_points(study)]
     seed0 = base_seed if study.seed is None else study.seed
-    rows = []
+    rows, keys = [], set()
     for values in points:
         for r in range(study.replicates):
             seed = seed0 + r
@@ -255,5 +255,9 @@ def design_rows(study: Study, base_seed: int = 0) -> list[Row]:
             for f in study.factors:
                 overrides += [f"{k}={toml_value(values[f.name])}" for k in f.keys]
             overrides.append(f"seed={seed}")
-            rows.append(Row(len(rows), values, seed, overrides, _key(study.scenario, overrides, seed)))
+            key = _key(study.scenario, overrides, seed)
+            if key in keys and study.design != "grid":
+                continue        # a sampled design drew the same discrete point twice: one run of it
+            keys.add(key)
+            rows.append(Row(len(rows), values, seed, overrides, key))
     return rows
