@@ -53,6 +53,7 @@ class RunOptions:
     progress: bool = False
     debug_logging: bool = False
     flush_every: int = 1000
+    observers: tuple = ()             # extra observers: callables (components, system) -> Observer
 
 
 @dataclass
@@ -202,7 +203,7 @@ def _run(scenario: Scenario, options: RunOptions, progress, stop) -> RunSummary:
                                scenario.parameters[i.name], debug_logging=options.debug_logging)
                       for i in system.instances]
         stats = ImageErrorStats(components, system.roles.visual_controller)
-        observers = [stats]
+        observers = [stats] + [make(components, system) for make in options.observers]
         if options.log:
             path = Path(options.output) if options.output else default_log_path(scenario)
             metadata = run_metadata(scenario)
