@@ -4,6 +4,7 @@
  *   w  = [x'/Z + (x - x_c) z'/Z^2,  y'/Z + (y - y_c) z'/Z^2,  -d_x z'/Z^2]
  * The frame captured at step k (from the input at step k) is delivered at step k + delay_frames;
  * before that the first frame is delivered. */
+#include <limits.h>
 #include <math.h>
 #include "fmi_model.h"
 
@@ -112,6 +113,10 @@ int model_step(ModelInstance *self, ModelData *m, double time, double h)
     if (m->clamping && !m->was_clamping)
         model_event(self, "t = %.6g s: the delivered point left the image; features clamped to its border", time);
     m->was_clamping = m->clamping;
+    if (m->steps == LONG_MAX) {
+        model_error(self, "t = %.6g s: the frame counter is full (%ld frames)", time, m->steps);
+        return 1;
+    }
     if (capture(self, m, &now)) return 1;
     if (m->steps == 0) {
         /* the camera has been looking at the first scene for as long as the delay line reaches back */
@@ -122,5 +127,25 @@ int model_step(ModelInstance *self, ModelData *m, double time, double h)
     m->steps++;
     m->period = h;
     draw_noise(m);
+    return 0;
+}
+
+/* delay_frames is within [0, CAMERA_DELAY_FRAMES_MAX] (the layer checks the table's bounds), so every
+ * frame_at index and line[] write is in bounds; what is left are the counters and flags. */
+int model_check_state(ModelInstance *self, const ModelData *m)
+{
+    if (m->steps < 0 || m->steps == LONG_MAX) {
+        model_error(self, "steps = %ld frames captured: must be >= 0 and < %ld", m->steps, LONG_MAX);
+        return 1;
+    }
+    if (!(m->period >= 0.0 && m->period < INFINITY) || (m->steps > 0 && m->period == 0.0)) {
+        model_error(self, "frame period %g s after %ld frames: must be finite, and > 0 once a frame is captured",
+                    m->period, m->steps);
+        return 1;
+    }
+    if ((m->clamping != 0 && m->clamping != 1) || (m->was_clamping != 0 && m->was_clamping != 1)) {
+        model_error(self, "clamping flags %d, %d: must be 0 or 1", m->clamping, m->was_clamping);
+        return 1;
+    }
     return 0;
 }

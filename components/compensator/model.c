@@ -70,3 +70,13 @@ int model_step(ModelInstance *self, ModelData *m, double time, double h)
     m->started = 1;
     return 0;
 }
+
+/* w and Phi are any numbers; only the start flag has a fixed range. */
+int model_check_state(ModelInstance *self, const ModelData *m)
+{
+    if (m->started != 0 && m->started != 1) {
+        model_error(self, "started = %d: must be 0 or 1", m->started);
+        return 1;
+    }
+    return 0;
+}

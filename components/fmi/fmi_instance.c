@@ -1,5 +1,6 @@
 /* The FMI-version-independent core of an instance: see fmi_instance.h. */
 #include <math.h>
+#include <stddef.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -36,16 +37,30 @@ static int in_state_for(const ModelInstance *self, Operation op)
     return (self->state & ALLOWED_STATES[op]) != 0;
 }
 
-/* An FMU state: the whole instance but its name and callbacks. */
-#define SNAPSHOT_MAGIC 0x53434152u /* "SCAR" */
+/* An FMU state: the whole instance but its name and callbacks, behind a 16-byte header. The
+ * in-memory state (fmi2GetFMUstate / fmi3GetFMUState) and its serialized form are the same bytes:
+ *   bytes 0-3   magic: FNV-1a of this binary's instantiation token, so each FMU (and each version of
+ *               its variable table) has its own, and a Camera state is refused by a Plant
+ *   bytes 4-7   CRC-32 (IEEE, as zlib.crc32) of every byte from 16 on
+ *   bytes 8-11  the size of the whole state, 12-15 the format (SNAPSHOT_FORMAT)
+ * The checksum catches damage, not intent: whoever knows the format can forge it, so a state is
+ * also checked value by value (snapshot_valid) before it replaces the instance's. */
+#define SNAPSHOT_FORMAT 1u
 typedef struct {
     unsigned int magic;
-    size_t size;
+    unsigned int checksum;
+    unsigned int size;
+    unsigned int format;
     State state;
     double time;
     int outputs_stale;
     ModelData m;
 } Snapshot;
+
+#define SNAPSHOT_BODY offsetof(Snapshot, state)
+
+/* The header is 16 bytes wherever this compiles (docs/fmus.md describes it so). */
+typedef char snapshot_header_is_16_bytes[SNAPSHOT_BODY == 16 ? 1 : -1];
 
 /* ---- logging ------------------------------------------------------------ */
 
@@ -243,6 +258,26 @@ void *instance_value(ModelInstance *self, const VariableInfo *v)
     return (char *)&self->m + v->offset;
 }
 
+/* Is `value` finite and within the table's bounds for `v`? Reports when not, `context` first. */
+static int in_range(ModelInstance *self, const VariableInfo *v, double value, const char *context)
+{
+    if (!isfinite(value)) {
+        model_error(self, "%s%s = %g is not a finite number", context, v->name, value);
+        return 0;
+    }
+    if ((v->low_kind == BOUND_INCLUSIVE && value < v->low) ||
+        (v->low_kind == BOUND_EXCLUSIVE && value <= v->low)) {
+        model_error(self, "%s%s = %.17g is out of range: it must be %s %.17g", context, v->name, value,
+                    v->low_kind == BOUND_INCLUSIVE ? ">=" : ">", v->low);
+        return 0;
+    }
+    if (v->high_kind != BOUND_NONE && value > v->high) {
+        model_error(self, "%s%s = %.17g is out of range: it must be <= %.17g", context, v->name, value, v->high);
+        return 0;
+    }
+    return 1;
+}
+
 int instance_settable(ModelInstance *self, const VariableInfo *v, double value)
 {
     if (v->causality == CAUSALITY_OUTPUT || v->causality == CAUSALITY_LOCAL) {
@@ -253,21 +288,7 @@ int instance_settable(ModelInstance *self, const VariableInfo *v, double value)
         model_error(self, "parameter %s is fixed after initialization", v->name);
         return 0;
     }
-    if (!isfinite(value)) {
-        model_error(self, "%s = %g is not a finite number", v->name, value);
-        return 0;
-    }
-    if ((v->low_kind == BOUND_INCLUSIVE && value < v->low) ||
-        (v->low_kind == BOUND_EXCLUSIVE && value <= v->low)) {
-        model_error(self, "%s = %.17g is out of range: it must be %s %.17g", v->name, value,
-                    v->low_kind == BOUND_INCLUSIVE ? ">=" : ">", v->low);
-        return 0;
-    }
-    if (v->high_kind != BOUND_NONE && value > v->high) {
-        model_error(self, "%s = %.17g is out of range: it must be <= %.17g", v->name, value, v->high);
-        return 0;
-    }
-    return 1;
+    return in_range(self, v, value, "");
 }
 
 void instance_touched(ModelInstance *self)
@@ -372,18 +393,90 @@ int instance_do_step(ModelInstance *self, const char *function, double t, double
 
 /* ---- FMU state ------------------------------------------------------------------ */
 
+/* FNV-1a (32 bit) of the instantiation token: this FMU's state magic. */
+static unsigned int state_magic(void)
+{
+    const char *p;
+    unsigned int h = 2166136261u;
+    for (p = INSTANTIATION_TOKEN; *p; p++) h = (h ^ (unsigned char)*p) * 16777619u;
+    return h;
+}
+
+/* CRC-32 (IEEE 802.3, reflected, as zlib.crc32) of the state's bytes after the header. */
+static unsigned int snapshot_checksum(const Snapshot *snap)
+{
+    const unsigned char *p = (const unsigned char *)snap + SNAPSHOT_BODY;
+    size_t i, n = sizeof *snap - SNAPSHOT_BODY;
+    unsigned int crc = 0xFFFFFFFFu;
+    int k;
+    for (i = 0; i < n; i++) {
+        crc ^= p[i];
+        for (k = 0; k < 8; k++) crc = (crc >> 1) ^ (0xEDB88320u & (0u - (crc & 1u)));
+    }
+    return ~crc;
+}
+
+/* May `snap` replace the instance's state? The header (magic, size, format, checksum), then what the
+ * layer knows: the instance state, time, and every parameter and input within its table bounds, every
+ * Boolean 0 or 1 (the checks fmi2Set* / fmi3Set* make); then the model's own consistency checks
+ * (model_check_state: delay-line indices, counters). Reports the first problem; changes nothing. */
+static int snapshot_valid(ModelInstance *self, const char *function, const Snapshot *snap)
+{
+    char context[128];
+    size_t i;
+    if (snap->magic != state_magic() || snap->size != sizeof *snap || snap->format != SNAPSHOT_FORMAT) {
+        model_error(self, "%s: not a state of this FMU (magic 0x%08x, %lu bytes, format %u): wrong magic number, size "
+                    "or format", function, state_magic(), (unsigned long)sizeof *snap, SNAPSHOT_FORMAT);
+        return 0;
+    }
+    if (snap->checksum != snapshot_checksum(snap)) {
+        model_error(self, "%s: the state's checksum does not match its contents: it was damaged or edited", function);
+        return 0;
+    }
+    if (snap->state != ST_INSTANTIATED && snap->state != ST_INIT_MODE && snap->state != ST_STEP_COMPLETE &&
+        snap->state != ST_TERMINATED && snap->state != ST_ERROR) {
+        model_error(self, "%s: the state's instance state %d is not one of the FMI states", function, (int)snap->state);
+        return 0;
+    }
+    if (!isfinite(snap->time) || (snap->outputs_stale != 0 && snap->outputs_stale != 1)) {
+        model_error(self, "%s: the state's time %g s or its output flag %d is not valid", function, snap->time,
+                    snap->outputs_stale);
+        return 0;
+    }
+    snprintf(context, sizeof context, "%s: in the state, ", function);
+    for (i = 0; i < MODEL_N_VARIABLES; i++) {
+        const VariableInfo *v = &MODEL_VARIABLE_TABLE[i];
+        const void *at = (const char *)&snap->m + v->offset;
+        const double value = v->type == VAR_REAL ? *(const double *)at : (double)*(const int *)at;
+        if (v->type == VAR_BOOLEAN && value != 0.0 && value != 1.0) {
+            model_error(self, "%s%s = %g is not a Boolean (0 or 1)", context, v->name, value);
+            return 0;
+        }
+        if ((v->causality == CAUSALITY_PARAMETER || v->causality == CAUSALITY_INPUT) && !in_range(self, v, value, context))
+            return 0;
+    }
+    if (model_check_state(self, &snap->m)) {
+        model_error(self, "%s: the state is not consistent (see above)", function);
+        return 0;
+    }
+    return 1;
+}
+
 int instance_get_state(ModelInstance *self, const char *function, void **state)
 {
     Snapshot *snap;
     if (!instance_allowed(self, OP_GET_STATE, function) || !state) return 0;
     snap = *state ? (Snapshot *)*state : malloc(sizeof *snap);
     if (!snap) return 0;
-    snap->magic = SNAPSHOT_MAGIC;
+    memset(snap, 0, sizeof *snap);   /* padding too: the checksum covers every byte */
+    snap->magic = state_magic();
     snap->size = sizeof *snap;
+    snap->format = SNAPSHOT_FORMAT;
     snap->state = self->state;
     snap->time = self->time;
     snap->outputs_stale = self->outputs_stale;
-    snap->m = self->m;
+    memcpy(&snap->m, &self->m, sizeof snap->m);
+    snap->checksum = snapshot_checksum(snap);
     *state = snap;
     return 1;
 }
@@ -392,14 +485,15 @@ int instance_set_state(ModelInstance *self, const char *function, const void *st
 {
     const Snapshot *snap = state;
     if (!instance_allowed(self, OP_SET_STATE, function)) return 0;
-    if (!snap || snap->magic != SNAPSHOT_MAGIC || snap->size != sizeof *snap) {
-        model_error(self, "%s: not a state of this FMU", function);
+    if (!snap) {
+        model_error(self, "%s: no FMU state (null)", function);
         return 0;
     }
+    if (!snapshot_valid(self, function, snap)) return 0;
     self->state = snap->state;
     self->time = snap->time;
     self->outputs_stale = snap->outputs_stale;
-    self->m = snap->m;
+    memcpy(&self->m, &snap->m, sizeof self->m);
     return 1;
 }
 
@@ -432,15 +526,15 @@ int instance_deserialize_state(ModelInstance *self, const char *function, const 
 {
     Snapshot *snap;
     if (!self || !state || !bytes || size != sizeof(Snapshot)) {
-        model_error(self, "%s: %lu bytes is not a state of this FMU", function, (unsigned long)size);
+        model_error(self, "%s: %lu bytes is not a state of this FMU (%lu bytes)", function, (unsigned long)size,
+                    (unsigned long)sizeof(Snapshot));
         return 0;
     }
-    snap = malloc(sizeof *snap);
+    snap = malloc(sizeof *snap);   /* copied first: `bytes` need not be aligned for a Snapshot */
     if (!snap) return 0;
     memcpy(snap, bytes, sizeof *snap);
-    if (snap->magic != SNAPSHOT_MAGIC || snap->size != sizeof *snap) {
+    if (!snapshot_valid(self, function, snap)) {
         free(snap);
-        model_error(self, "%s: not a state of this FMU", function);
         return 0;
     }
     *state = snap;

@@ -2,7 +2,7 @@
  *
  * A model provides config.h (its ModelData struct: the generated MODEL_VARIABLES
  * plus any internal state, plain data only so that FMU states are memcpy copies)
- * and model.c with the three functions below. It never sees FMI types, states
+ * and model.c with the four functions below. It never sees FMI types, states
  * or callbacks; it reports problems through model_error / model_warning and a
  * non-zero return value, and notable events through model_event (debug logging).
  * A model that integrates an ODE over the step uses the shared solver.h. */
@@ -63,5 +63,13 @@ int model_outputs(ModelInstance *self, ModelData *m, double time);
 /* Advance the state from `time` to `time + h`, inputs held over the step.
  * Called right after model_outputs at `time`. */
 int model_step(ModelInstance *self, ModelData *m, double time, double h);
+
+/* An FMU state (set or deserialized by the importer, possibly forged) is about to replace the
+ * instance's: are the model's internal fields consistent? The layer has already checked every
+ * parameter and input against its bounds in variables.toml and every Boolean for 0 or 1; the model
+ * checks what only it knows (delay-line indices, counters, flags), so that no state it accepts can
+ * make model_outputs or model_step index out of bounds or loop without end. Every state the model
+ * itself can reach must pass. Return 0 if consistent, non-zero after reporting with model_error. */
+int model_check_state(ModelInstance *self, const ModelData *m);
 
 #endif

@@ -37,3 +37,11 @@ int model_step(ModelInstance *self, ModelData *m, double time, double h)
     (void)self; (void)m; (void)time; (void)h;
     return 0;
 }
+
+/* No internal state beyond the FMI variables, whose bounds the layer checks. */
+int model_check_state(ModelInstance *self, const ModelData *m)
+{
+    (void)self;
+    (void)m;
+    return 0;
+}

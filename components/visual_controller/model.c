@@ -125,3 +125,13 @@ int model_step(ModelInstance *self, ModelData *m, double time, double h)
     }
     return 0;
 }
+
+/* phi is any number; only the singular-entry flag has a fixed range. */
+int model_check_state(ModelInstance *self, const ModelData *m)
+{
+    if (m->was_singular != 0 && m->was_singular != 1) {
+        model_error(self, "was_singular = %d: must be 0 or 1", m->was_singular);
+        return 1;
+    }
+    return 0;
+}
