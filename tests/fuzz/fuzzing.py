@@ -18,6 +18,7 @@ import shlex
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -90,16 +91,16 @@ def run_fuzz(exe: Path, cases: int, seed: int = DEFAULT_SEED, foreign: list[Path
 
 
 def fuzz_all(out_dir: Path, cases: int, seed: int = DEFAULT_SEED, folders=COMPONENT_FOLDERS,
-             fmi_versions=(2, 3)) -> list[FuzzResult]:
-    """Build every harness, dump one state per component, then fuzz each against the others' states."""
+             fmi_versions=(2, 3), jobs: int | None = None) -> list[FuzzResult]:
+    """Build every harness, dump one state per component, then fuzz each against the others' states
+    (`jobs` harnesses at a time, one per core by default)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    exes = {(f, v): build_harness(f, v, out_dir) for v in fmi_versions for f in folders}
-    states = {f: dump_state(exes[(f, fmi_versions[0])], out_dir / f"{f}.state") for f in folders}
-    results = []
-    for (f, v), exe in exes.items():
-        others = [p for g, p in states.items() if g != f]
-        results.append(run_fuzz(exe, cases, seed, others))
-    return results
+    keys = [(f, v) for v in fmi_versions for f in folders]
+    with ThreadPoolExecutor(jobs or os.cpu_count() or 1) as pool:
+        exes = dict(zip(keys, pool.map(lambda k: build_harness(k[0], k[1], out_dir), keys)))
+        states = {f: dump_state(exes[(f, fmi_versions[0])], out_dir / f"{f}.state") for f in folders}
+        return list(pool.map(lambda k: run_fuzz(exes[k], cases, seed, [p for g, p in states.items() if g != k[0]]),
+                             keys))
 
 
 def main(argv=None) -> int:
