@@ -6,7 +6,7 @@ component's model.c, its generated variables.c and the shared FMI layer, all wit
 use-after-free, leak or undefined behaviour aborts the case that caused it. docs/fuzzing.md
 says how to run and replay it.
 
-    python tests/fuzz/fuzzing.py [--cases N] [--seed S] [--fmi 2 3] [component ...]
+    python tests/fuzz/fuzzing.py [--cases N] [--seed S] [--fmi 2 3] [--components DIR] [component ...]
 """
 
 from __future__ import annotations
@@ -49,19 +49,21 @@ class FuzzResult:
     output: str       # the harness's stdout and stderr (the findings' sanitizer reports)
 
 
-def build_harness(folder: str, fmi_version: int, out_dir: Path) -> Path:
-    """Compile the fuzzer for component `folder` (a COMPONENT_FOLDERS entry) into out_dir."""
-    spec = load_component(COMPONENTS_DIR / folder)
+def build_harness(folder: str, fmi_version: int, out_dir: Path, components: Path = COMPONENTS_DIR) -> Path:
+    """Compile the fuzzer for component `folder` (a COMPONENT_FOLDERS entry) into out_dir, from the
+    sources in `components` (the checkout's by default; another revision's to fuzz old code)."""
+    components = Path(components)
+    spec = load_component(components / folder)
     gen = out_dir / f"gen-{folder}"
     gen.mkdir(parents=True, exist_ok=True)
     (gen / "variables.h").write_text(codegen.variables_header(spec))
     (gen / "variables.c").write_text(codegen.variables_source(spec))
-    fmi = COMPONENTS_DIR / "fmi"
-    sources = [HARNESS, gen / "variables.c", COMPONENTS_DIR / folder / "model.c", fmi / "fmi_instance.c",
+    fmi = components / "fmi"
+    sources = [HARNESS, gen / "variables.c", components / folder / "model.c", fmi / "fmi_instance.c",
                fmi / "solver.c", fmi / f"fmi{fmi_version}_wrapper.c"]
     exe = out_dir / f"fuzz-{spec.name}-fmi{fmi_version}"
     cc = shlex.split(os.environ.get("CC", "cc"))
-    command = [*cc, *CFLAGS, *SANITIZE, f"-DFUZZ_FMI={fmi_version}", f"-I{gen}", f"-I{COMPONENTS_DIR / folder}",
+    command = [*cc, *CFLAGS, *SANITIZE, f"-DFUZZ_FMI={fmi_version}", f"-I{gen}", f"-I{components / folder}",
                f"-I{fmi}", f"-I{build.FMI_HEADER_DIRS[fmi_version]}", *map(str, sources), "-o", str(exe), "-lm"]
     result = subprocess.run(command, capture_output=True, text=True)
     if result.returncode != 0:
@@ -91,13 +93,13 @@ def run_fuzz(exe: Path, cases: int, seed: int = DEFAULT_SEED, foreign: list[Path
 
 
 def fuzz_all(out_dir: Path, cases: int, seed: int = DEFAULT_SEED, folders=COMPONENT_FOLDERS,
-             fmi_versions=(2, 3), jobs: int | None = None) -> list[FuzzResult]:
+             fmi_versions=(2, 3), jobs: int | None = None, components: Path = COMPONENTS_DIR) -> list[FuzzResult]:
     """Build every harness, dump one state per component, then fuzz each against the others' states
     (`jobs` harnesses at a time, one per core by default)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     keys = [(f, v) for v in fmi_versions for f in folders]
     with ThreadPoolExecutor(jobs or os.cpu_count() or 1) as pool:
-        exes = dict(zip(keys, pool.map(lambda k: build_harness(k[0], k[1], out_dir), keys)))
+        exes = dict(zip(keys, pool.map(lambda k: build_harness(k[0], k[1], out_dir, components), keys)))
         states = {f: dump_state(exes[(f, fmi_versions[0])], out_dir / f"{f}.state") for f in folders}
         return list(pool.map(lambda k: run_fuzz(exes[k], cases, seed, [p for g, p in states.items() if g != k[0]]),
                              keys))
@@ -105,17 +107,22 @@ def fuzz_all(out_dir: Path, cases: int, seed: int = DEFAULT_SEED, folders=COMPON
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("components", nargs="*", default=list(COMPONENT_FOLDERS))
+    parser.add_argument("names", nargs="*", default=list(COMPONENT_FOLDERS), metavar="component")
     parser.add_argument("--cases", type=int, default=400)
     parser.add_argument("--seed", type=int, default=DEFAULT_SEED)
     parser.add_argument("--fmi", type=int, nargs="+", default=[2, 3])
+    parser.add_argument("--verbose", action="store_true", help="print the last part of each finding's output")
     parser.add_argument("--out", type=Path, default=Path("build/fuzz"))
+    parser.add_argument("--components", type=Path, default=COMPONENTS_DIR,
+                        help="component sources to fuzz (default: this checkout's), e.g. an older revision's")
     args = parser.parse_args(argv)
-    results = fuzz_all(args.out, args.cases, args.seed, args.components, tuple(args.fmi))
+    results = fuzz_all(args.out, args.cases, args.seed, args.names, tuple(args.fmi), components=args.components)
     for r in results:
         print(f"{r.model:<17} FMI {r.fmi_version}: {r.cases} cases, {r.findings} findings, {r.seconds:.1f} s")
         if r.findings:
-            print(r.output[-6000:])
+            print(r.output[-6000:] if args.verbose else "\n".join(
+                line for line in r.output.splitlines() if "FINDING" in line or "runtime error" in line
+                or "ERROR: AddressSanitizer" in line or "SUMMARY" in line))
     return 1 if any(r.findings for r in results) else 0
 
 
