@@ -121,7 +121,10 @@ int instance_do_step(ModelInstance *self, const char *function, double t, double
 /* Refuse a function this FMU does not provide, saying why. */
 void instance_refuse(ModelInstance *self, const char *function, const char *reason);
 
-/* FMU states: a copy of everything but the name and the importer's callbacks. */
+/* FMU states: a copy of everything but the name and the importer's callbacks, behind a header with
+ * this FMU's magic and a CRC-32 (layout: fmi_instance.c, docs/fmus.md). Set and deserialize check
+ * a state first (header, checksum, every parameter and input against the table, model_check_state)
+ * and refuse a bad one with a message, leaving the instance as it was. */
 int instance_get_state(ModelInstance *self, const char *function, void **state);
 int instance_set_state(ModelInstance *self, const char *function, const void *state);
 void instance_free_state(void **state);
