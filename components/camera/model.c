@@ -110,13 +110,13 @@ int model_step(ModelInstance *self, ModelData *m, double time, double h)
 {
     Frame now;
     long j;
-    if (m->clamping && !m->was_clamping)
-        model_event(self, "t = %.6g s: the delivered point left the image; features clamped to its border", time);
-    m->was_clamping = m->clamping;
     if (m->steps == LONG_MAX) {
         model_error(self, "t = %.6g s: the frame counter is full (%ld frames)", time, m->steps);
         return 1;
     }
+    if (m->clamping && !m->was_clamping)
+        model_event(self, "t = %.6g s: the delivered point left the image; features clamped to its border", time);
+    m->was_clamping = m->clamping;
     if (capture(self, m, &now)) return 1;
     if (m->steps == 0) {
         /* the camera has been looking at the first scene for as long as the delay line reaches back */
