@@ -4,9 +4,9 @@
 
 Runs, interleaved so that machine drift hits all alike:
   instances  the per-instance channels only            (--no-foxglove)
-  foxglove   plus /tf, /scene and the other Foxglove topics (the default)
-  image      plus the rendered camera image at every frame (--image)
-  image50    the image at 50 frames per second          (--image --set log.image_step=0.02)
+  foxglove   plus /tf, /scene and the other Foxglove topics, no image (--no-image)
+  image50    plus the camera image at 50 frames per second (the default)
+  image      the image at every frame of the 1000 fps camera (--set log.image_step=0.001)
 Prints the median wall time of each run, the log size and the ratios to `instances`.
 """
 
@@ -20,8 +20,8 @@ from pathlib import Path
 from cosim.run import RunOptions, run_scenario
 from cosim.system.scenario import load_scenario
 
-CASES = {"instances": ["log.foxglove=false"], "foxglove": [], "image": ["log.image=true"],
-         "image50": ["log.image=true", "log.image_step=0.02"]}
+CASES = {"instances": ["log.foxglove=false"], "foxglove": ["log.image=false"], "image50": [],
+         "image": ["log.image_step=0.001"]}
 
 
 def main() -> None:

@@ -222,8 +222,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--validate", action="store_true", help="validate the log afterwards (as 'validate' does)")
     image = r.add_mutually_exclusive_group()
     image.add_argument("--image", dest="image", action="store_true", default=None,
-                       help="add the rendered camera image and its annotations to the log (--set log.image=true; "
-                            "costly at 1000 fps: see --set log.image_step=SECONDS)")
+                       help="add the rendered camera image and its annotations to the log (--set log.image=true; the "
+                            "default, at 50 fps; every frame: --set log.image_step=CAMERA_STEP)")
     image.add_argument("--no-image", dest="image", action="store_false",
                        help="leave the camera image out even if the scenario asks for it (--set log.image=false)")
     r.add_argument("--no-foxglove", action="store_true",

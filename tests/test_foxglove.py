@@ -34,7 +34,7 @@ FOXGLOVE_TOPICS = {"/tf": "foxglove.FrameTransforms", "/scene": "foxglove.SceneU
 # a 200 fps camera that lags one frame and adds pixel noise, a 1 ms plant: the image must show what the
 # camera reports, not the truth, and each topic keeps its own instance's rate
 SCENARIO = "realistic-200fps"
-CAMERA_SETTINGS = ["camera.noise_std=0.5", "log.image=true", "log.scene_step=0.05", "stop_time=0.3"]
+CAMERA_SETTINGS = ["camera.noise_std=0.5", "log.image_step=0.005", "log.scene_step=0.05", "stop_time=0.3"]
 
 
 def _run(tmp_path, name, overrides, fmu_dir):
@@ -150,19 +150,22 @@ def test_foxglove_topics_are_deterministic(logs):
         assert a == b, topic
 
 
-def test_image_is_off_by_default_and_the_flag_turns_it_on(fmu_dir, tmp_path):
+def test_image_is_on_by_default_at_50_fps_and_the_flag_turns_it_off(fmu_dir, tmp_path):
     counts = {}
-    for name, flags in (("default", []), ("image", ["--image", "--set", "log.image_step=0.01"])):
+    for name, flags in (("default", []), ("no-image", ["--no-image"]), ("image", ["--set", "log.image_step=0.01"])):
         out = tmp_path / f"{name}.mcap"
         assert cli_main(["run", "positioning-kinematic", "--set", "stop_time=0.05", "--quiet", "--out", str(out),
                          "--fmu-dir", str(fmu_dir)] + flags) == 0
         counts[name] = read_log(out)["counts"]
-    assert "/camera/image" not in counts["default"] and "/camera/annotations" not in counts["default"]
-    assert counts["default"]["/tf"] == counts["default"]["/plant"] == 51 and counts["default"]["/scene"] == 1
-    # every 10th of the 1 ms camera's frames: t = 0, 10, ..., 50 ms
+    assert "/camera/image" not in counts["no-image"] and "/camera/annotations" not in counts["no-image"]
+    assert counts["no-image"]["/tf"] == counts["no-image"]["/plant"] == 51 and counts["no-image"]["/scene"] == 1
+    # by default every 20 ms (every 20th of the 1 ms camera's frames): t = 0, 20, 40 ms
+    assert counts["default"]["/camera/image"] == counts["default"]["/camera/annotations"] == 3
+    # every 10th: t = 0, 10, ..., 50 ms
     assert counts["image"]["/camera/image"] == counts["image"]["/camera/annotations"] == 6
-    assert {t: n for t, n in counts["image"].items() if not t.startswith("/camera/")} == \
-        {t: n for t, n in counts["default"].items() if not t.startswith("/camera/")}
+    for name in ("default", "image"):
+        assert {t: n for t, n in counts[name].items() if not t.startswith("/camera/")} == \
+            {t: n for t, n in counts["no-image"].items() if not t.startswith("/camera/")}
 
 
 def test_bad_log_settings_are_one_line_errors(fmu_dir, capsys):

@@ -20,7 +20,7 @@ DIGESTS = json.loads((Path(__file__).parent / "data" / "log_digests.json").read_
 VARIANTS = {
     "pk-fmi3": ["positioning-kinematic", "--fmi", "3"],
     "tc-jacobi": ["tracking-compensated", "--set", "algorithm=jacobi", "--set", "stop_time=2"],
-    "tc-image": ["tracking-compensated", "--image", "--set", "stop_time=1"],
+    "tc-image": ["tracking-compensated", "--set", "log.image_step=0.001", "--set", "stop_time=1"],   # every frame
     "r200-noise": ["realistic-200fps", "--set", "camera.noise_std=0.5", "--set", "camera.delay_frames=2",
                    "--set", "stop_time=3"],
     "tk-fmi3-jac": ["tracking-kinematic", "--fmi", "3", "--set", "algorithm=jacobi", "--set", "stop_time=2"],

@@ -6,8 +6,8 @@ Topics (JSON, official Foxglove schemas; `cosim.record.messages` builds the mess
                                                     every `display_step` (default: the plant's step)
     /scene                foxglove.SceneUpdate      robot links, tool marks, camera body and frustum,
                                                     target marks, desired path; every `scene_step`
-    /camera/image         foxglove.RawImage         mono8, every `image_step` (default: every camera
-                                                    frame); only with ``log.image = true`` (--image)
+    /camera/image         foxglove.RawImage         mono8, every `image_step` (default: 20 ms rounded up
+                                                    to whole camera frames); unless ``log.image = false``
     /camera/annotations   foxglove.ImageAnnotations measured and desired marks, error vectors, |e|
     /camera/calibration   foxglove.CameraCalibration the true pinhole; every `scene_step`
     /cosim/image_error    scara_cosim.ImageError    |e| of the visual controller, at its step
@@ -32,7 +32,7 @@ import numpy as np
 
 from ..geometry import CameraModel, Transform
 from ..roles import Roles
-from ..system.scenario import LogSettings
+from ..system.scenario import DEFAULT_IMAGE_STEP_NS, LogSettings
 from ..system.system import System
 from . import messages as fx
 from .image import ImageEncoder
@@ -61,7 +61,8 @@ class FoxgloveView:
         self.camera = CameraModel.from_parameters(parameters[roles.camera]) if roles.camera else None
         self.image = options.image and self.camera is not None
         self.tf_step = options.display_step_ns or step[roles.plant]
-        self.image_step = options.image_step_ns or (step[roles.camera] if roles.camera else None)
+        frame = step[roles.camera] if roles.camera else None
+        self.image_step = options.image_step_ns or (-(-DEFAULT_IMAGE_STEP_NS // frame) * frame if frame else None)
         self.scene_step = options.scene_step_ns
         # per watched instance: (role, positions of the values it contributes)
         wanted = {roles.plant: ("plant", "q", 3), roles.camera: ("camera", "s", 3),

@@ -27,7 +27,7 @@ from ..fmu import build, model_description
 from ..fmu.model_description import has_feedthrough, start_value
 from .system import NS_PER_S, Connection, Instance, System, data_flow_order, seconds_to_ns
 
-__all__ = ["Scenario", "LogSettings", "load_scenario", "read_scenario_file", "resolve_scenario", "shipped_scenarios",
+__all__ = ["Scenario", "LogSettings", "DEFAULT_IMAGE_STEP_NS", "load_scenario", "read_scenario_file", "resolve_scenario", "shipped_scenarios",
            "instance_parameters", "SCENARIO_DIR"]
 
 SCENARIO_DIR = Path(str(resources.files("cosim") / "scenarios"))
@@ -37,6 +37,9 @@ TOP_KEYS = {"extends": str, "name": str, "description": str, "paper": str, "stop
 INSTANCE_KEYS = {"fmu": str, "step": float, "parameters": dict}
 # the [log] table: what the MCAP log holds besides the per-instance channels (see cosim.foxglove_view)
 LOG_KEYS = {"foxglove": bool, "image": bool, "display_step": float, "scene_step": float, "image_step": float}
+# the camera image's default rate, 50 frames per second: enough to watch the marks move, for about a fifth more
+# run time than a log without the image (every frame of a 1000 fps camera: four times more; docs/foxglove.md)
+DEFAULT_IMAGE_STEP_NS = 20_000_000
 
 
 
@@ -44,14 +47,16 @@ LOG_KEYS = {"foxglove": bool, "image": bool, "display_step": float, "scene_step"
 class LogSettings:
     """The checked ``[log]`` table: Foxglove topics on or off, the camera image, display steps (ns).
 
-    The image is off by default: at the paper cases' 1000 frames per second it takes a run about
-    five times the CPU time and its log 2.4 times the size (README, "Foxglove")."""
+    The image is on by default, so that the shipped layout's camera panel is never empty, at 50 frames
+    per second: every frame of the paper cases' 1000 fps camera takes a run about four times the time
+    of a log without the image, 50 fps about a fifth more (docs/foxglove.md, "The camera image")."""
 
     foxglove: bool = True
-    image: bool = False
+    image: bool = True
     display_step_ns: int | None = None      # /tf; None: the plant's step
     scene_step_ns: int = 1_000_000_000      # /scene and /camera/calibration
-    image_step_ns: int | None = None        # /camera/image and annotations; None: every camera frame
+    image_step_ns: int | None = None        # /camera/image and annotations; None: DEFAULT_IMAGE_STEP_NS, rounded
+                                            # up to a whole number of the camera's frames
 
 
 @dataclass
@@ -306,7 +311,7 @@ def _connections(data: dict, mds: dict[str, ModelDescription], path: Path) -> li
 def _log_settings(table: dict, steps: dict[str, int], mds: dict, whole_ns, path: Path) -> LogSettings:
     """Check the [log] table's steps: positive, and on the communication points of the instances
     whose values they show (the plant for /tf and /scene, the cameras for the image)."""
-    out = LogSettings(foxglove=table.get("foxglove", True), image=table.get("image", False))
+    out = LogSettings(foxglove=table.get("foxglove", True), image=table.get("image", True))
     shown_by = {"display_step": "Plant", "scene_step": "Plant", "image_step": "Camera"}
     for key, model in shown_by.items():
         if key not in table:
