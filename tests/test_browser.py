@@ -1,0 +1,315 @@
+"""A fresh log in a real viewer: the Lichtblick web app (the open fork of Foxglove Studio) in headless Chromium.
+
+The test unpacks ../shared/viewer/lichtblick-web.tar.zst (beside the clone), runs 2 s of
+tracking-compensated (image on, the default), serves both on 127.0.0.1 with HTTP Range and CORS as
+the app's remote-file source needs, and opens the log with the shipped layout by its `layoutUrl`
+deep link, as a user does. It checks that the log loads, that every panel carries its title and draws
+(the 3-D panel the robot's colours, the image panel its marks, each plot its series colours, the status
+panel the final message), and that neither the console, nor the panels' own logs, nor the app's
+alerts report a problem after loading, except the known harmless ones in IGNORED.
+
+Screenshots (whole window and every panel, at 1 s and at the end) go to tests/browser-shots/ (git-ignored)
+for a person to look at. Needs the bundle, /usr/bin/chromium (apt-get install chromium) and the
+`playwright` package (no `playwright install`: it drives Debian's chromium); skips without them,
+except in CI ($SCARA_COSIM_CI, set by .ci/run), where it fails.
+"""
+
+from __future__ import annotations
+
+import functools
+import http.server
+import io
+import json
+import os
+import re
+import shutil
+import tarfile
+import threading
+import time
+import urllib.parse
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim import cli
+
+pytestmark = pytest.mark.slow
+
+REPO = Path(__file__).resolve().parents[1]
+BUNDLE = REPO.parent / "shared" / "viewer" / "lichtblick-web.tar.zst"
+SHOTS = Path(__file__).resolve().parent / "browser-shots"
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+
+# known and harmless; anything else the console, the panel logs or the alerts say after loading fails the test
+IGNORED = [
+    # the 3-D and image panels look for the display frame before the first /tf message arrives
+    r"Frame world not found",
+    r"No coordinate frames found",
+    r"Missing transform from frame <world> to frame <\(none\)>",   # the grid layer, for the same reason
+    r"Missing camera info for topic",      # the image panel, before the first /camera/calibration arrives
+    # the 1 kHz per-instance channels: an advisory about memory, and its advice to preload transforms
+    r"High frequency topics detected",
+    r"message frequency higher than 60 ?Hz",
+    r"Player alert high-frequency",
+    r"Transform topics detected",
+    r"Activating preloading",
+]
+
+# RGB of the marks (cosim.record.messages: measured green, desired red), the camera body, and the app's plot
+# palette, series by series
+TOOL, TARGET, CAMERA = (26, 230, 51), (242, 51, 38), (51, 115, 242)
+PLOT_COLOURS = [(0x4e, 0x98, 0xe2), (0xf5, 0x77, 0x4d), (0xf7, 0xdf, 0x71), (0x5c, 0xd6, 0xa9),
+                (0x61, 0xcb, 0xff), (0xa3, 0x95, 0xe2)]
+
+
+def _require(ok: bool, why: str) -> None:
+    if not ok:
+        if os.environ.get("SCARA_COSIM_CI"):
+            pytest.fail(f"{why} (CI must run the browser test)")
+        pytest.skip(why)
+
+
+# -- serving the app and the log ---------------------------------------------------------------------
+
+class _Server(http.server.SimpleHTTPRequestHandler):
+    """The app's folder at /, the log and the layout at /data/NAME; byte ranges (206) and CORS."""
+
+    files: dict[str, Path] = {}
+
+    def log_message(self, *args):
+        pass
+
+    def end_headers(self):
+        self.send_header("Access-Control-Allow-Origin", "*")
+        self.send_header("Access-Control-Expose-Headers", "Accept-Ranges, Content-Length, Content-Range")
+        self.send_header("Cache-Control", "no-store")
+        super().end_headers()
+
+    def do_GET(self):
+        path = urllib.parse.unquote(urllib.parse.urlsplit(self.path).path)
+        local = self.files.get(path[len("/data/"):]) if path.startswith("/data/") else None
+        if local is None:
+            return super().do_GET()
+        size = local.stat().st_size
+        first, last = 0, size - 1
+        ranged = re.fullmatch(r"bytes=(\d*)-(\d*)", self.headers.get("Range", ""))
+        if ranged and ranged.group(1):
+            first, last = int(ranged.group(1)), min(int(ranged.group(2) or last), last)
+        elif ranged and ranged.group(2):
+            first = max(0, size - int(ranged.group(2)))
+        self.send_response(206 if ranged else 200)
+        if ranged:
+            self.send_header("Content-Range", f"bytes {first}-{last}/{size}")
+        self.send_header("Content-Type", "application/octet-stream")
+        self.send_header("Accept-Ranges", "bytes")
+        self.send_header("Content-Length", str(last - first + 1))
+        self.end_headers()
+        with open(local, "rb") as f:
+            f.seek(first)
+            try:
+                self.wfile.write(f.read(last - first + 1))
+            except (BrokenPipeError, ConnectionResetError):
+                pass    # the app drops its first whole-file request on purpose
+
+
+@pytest.fixture(scope="module")
+def served(fmu_dir, tmp_path_factory):
+    try:
+        import zstandard
+        from playwright.sync_api import sync_playwright  # noqa: F401
+    except ImportError as exc:
+        _require(False, f"no playwright ({exc}): pip install playwright")
+    _require(BUNDLE.is_file(), f"no viewer bundle at {BUNDLE}")
+    _require(Path(CHROMIUM).is_file(), "no chromium: apt-get install chromium")
+    tmp = tmp_path_factory.mktemp("browser")
+    with open(BUNDLE, "rb") as raw, zstandard.ZstdDecompressor().stream_reader(raw) as stream, \
+            tarfile.open(fileobj=stream, mode="r|") as tar:
+        tar.extractall(tmp / "app", filter="data")
+    app = next(p.parent for p in (tmp / "app").rglob("index.html"))
+
+    log = tmp / "tc.mcap"
+    assert cli.main(["run", "tracking-compensated", "--set", "stop_time=2", "--quiet", "--fmu-dir", str(fmu_dir),
+                     "--out", str(log)]) == 0
+    layout = tmp / "layout.json"
+    layout.write_text((resources.files("cosim.record") / "layout.json").read_text())
+
+    _Server.files = {"tc.mcap": log, "layout.json": layout}
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(_Server, directory=str(app)))
+    httpd.daemon_threads = True
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    base = f"http://127.0.0.1:{httpd.server_address[1]}"
+    yield {"url": f"{base}/?" + urllib.parse.urlencode({"ds": "remote-file", "ds.url": f"{base}/data/tc.mcap",
+                                                        "layoutUrl": f"{base}/data/layout.json"}),
+           "layout": json.loads(layout.read_text()), "log": log}
+    httpd.shutdown()
+    httpd.server_close()
+
+
+# -- pixels ------------------------------------------------------------------------------------------
+
+def _rgb(png: bytes) -> np.ndarray:
+    from PIL import Image    # matplotlib's dependency
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+
+
+def _near(img: np.ndarray, rgb, tol: int = 30) -> int:
+    """How many pixels lie within `tol` of the colour `rgb` in every channel."""
+    return int((np.abs(img - np.array(rgb)).max(axis=2) <= tol).sum())
+
+
+def _hue(img: np.ndarray) -> np.ndarray:
+    """Hue (degrees) of each pixel; blending a line into a white or black background keeps it."""
+    r, g, b = (img[..., k] / 255 for k in range(3))
+    return np.degrees(np.arctan2(np.sqrt(3) * (g - b), 2 * r - g - b)) % 360
+
+
+def _of_hue(img: np.ndarray, rgb, within: float = 6, chroma: int = 30) -> int:
+    """How many clearly coloured pixels have the hue of `rgb`: a plot's series, a mark."""
+    ref = _hue(np.array([[rgb]]))[0, 0]
+    diff = np.abs((_hue(img) - ref + 180) % 360 - 180)
+    return int(((np.ptp(img, axis=2) >= chroma) & (diff <= within)).sum())
+
+
+# -- the test ----------------------------------------------------------------------------------------
+
+def test_the_shipped_layout_shows_a_fresh_log_in_a_real_viewer(served):
+    from playwright.sync_api import sync_playwright
+
+    SHOTS.mkdir(exist_ok=True)
+    for old in SHOTS.glob("*.png"):
+        old.unlink()
+    config = served["layout"]["configById"]
+    lines: list[str] = []          # console, page errors, failed requests, in order
+    started = time.monotonic()
+
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True,
+                                     args=["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+                                           "--ignore-gpu-blocklist"])
+        try:
+            page = browser.new_page(viewport={"width": 1920, "height": 1200})
+            page.on("console", lambda m: lines.append(f"console.{m.type}: {m.text}"))
+            page.on("pageerror", lambda e: lines.append(f"pageerror: {e}"))
+            page.on("requestfailed", lambda r: None if "/data/" in r.url and "ERR_ABORTED" in str(r.failure)
+                    else lines.append(f"requestfailed: {r.url} {r.failure}"))
+            page.goto(served["url"], wait_until="domcontentloaded")
+
+            # the log is open when the play button is enabled, and read when the loading bar is gone
+            play = page.get_by_test_id("play-button")
+            play.wait_for(state="visible", timeout=120_000)
+            deadline = time.monotonic() + 120
+            while not play.is_enabled():
+                assert time.monotonic() < deadline, "the log never opened (the play button stayed disabled)"
+                page.wait_for_timeout(250)
+            panels = {pid: page.locator(f'[data-testid="panel-mouseenter-container {pid}"]').first
+                      for pid in config}
+            for pid, panel in panels.items():
+                panel.wait_for(timeout=60_000)
+            page.get_by_test_id("progress-plot").wait_for(state="hidden", timeout=120_000)
+            sidebar = page.get_by_test_id("sidebar-left")
+            if sidebar.count() and sidebar.is_visible():        # the app opens it: give the panels the room
+                page.get_by_test_id("left-sidebar-button").click()
+                page.wait_for_timeout(500)
+            loaded = len(lines)
+
+            shots = {}
+            for label, t in (("t1", 1.0), ("end", 2.0)):
+                _seek(page, t)
+                page.wait_for_timeout(4000)
+                page.screenshot(path=str(SHOTS / f"window-{label}.png"))
+                for pid, panel in panels.items():
+                    png = panel.screenshot(path=str(SHOTS / f"{_file(pid)}-{label}.png"))
+                    shots[pid, label] = _rgb(png)
+
+            texts = {pid: panel.inner_text() for pid, panel in panels.items()}
+            panel_logs = {pid: _panel_log(page, panel) for pid, panel in panels.items()}
+            alerts = _alerts(page)
+            page.screenshot(path=str(SHOTS / "alerts.png"))
+        finally:
+            browser.close()
+    (SHOTS / "console.log").write_text("\n".join(lines) + "\n")
+    print(f"\nbrowser screenshots in {SHOTS} ({time.monotonic() - started:.0f} s in the browser)")
+
+    # every panel shows its title (Lichtblick reads lichtblickPanelTitle, Foxglove foxglovePanelTitle)
+    for pid, cfg in config.items():
+        assert cfg["lichtblickPanelTitle"] == cfg["foxglovePanelTitle"]
+        if not pid.startswith("RawMessages!"):      # its bar shows the topic instead
+            assert cfg["lichtblickPanelTitle"] in texts[pid], f"{pid} does not show its title"
+
+    for label in ("t1", "end"):
+        robot = shots["3D!robot", label]
+        greys = (np.ptp(robot, axis=2) < 12) & (robot.max(axis=2) > 50) & (robot.max(axis=2) < 170)
+        assert greys.sum() > 2000, f"3-D panel at {label}: no grey robot links"
+        assert _near(robot, CAMERA) > 1000, f"3-D panel at {label}: no blue camera body"
+
+        image = shots["Image!camera", label]
+        assert _of_hue(image, TARGET) > 100, f"image panel at {label}: no red desired marks"
+        assert _of_hue(image, TOOL) > 20, f"image panel at {label}: no green measured marks"
+
+        for pid, cfg in config.items():
+            if pid.startswith("Plot!"):
+                data = shots[pid, label][30:, cfg["sidebarDimension"] + 10:]   # below the title, right of the legend
+                for k, path in enumerate(cfg["paths"]):
+                    n = _of_hue(data, PLOT_COLOURS[k])
+                    assert n > 100, f"{pid} at {label}: series {k} ({path['label']}) drew {n} pixels"
+    assert "run complete" in texts["RawMessages!status"]
+
+    def problems(found):
+        return [x for x in found if not any(re.search(p, x) for p in IGNORED)]
+
+    after = [x for x in lines[loaded:] if re.match(r"(console\.(warning|error)|pageerror|requestfailed)", x)]
+    assert not problems(after), "the console after loading:\n" + "\n".join(problems(after))
+    for pid, entries in panel_logs.items():
+        assert not problems(entries), f"{pid}'s log: {problems(entries)}"
+    assert not problems(alerts), f"alerts: {problems(alerts)}"
+
+
+def _seek(page, seconds: float) -> None:
+    """Type a time (s; the log starts at 0) into the playback bar's field."""
+    field = page.get_by_test_id("PlaybackTime-text").locator("input")
+    if not re.fullmatch(r"\d+\.\d+", field.input_value()):      # shown as a date: switch to seconds
+        field.hover()
+        page.get_by_test_id("playback-time-display-toggle-button").click()
+        page.get_by_test_id("playback-time-display-option-SEC").click()
+        page.wait_for_timeout(300)
+    for _ in range(5):                   # the field can miss a fill while the app is still starting up
+        field.click()
+        field.fill(f"{seconds:.3f}")
+        field.press("Enter")
+        field.evaluate("e => e.blur()")
+        page.wait_for_timeout(700)
+        shown = field.input_value()
+        if abs(float(shown) - seconds) < 1e-6:
+            return
+    raise AssertionError(f"asked for {seconds} s, the app shows {shown}")
+
+
+def _panel_log(page, panel) -> list[str]:
+    """The panel's own log entries (its 'Show logs' button is disabled when there are none)."""
+    panel.hover()
+    button = panel.get_by_role("button", name=re.compile(r"^Show logs"))
+    if not (button.count() and button.is_enabled()):
+        return []
+    button.click()
+    page.wait_for_timeout(500)
+    entries = [x for x in panel.inner_text().splitlines() if re.match(r"\[[A-Z]+\] ", x)]   # "[INFO] text"
+    panel.get_by_role("button", name="Hide logs").click()
+    return entries
+
+
+def _alerts(page) -> list[str]:
+    """The app's Alerts sidebar, one line a line (its tab and heading names dropped)."""
+    sidebar = page.get_by_test_id("sidebar-left")
+    if not (sidebar.count() and sidebar.is_visible()):
+        page.get_by_test_id("left-sidebar-button").click()
+    page.get_by_test_id("alerts-left").click()
+    page.wait_for_timeout(800)
+    chrome = {"Panel", "Topics", "Alerts", "Layouts"}
+    return [x for x in sidebar.inner_text().splitlines()
+            if x.strip() and x not in chrome and not re.fullmatch(r"\d+x?", x)]
+
+
+def _file(pid: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", pid)
