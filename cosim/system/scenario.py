@@ -37,8 +37,8 @@ TOP_KEYS = {"extends": str, "name": str, "description": str, "paper": str, "stop
 INSTANCE_KEYS = {"fmu": str, "step": float, "parameters": dict}
 # the [log] table: what the MCAP log holds besides the per-instance channels (see cosim.foxglove_view)
 LOG_KEYS = {"foxglove": bool, "image": bool, "display_step": float, "scene_step": float, "image_step": float}
-# the camera image's default rate, 50 frames per second: enough to watch the marks move, for about a fifth more
-# run time than a log without the image (every frame of a 1000 fps camera: four times more; docs/foxglove.md)
+# the camera image's default rate, 50 frames per second: enough to watch the marks move, for a fifth to a third
+# more CPU time than a log without the image (every frame of a 1000 fps camera: six times; docs/foxglove.md)
 DEFAULT_IMAGE_STEP_NS = 20_000_000
 
 
@@ -48,8 +48,8 @@ class LogSettings:
     """The checked ``[log]`` table: Foxglove topics on or off, the camera image, display steps (ns).
 
     The image is on by default, so that the shipped layout's camera panel is never empty, at 50 frames
-    per second: every frame of the paper cases' 1000 fps camera takes a run about four times the time
-    of a log without the image, 50 fps about a fifth more (docs/foxglove.md, "The camera image")."""
+    per second: every frame of the paper cases' 1000 fps camera takes a run about six times the CPU
+    time of a log without the image, 50 fps a fifth to a third more (docs/foxglove.md, "The camera image")."""
 
     foxglove: bool = True
     image: bool = True
