@@ -1,6 +1,6 @@
 """A fresh log in a real viewer: the Lichtblick web app (the open fork of Foxglove Studio) in headless Chromium.
 
-The test unpacks ../shared/viewer/lichtblick-web.tar.zst (beside the clone), runs 2 s of
+The test unpacks shared/viewer/lichtblick-web.tar.zst (in the clone's parent folder), runs 2 s of
 tracking-compensated (image on, the default), serves both on 127.0.0.1 with HTTP Range and CORS as
 the app's remote-file source needs, and opens the log with the shipped layout by its `layoutUrl`
 deep link, as a user does. It checks that the log loads, that every panel carries its title and draws
