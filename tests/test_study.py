@@ -201,6 +201,12 @@ def test_killing_a_worker_mid_study_loses_no_row(tmp_path):
     assert len(t) == 16 and (t["outcome"] == "complete").all() and t["error"].isna().all()
 
 
+def _default_stop_signals():
+    # a test session started in the background (no job control) passes SIGINT on ignored
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, signal.SIG_DFL)
+
+
 @pytest.mark.parametrize("sig, runner", [(signal.SIGTERM, ["--in-process"]), (signal.SIGINT, ["--workers", "2"])],
                          ids=["sigterm-in-process", "ctrl-c-on-dask"])
 def test_a_signal_keeps_every_finished_row_and_says_how_to_resume(sig, runner, tmp_path):
@@ -209,7 +215,7 @@ def test_a_signal_keeps_every_finished_row_and_says_how_to_resume(sig, runner, t
     # a new session: the signal goes to the whole group, workers too, as Ctrl-C in a terminal does
     proc = subprocess.Popen([sys.executable, "-m", "cosim", "sweep", str(study), "--out", str(out), *runner],
                             stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=REPO,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=_default_stop_signals)
     deadline = time.monotonic() + 60
     while len(list((out / "parts").glob("*.parquet"))) < 2 and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -238,3 +244,26 @@ def test_the_shipped_studies_read_and_are_modest():
     for p in studies:
         rows = design_rows(read_study(p))
         assert 10 <= len(rows) <= 100, p
+
+
+def test_a_signal_that_reaches_a_run_in_process_stops_the_study_without_a_half_row(tmp_path, monkeypatch):
+    # the run takes the signal itself (cosim.run.StopSignals) and stops between ticks; the study must
+    # see that and stop too, keeping the rows before it and not recording the interrupted one
+    calls = {"rows": 0, "sent": False}
+    real = execute.SignalRecorder
+
+    class SignalMidRun(real):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            calls["rows"] += 1
+
+        def on_values(self, instance, t_ns, values):
+            super().on_values(instance, t_ns, values)
+            if calls["rows"] == 3 and t_ns > 50_000_000 and not calls["sent"]:
+                calls["sent"] = True
+                os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(execute, "SignalRecorder", SignalMidRun)
+    result = run_study(write(tmp_path, SLOWER), StudyOptions(out=tmp_path / "out", in_process=True))
+    assert calls["sent"] and result.interrupted
+    assert result.computed == 2 and len(result.table) == 2 and (result.table["outcome"] == "complete").all()

@@ -109,6 +109,10 @@ def run_row(scenario_ref: str, row: Row, metrics: dict, fmu_dir: str | None, log
 
         options = RunOptions(output=Path(log_path) if log_path else None, log=bool(log_path), observers=(recorder,))
         summary = run_scenario(scenario, options)
+        if summary.stop_signal is not None:
+            # run_scenario took the signal (it stops its run between ticks): this row did not
+            # finish, so it is not a row of the table; the study stops as for any stop signal
+            raise KeyboardInterrupt
         out.update(outcome=summary.outcome, error=summary.result.error, sim_time_s=summary.sim_time_s,
                    log=str(summary.log_path) if summary.log_path else None)
         out.update(metrics_from(recorders[0].series(), truth_of(scenario), summary.outcome, summary.sim_time_s,
