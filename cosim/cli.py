@@ -68,7 +68,7 @@ def _cmd_run(args) -> int:
     scenario = _load(args, overrides)
     interactive = sys.stderr.isatty() and not os.environ.get("CI") and not args.quiet
     progress = _Progress(scenario.system.stop_ns, interactive, lines=args.progress_lines)
-    options = RunOptions(output=args.out, log=not args.no_log, debug_logging=args.debug_logging)
+    options = RunOptions(output=args.out, log=not args.no_log, debug_logging=args.debug_logging, force=args.force)
     summary = run_scenario(scenario, options, progress=progress)
     progress.done()
     print("\n".join(summary.lines()))
@@ -104,8 +104,10 @@ def _cmd_validate(args) -> int:
     report = validate_log(log, rules_for(log, args.rules or [], args.set or []), compare)
     print(report.table())
     if args.json:
+        from .record.files import write_new
+
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report.as_dict(), indent=2) + "\n")
+        write_new(args.json, (json.dumps(report.as_dict(), indent=2) + "\n").encode(), force=args.force)
     return EXIT_OK if report.passed else EXIT_FAILED
 
 
@@ -194,18 +196,51 @@ def _cmd_docs(args) -> int:
     return EXIT_OK
 
 
+def _write_exclusive(out: Path, force: bool, write) -> Path:
+    """`write(path)` into ``<out>.partial``, created exclusively, then published as `out`
+    (never replacing a file there unless `force`: `record.files`)."""
+    from .record.files import check_free, create_exclusive, publish
+
+    check_free(out, force)
+    tmp = out.with_name(out.name + ".partial")
+    create_exclusive(tmp).close()
+    try:
+        write(tmp)
+        publish(tmp, out, force)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    return out
+
+
+def _cmd_recover(args) -> int:
+    from .record.recover import recover_log
+
+    rec = recover_log(args.log, args.out)
+    print(f"recovered {rec.messages} messages up to t = {rec.end_ns / 1e9:.9g} s into {rec.path}")
+    return EXIT_OK
+
+
 def _cmd_export(args) -> int:
     if not (args.ssp or args.fmu):
         return _error("export: give --ssp OUT.ssp, --fmu OUT.fmu or both", EXIT_CONFIG)
+    from .record.files import check_free
+
+    for out in (args.ssp, args.fmu):   # both refused before either is written
+        if out is not None:
+            check_free(out, args.force)
     scenario = _load(args, args.set or [])
     if args.ssp:
         from .export.ssp import write_ssp
 
-        print(f"ssp  {write_ssp(scenario, args.ssp)}")
+        print(f"ssp  {_write_exclusive(args.ssp, args.force, lambda p: write_ssp(scenario, p))}")
     if args.fmu:
         from .export.closed_loop import write_closed_loop_fmu
 
-        print(f"fmu  {write_closed_loop_fmu(scenario, args.fmu)}")
+        print(f"fmu  {_write_exclusive(args.fmu, args.force, lambda p: write_closed_loop_fmu(scenario, p))}")
         if scenario.system.algorithm == "jacobi":
             print("scara-cosim: note: the closed-loop FMU exchanges in Gauss-Seidel order whatever the "
                   "scenario's algorithm (its runtime cannot start a Jacobi run from consistent inputs)",
@@ -231,6 +266,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="override a scenario key: INSTANCE.PARAMETER=VALUE (e.g. camera.delay_frames=2), "
                         "INSTANCE.step=SECONDS, or a top-level key (stop_time=5, algorithm=jacobi); repeatable")
     r.add_argument("--out", type=Path, help="log file (default: logs/<scenario>-<UTC time>.mcap)")
+    r.add_argument("--force", action="store_true",
+                   help="replace an existing log at the output path (never a .partial another run may be writing)")
     r.add_argument("--no-log", action="store_true", help="do not write a log (timing runs)")
     r.add_argument("--validate", action="store_true", help="validate the log afterwards (as 'validate' does)")
     image = r.add_mutually_exclusive_group()
@@ -264,7 +301,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="a TOML file of [validation.NAME] tables adding or replacing rules by name; repeatable")
     v.add_argument("--set", action="append", metavar="RULE.PARAM=VALUE",
                    help="change one rule parameter (e.g. rms_error.max_px=2), or RULE.enabled=false")
-    v.add_argument("--json", type=Path, metavar="REPORT", help="also write the report as JSON")
+    v.add_argument("--json", type=Path, metavar="REPORT", help="also write the report as JSON (a new file)")
+    v.add_argument("--force", action="store_true", help="replace an existing --json REPORT")
     v.set_defaults(func=_cmd_validate)
 
     f = sub.add_parser("plot", help="write PNG figures of a log (like the paper's figures 3-10)")
@@ -302,8 +340,18 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--ssp", type=Path, metavar="OUT.ssp", help="write an SSP archive")
     e.add_argument("--fmu", type=Path, metavar="OUT.fmu", help="write the closed loop as one FMU")
     e.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key, as for 'run'")
+    e.add_argument("--force", action="store_true", help="replace existing output files")
     e.add_argument("--fmu-dir", type=Path, help="where built FMUs live (default: fmus/ in a source checkout, else a per-user cache; see docs/fmus.md)")
     e.set_defaults(func=_cmd_export)
+
+    rc = sub.add_parser("recover", help="turn the .partial log of a killed run into a finished log",
+                        description="Copy every message and metadata record that survived in the torn "
+                                    "LOG.partial of a killed run (SIGKILL, a crash) into a finished, indexed "
+                                    "MCAP next to it (LOG.recovered.mcap), with an outcome record 'killed' "
+                                    "and the time reached. A killed run loses less than 0.1 s of simulated time.")
+    rc.add_argument("log", type=Path, help="the torn log (a .partial file)")
+    rc.add_argument("--out", type=Path, help="the recovered log (default: <log>.recovered.mcap; never replaced)")
+    rc.set_defaults(func=_cmd_recover)
 
     i = sub.add_parser("info", help="list an FMU's variables, units and causality")
     i.add_argument("fmu", help="an .fmu file or a component name (Plant, Camera, Target, ...)")
@@ -331,7 +379,20 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         return _error("interrupted", EXIT_INTERRUPTED)
     except OSError as exc:
-        return _error(f"{exc.filename or ''}: {exc.strerror or exc}", EXIT_FAILED)
+        return _error(_os_error_message(exc, args), EXIT_FAILED)
+
+
+def _os_error_message(exc: OSError, args) -> str:
+    """One line naming the file: the error's own, else the command's output or input file."""
+    name = exc.filename
+    if name is None:
+        for attr in ("out", "json", "ssp", "fmu", "log"):
+            value = getattr(args, attr, None)
+            if value:
+                name = f"{value} (or its .partial)" if attr == "out" else value
+                break
+    what = exc.strerror or str(exc) or type(exc).__name__
+    return f"{name}: {what}" if name else what
 
 
 if __name__ == "__main__":

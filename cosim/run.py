@@ -17,6 +17,7 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import math
+import os
 import shutil
 import signal
 import tempfile
@@ -36,7 +37,8 @@ from .record.metadata import run_metadata
 from .runtime.master import Master
 from .runtime.protocols import RunResult
 from .runtime.slave import FMUSlave
-from .system.scenario import Scenario, load_scenario
+from .errors import ScenarioError
+from .system.scenario import Scenario, check_log_relative, check_output_template, load_scenario
 from .system.system import NS_PER_S
 
 __all__ = ["RunOptions", "RunSummary", "ImageErrorStats", "StopSignals", "STOP_SIGNALS", "run_scenario",
@@ -53,6 +55,8 @@ class RunOptions:
     progress: bool = False
     debug_logging: bool = False
     flush_every: int = 1000
+    force: bool = False               # replace an existing log at the output path
+    logs_dir: Path = Path("logs")     # the folder a scenario's output template is relative to
 
 
 @dataclass
@@ -171,9 +175,24 @@ def prepare_scenario(ref: str | Path, overrides: Sequence[str] = (), fmu_dir: Pa
     return scenario
 
 
-def default_log_path(scenario: Scenario) -> Path:
-    utc = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
-    return Path(scenario.output.format(name=scenario.name, utc=utc))
+def default_log_path(scenario: Scenario, logs_dir: Path = Path("logs")) -> Path:
+    """The scenario's output template filled in (`system.scenario.OUTPUT_FIELDS`), inside `logs_dir`.
+
+    ``{utc}`` is to the microsecond and the default template adds the process id, so runs started
+    at once get names of their own. The result must stay inside `logs_dir`, through symlinks too
+    (a symlinked folder inside pointing elsewhere is refused): ScenarioError otherwise."""
+    template = scenario.output
+    check_output_template(template, scenario.path)
+    utc = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")
+    name = template.format(name=scenario.name, utc=utc, pid=os.getpid())
+    check_log_relative(name, scenario.path)
+    logs_dir = Path(logs_dir)
+    path = logs_dir / name
+    root = logs_dir.resolve()
+    if not path.parent.resolve().is_relative_to(root) or path.is_symlink():
+        raise ScenarioError(scenario.path, "output", f"{path} leads out of the logs folder {logs_dir} "
+                            "(through a symlink); give other paths with --out")
+    return path
 
 
 def run_scenario(scenario: Scenario, options: RunOptions = RunOptions(), progress=None,
@@ -204,9 +223,9 @@ def _run(scenario: Scenario, options: RunOptions, progress, stop) -> RunSummary:
         stats = ImageErrorStats(components, system.roles.visual_controller)
         observers = [stats]
         if options.log:
-            path = Path(options.output) if options.output else default_log_path(scenario)
+            path = Path(options.output) if options.output else default_log_path(scenario, options.logs_dir)
             metadata = run_metadata(scenario)
-            log = McapLog(path, components, metadata, flush_every=options.flush_every)
+            log = McapLog(path, components, metadata, flush_every=options.flush_every, force=options.force)
             roles = system.roles
             if scenario.log.foxglove and roles.plant is not None:
                 # before the log: the view's last messages must precede the log's end

@@ -7,9 +7,15 @@ Foxglove plots ``/plant.q[0]``), a jsonschema per channel, and a
 publish_time = simulation time in integer ns (plus `epoch_ns`, recorded in the
 metadata).
 
-Crash safety: the writer flushes a chunk every `flush_every` messages, so a
-killed run loses at most that many; the file is written as ``<path>.partial``
-and renamed to `<path>` only when the run completed. A run that failed or was
+Crash safety: the writer flushes a chunk (to the operating system, not just
+Python's buffer) every `flush_every` messages and whenever the log's time has
+advanced `flush_every_ns` (0.1 s of simulated time) since the last flush, so a
+killed run (SIGKILL, power aside) loses less than 0.1 s of simulated time and
+fewer than `flush_every` messages; ``scara-cosim recover`` turns what is left into
+a finished log. The file is created exclusively as ``<path>.partial`` (never
+shared with another run, never through a symlink: `files.create_exclusive`)
+and given its name `<path>` only when the run completed, without replacing a
+file there unless `force` (`files.publish`). A run that failed or was
 interrupted keeps the ``.partial`` name but is still a finished, indexed MCAP
 whose metadata record ``outcome`` and last status message say what happened.
 """
@@ -26,11 +32,13 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from .. import __version__
+from .files import check_free, create_exclusive, publish
 
-__all__ = ["McapLog", "field_layout", "dumps", "STATUS_TOPIC", "PROFILE"]
+__all__ = ["McapLog", "field_layout", "dumps", "STATUS_TOPIC", "PROFILE", "FLUSH_EVERY_NS"]
 
 STATUS_TOPIC = "/cosim/status"
 PROFILE = "scara-cosim"
+FLUSH_EVERY_NS = 100_000_000   # a killed run loses less than this much simulated time
 _INDEXED = re.compile(r"^(.*)\[(\d+)\]$")
 _JSON_TYPES = {"Real": "number", "Integer": "integer", "Boolean": "boolean"}
 
@@ -91,13 +99,23 @@ class McapLog:
     """Observer writing an MCAP file. `components` give names, types and units of what they log."""
 
     def __init__(self, path: str | Path, components: Sequence, metadata: dict[str, dict[str, str]],
-                 epoch_ns: int = 0, flush_every: int = 1000):
+                 epoch_ns: int = 0, flush_every: int = 1000, flush_every_ns: int = FLUSH_EVERY_NS,
+                 force: bool = False):
         self.path = Path(path)
         self.partial = self.path.with_name(self.path.name + ".partial")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.epoch_ns = epoch_ns
         self.flush_every = flush_every
-        self._file = open(self.partial, "wb")
+        self.flush_every_ns = flush_every_ns
+        self.force = force
+        # the .partial first (exclusive: whoever holds it owns the name), then the final name's check
+        self._file = create_exclusive(self.partial, "--out")
+        try:
+            check_free(self.path, force)
+        except BaseException:
+            self._file.close()
+            os.unlink(self.partial)
+            raise
         self._writer = Writer(self._file, compression=CompressionType.ZSTD)
         self._writer.start(profile=PROFILE, library=f"scara-cosim {__version__}")
         self._channels = []
@@ -127,6 +145,7 @@ class McapLog:
         self._status = self._writer.register_channel(topic=STATUS_TOPIC, message_encoding="json", schema_id=sid)
         self.counts[STATUS_TOPIC] = 0
         self._since_flush = 0
+        self._flushed_ns = 0
         self._last_status_ns = 0
         self._extra_topics: dict[int, str] = {}
         for name, record in metadata.items():
@@ -157,9 +176,11 @@ class McapLog:
                                  sequence=self.counts[topic])
         self.counts[topic] += 1
         self._since_flush += 1
-        if self._since_flush >= self.flush_every:
+        if self._since_flush >= self.flush_every or t_ns - self._flushed_ns >= self.flush_every_ns:
             self._writer.flush()
+            self._file.flush()   # to the OS: what a SIGKILL cannot take back
             self._since_flush = 0
+            self._flushed_ns = t_ns
 
     def on_values(self, instance: int, t_ns: int, values: np.ndarray) -> None:
         if not np.isfinite(values).all():
@@ -194,7 +215,7 @@ class McapLog:
         finally:
             self._file.close()
         if result.outcome == "complete":
-            os.replace(self.partial, self.path)
+            publish(self.partial, self.path, self.force)
         self.final_path = self.path if result.outcome == "complete" else self.partial
 
     def abort(self) -> None:

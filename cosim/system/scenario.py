@@ -13,6 +13,8 @@ loaded; each problem is one ScenarioError naming the file, the key and the reaso
 from __future__ import annotations
 
 import math
+import os
+import string
 import zlib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -28,7 +30,8 @@ from ..fmu.model_description import has_feedthrough, start_value
 from .system import NS_PER_S, Connection, Instance, System, data_flow_order, seconds_to_ns
 
 __all__ = ["Scenario", "LogSettings", "load_scenario", "read_scenario_file", "resolve_scenario", "shipped_scenarios",
-           "instance_parameters", "SCENARIO_DIR"]
+           "instance_parameters", "SCENARIO_DIR", "OUTPUT_FIELDS", "DEFAULT_OUTPUT", "check_output_template",
+           "check_log_relative"]
 
 SCENARIO_DIR = Path(str(resources.files("cosim") / "scenarios"))
 TOP_KEYS = {"extends": str, "name": str, "description": str, "paper": str, "stop_time": float,
@@ -38,6 +41,38 @@ INSTANCE_KEYS = {"fmu": str, "step": float, "parameters": dict}
 # the [log] table: what the MCAP log holds besides the per-instance channels (see cosim.foxglove_view)
 LOG_KEYS = {"foxglove": bool, "image": bool, "display_step": float, "scene_step": float, "image_step": float}
 
+# the fields an output template may name; {utc} is to the microsecond, {pid} the running process
+OUTPUT_FIELDS = ("name", "utc", "pid")
+DEFAULT_OUTPUT = "{name}-{utc}-{pid}.mcap"
+
+
+def check_output_template(template: str, path: str | Path = "scenario", key: str = "output") -> None:
+    """A log name template: a relative path inside the logs folder naming only `OUTPUT_FIELDS`, as
+    ``{name}``, with no attribute, index, conversion or format spec. ScenarioError otherwise."""
+    if not template.strip():
+        raise ScenarioError(path, key, "empty file name template")
+    try:
+        parts = list(string.Formatter().parse(template))
+    except ValueError as exc:
+        raise ScenarioError(path, key, f"malformed template {template!r}: {exc} (use {{{{ and }}}} for "
+                            f"literal braces)") from None
+    for _, field_name, spec, conversion in parts:
+        if field_name is None:
+            continue
+        if field_name not in OUTPUT_FIELDS or spec or conversion:
+            shown = "{" + field_name + ("!" + conversion if conversion else "") + (":" + spec if spec else "") + "}"
+            raise ScenarioError(path, key, f"{shown} in {template!r}: only "
+                                f"{', '.join('{' + f + '}' for f in OUTPUT_FIELDS)} may be filled in, as they are")
+    check_log_relative(template, path, key)
+
+
+def check_log_relative(name: str, path: str | Path = "scenario", key: str = "output") -> None:
+    """A path that stays inside the logs folder: relative, no '..' (ScenarioError otherwise)."""
+    if os.path.isabs(name) or name.startswith(("/", "\\")) or (len(name) > 1 and name[1] == ":"):
+        raise ScenarioError(path, key, f"{name!r} is absolute: a scenario's output is relative to the logs "
+                            "folder (give any path on the command line with --out)")
+    if ".." in name.replace("\\", "/").split("/"):
+        raise ScenarioError(path, key, f"{name!r} leaves the logs folder ('..'); give other paths with --out")
 
 
 @dataclass
@@ -68,7 +103,8 @@ class Scenario:
 
     @property
     def output(self) -> str:
-        return self.data.get("output", "logs/{name}-{utc}.mcap")
+        """The log's file name template, relative to the logs folder (see `OUTPUT_FIELDS`)."""
+        return self.data.get("output", DEFAULT_OUTPUT)
 
 
 def shipped_scenarios() -> dict[str, Path]:
@@ -141,6 +177,11 @@ def _check_structure(data: dict, path: Path) -> None:
     for key in ("stop_time", "instances"):
         if key not in data:
             raise ScenarioError(path, key, "missing")
+    name = data.get("name", "")
+    if not name or name in (".", "..") or any(c in name for c in "/\\\0") or name != name.strip():
+        raise ScenarioError(path, "name", f"{name!r} cannot be part of a file name (no path separators)")
+    if "output" in data:
+        check_output_template(data["output"], path)
     if data["stop_time"] <= 0:
         raise ScenarioError(path, "stop_time", "must be positive")
     if data.get("algorithm", "gauss-seidel") not in ("gauss-seidel", "jacobi"):
