@@ -96,7 +96,7 @@ def _cmd_run(args) -> int:
 def _cmd_validate(args) -> int:
     import json
 
-    from .record.reader import read_log
+    from .record.reader import read_run_log as read_log
     from .analysis.validate import rules_for, validate_log
 
     log = read_log(args.log)
@@ -112,7 +112,7 @@ def _cmd_validate(args) -> int:
 
 
 def _cmd_plot(args) -> int:
-    from .record.reader import read_log
+    from .record.reader import read_run_log as read_log
     from .analysis.plot import compare_figures, log_figures
 
     log = read_log(args.log)
@@ -121,8 +121,9 @@ def _cmd_plot(args) -> int:
         paths = log_figures(log, out)
         if args.compare:
             paths += compare_figures([log] + [read_log(p) for p in args.compare], out)
-    except (KeyError, ValueError) as exc:
-        return _error(f"cannot plot: {exc}", EXIT_CONFIG)
+    except (KeyError, ValueError, IndexError, TypeError, ZeroDivisionError, OverflowError, AttributeError) as exc:
+        # a log whose metadata is damaged (bad JSON, a step of 0 ns, ...)
+        return _error(f"cannot plot {args.log}: {type(exc).__name__}: {exc}", EXIT_CONFIG)
     for p in paths:
         print(p)
     return EXIT_OK

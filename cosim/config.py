@@ -49,6 +49,8 @@ def _read(path: Path, resolve: Resolver, chain: tuple = ()) -> dict:
         raise ScenarioError(path, "toml", str(exc)) from exc
     except OSError as exc:
         raise ScenarioError(path, "file", exc.strerror or str(exc)) from exc
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(path, "file", f"not UTF-8 text (byte {exc.start}: {exc.reason})") from None
     if "extends" in data:
         if not isinstance(data["extends"], str):
             raise ScenarioError(path, "extends", "must be a scenario name or file")

@@ -18,7 +18,7 @@ import math
 from pathlib import Path
 
 from .. import config
-from ..errors import RuleError, ScenarioError
+from ..errors import LogError, RuleError, ScenarioError
 from ..record.reader import Log
 from ..system.scenario import SCENARIO_DIR
 from .checks import CHECKS
@@ -41,7 +41,7 @@ def check_rules(rules: dict, where: str = "validation") -> dict[str, dict]:
         kind = rule.get("check")
         if kind is None:
             raise RuleError(f"{where}.{name}.check: missing (which check the rule runs)")
-        if kind not in CHECKS:
+        if not isinstance(kind, str) or kind not in CHECKS:
             raise RuleError(f"{where}.{name}.check: unknown check {kind!r}; known: {', '.join(sorted(CHECKS))}")
         spec = CHECKS[kind].params
         unknown = set(rule) - set(spec) - {"check", "description", "enabled"}
@@ -79,7 +79,14 @@ def check_scenario_rules(scenario) -> None:
 def rules_for(log: Log, files=(), overrides=()) -> dict[str, dict]:
     """The rules to hold `log` to: those its run recorded (the generic file if it recorded none), then
     the rule tables of `files` merged in by name, then `overrides` ("RULE.PARAM=VALUE"), checked."""
-    rules = dict(log.scenario.get("validation") or load_rules_file(RULES_FILE))
+    try:
+        recorded = log.scenario
+    except ValueError as exc:
+        raise LogError(f"{log.path}: metadata scenario.as_run is not JSON ({exc})") from None
+    recorded = recorded.get("validation") if isinstance(recorded, dict) else None
+    if recorded is not None and not isinstance(recorded, dict):
+        raise LogError(f"{log.path}: metadata scenario.as_run: 'validation' is not a table of rules")
+    rules = dict(recorded or load_rules_file(RULES_FILE))
     for path in files:
         for name, rule in load_rules_file(path).items():
             rules[name] = {**rules.get(name, {}), **rule}

@@ -44,7 +44,8 @@ def validate_log(log: Log, rules: dict, compare: list[Log] = ()) -> Report:
             finding = Finding(name, kind, "skip", [], str(why))
         except RuleError:
             raise
-        except (KeyError, ValueError, IndexError) as exc:   # the log lacks what the rule needs
+        # the log lacks what the rule needs, or its metadata is damaged (bad JSON, a step of 0 ns, ...)
+        except (KeyError, ValueError, IndexError, TypeError, ZeroDivisionError, OverflowError, AttributeError) as exc:
             finding = Finding(name, kind, "fail", [], f"cannot evaluate: {type(exc).__name__}: {exc}")
         report.findings.append(finding)
     return report

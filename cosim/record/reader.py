@@ -30,7 +30,7 @@ try:
 except ImportError:  # pragma: no cover
     _loads = json.loads
 
-__all__ = ["Channel", "Log", "LogError", "read_log", "iter_chunk_messages"]
+__all__ = ["Channel", "Log", "LogError", "read_log", "read_run_log", "iter_chunk_messages"]
 
 
 
@@ -281,6 +281,16 @@ def _read_stream(f, channels, metadata, problems):
     except Exception as exc:  # the torn end of the file: keep what came before
         problems.append(f"file ends in a damaged record after {sum(len(c) for c in channels.values())} "
                         f"messages ({type(exc).__name__}: {exc})")
+
+
+def read_run_log(path: str | Path) -> Log:
+    """`read_log`, and LogError unless the file is the log of a run: it has the ``run`` metadata
+    record every run writes first (a garbage file, or another tool's MCAP, has none to check)."""
+    log = read_log(path)
+    if not isinstance(log.metadata.get("run"), dict):
+        damage = f" ({log.problems[0]})" if log.problems else ""
+        raise LogError(f"{log.path}: not a run log: no 'run' metadata record{damage}")
+    return log
 
 
 def read_log(path: str | Path) -> Log:

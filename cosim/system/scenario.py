@@ -27,7 +27,7 @@ from .. import config
 from ..errors import ConfigError, ScenarioError
 from ..fmu import build, model_description
 from ..fmu.model_description import has_feedthrough, start_value
-from .system import NS_PER_S, Connection, Instance, System, data_flow_order, seconds_to_ns
+from .system import MAX_SECONDS, NS_PER_S, Connection, Instance, System, data_flow_order, seconds_to_ns
 
 __all__ = ["Scenario", "LogSettings", "load_scenario", "read_scenario_file", "resolve_scenario", "shipped_scenarios",
            "instance_parameters", "SCENARIO_DIR", "OUTPUT_FIELDS", "DEFAULT_OUTPUT", "check_output_template",
@@ -143,7 +143,10 @@ def _apply_override(data: dict, text: str, path: Path) -> None:
             raise ScenarioError(path, f"--set {text}", f"{keys[0]!r} is not a top-level scenario key")
         data[keys[0]] = value
     elif len(keys) == 3 and keys[0] == "validation":
-        data.setdefault("validation", {}).setdefault(keys[1], {})[keys[2]] = value
+        rules = data.setdefault("validation", {})
+        if not isinstance(rules, dict) or not isinstance(rules.setdefault(keys[1], {}), dict):
+            raise ScenarioError(path, f"--set {text}", "validation (or that rule) is not a table here")
+        rules[keys[1]][keys[2]] = value
     elif len(keys) == 2 and keys[0] in instances:
         inst = instances[keys[0]]
         if keys[1] in INSTANCE_KEYS and keys[1] != "parameters":
@@ -408,6 +411,8 @@ def load_scenario(ref: str | Path, overrides: list[str] = (), fmu_dir: Path | No
         if ns % base:
             raise ScenarioError(path, f"instances.{name}.step",
                                 f"{ns / NS_PER_S!r} s is not a multiple of the base step {base / NS_PER_S!r} s")
+    if data["stop_time"] > MAX_SECONDS:
+        raise ScenarioError(path, "stop_time", f"{data['stop_time']!r} s is out of range (at most {MAX_SECONDS:g} s)")
     stop = round(data["stop_time"] * NS_PER_S)
     stop -= stop % base   # the last communication point at or before the stop time
     if stop <= 0:

@@ -6,6 +6,8 @@ loader builds it from a TOML file. Time is integer nanoseconds throughout.
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -15,10 +17,13 @@ from ..roles import Roles, find_roles
 __all__ = ["Instance", "Connection", "System", "NS_PER_S", "seconds_to_ns", "data_flow_order"]
 
 NS_PER_S = 1_000_000_000
+MAX_SECONDS = 1e9   # about 31 years: any time in ns fits an int64 (and MCAP's u64 log times)
 
 
 def seconds_to_ns(seconds: float, what: str) -> int:
     """Convert a time in s to integer ns; reject values that are not whole nanoseconds."""
+    if not math.isfinite(seconds * NS_PER_S) or abs(seconds) > MAX_SECONDS:
+        raise ConfigError(f"{what} = {seconds!r} s is out of range (at most {MAX_SECONDS:g} s)")
     ns = round(seconds * NS_PER_S)
     # 0.01 ns is far above float round-off for any run shorter than a day
     if abs(ns - seconds * NS_PER_S) > 0.01:

@@ -1,0 +1,136 @@
+"""Hostile input gives one line and exit 2, never a traceback (issue "Faults and hostile input", item 7)."""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from cosim import cli
+from cosim.errors import ScenarioError
+from cosim.record.reader import read_log
+from cosim.run import RunOptions, run_scenario
+from cosim.system.scenario import load_scenario
+from logedit import rewrite
+
+REPO = Path(__file__).resolve().parents[1]
+NOWHERE = Path("/nonexistent")   # errors before any FMU is built
+
+
+def _cli(fmu_dir, *args, cwd=REPO):
+    return subprocess.run([sys.executable, "-m", "cosim", *args], cwd=cwd, capture_output=True, text=True,
+                          env={**os.environ, "SCARA_COSIM_FMU_DIR": str(fmu_dir)}, timeout=300)
+
+
+def _one_line(r, code=2):
+    assert r.returncode == code, (r.returncode, r.stdout, r.stderr)
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_a_non_utf8_scenario_and_extends_file(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_bytes(b'stop_time = 1\nname = "\xff\xfe"\n')
+    with pytest.raises(ScenarioError, match="not UTF-8"):
+        load_scenario(str(bad), fmu_dir=NOWHERE)
+    child = tmp_path / "child.toml"
+    child.write_text('extends = "bad.toml"\n')
+    with pytest.raises(ScenarioError, match="bad.toml: file: not UTF-8"):
+        load_scenario(str(child), fmu_dir=NOWHERE)
+
+
+@pytest.mark.parametrize("override", ["plant.step=1e300", "stop_time=1e300", "plant.step=-1e300",
+                                      "base_step=1e300"])
+def test_huge_times_are_out_of_range(fmu_dir, override):
+    with pytest.raises(ScenarioError, match="out of range|must be positive"):
+        load_scenario("positioning-kinematic", [override], fmu_dir=fmu_dir)
+
+
+def test_a_list_as_check_and_validation_not_a_table(fmu_dir, tmp_path):
+    r = _cli(fmu_dir, "run", "positioning-kinematic", "--set", 'validation.x.check=["rms_error"]', "--no-log")
+    _one_line(r)
+    assert "validation.x.check" in r.stderr
+    r = _cli(fmu_dir, "run", "positioning-kinematic", "--set", "validation=3", "--set", "validation.x.check=rms_error",
+             "--no-log")
+    _one_line(r)
+    from cosim.analysis.rules import check_rules
+    from cosim.errors import RuleError
+    with pytest.raises(RuleError, match="unknown check"):
+        check_rules({"x": {"check": ["rms_error"]}})
+
+
+@pytest.fixture(scope="module")
+def short_log(fmu_dir, tmp_path_factory):
+    scenario = load_scenario("positioning-kinematic", ["stop_time=0.2", "log.foxglove=false"], fmu_dir=fmu_dir)
+    out = tmp_path_factory.mktemp("hostile") / "short.mcap"
+    run_scenario(scenario, RunOptions(output=out))
+    return read_log(out)
+
+
+def _damaged(log, tmp_path, change):
+    def metadata(records):
+        change(records)
+    return rewrite(log, tmp_path / "damaged.mcap", metadata=metadata)
+
+
+def _set(record, key, value):
+    def change(records):
+        records[record][key] = value
+    return change
+
+
+def _step_zero(records):
+    instances = json.loads(records["run"]["instances"])
+    for i in instances:
+        i["step_ns"] = 0
+    records["run"]["instances"] = json.dumps(instances)
+
+
+@pytest.mark.parametrize("change", [
+    _set("scenario", "as_run", "{not json"),          # JSONDecodeError
+    _set("run", "instances", "{not json"),
+    _step_zero,                                      # ZeroDivisionError
+    _set("run", "stop_ns", "1e400"),                 # OverflowError / ValueError
+    _set("run", "instances", "3"),                   # TypeError
+    _set("parameters", "plant", "[1, 2]"),
+    _set("scenario", "as_run", '{"validation": 3}'),
+], ids=["as_run-json", "instances-json", "step-0", "stop-overflow", "instances-int", "parameters-list",
+        "validation-int"])
+@pytest.mark.parametrize("command", ["validate", "plot"])
+def test_damaged_metadata_never_gives_a_traceback(fmu_dir, short_log, tmp_path, change, command):
+    path = _damaged(short_log, tmp_path, change)
+    args = [command, str(path)] + (["--out", str(tmp_path / "figs")] if command == "plot" else [])
+    r = _cli(fmu_dir, *args)
+    assert r.returncode in ((1, 2) if command == "validate" else (0, 2)), (r.stdout, r.stderr)
+    assert "Traceback" not in r.stderr, r.stderr
+    if r.returncode == 2:
+        assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+@pytest.mark.parametrize("head", [b"", b"\x89MCAP0\r\n"], ids=["garbage", "magic-then-garbage"])
+def test_a_garbage_file_is_not_a_run_log(fmu_dir, tmp_path, head):
+    path = tmp_path / "garbage.mcap"
+    path.write_bytes((head + bytes(range(7, 107)))[:100])
+    r = _cli(fmu_dir, "validate", str(path))
+    _one_line(r)
+    assert "PASS" not in r.stdout
+
+
+def test_a_log_without_its_run_record_is_not_a_run_log(fmu_dir, short_log, tmp_path):
+    path = _damaged(short_log, tmp_path, lambda records: records.pop("run"))
+    r = _cli(fmu_dir, "validate", str(path))
+    _one_line(r)
+    assert "not a run log" in r.stderr
+
+
+def test_an_os_error_without_a_file_name_names_the_output(capsys, monkeypatch, tmp_path):
+    def full_disk(args):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    monkeypatch.setattr(cli, "_cmd_recover", full_disk)   # as a write() on a full disk raises it
+    assert cli.main(["recover", str(tmp_path / "x.partial"), "--out", str(tmp_path / "y.mcap")]) == 1
+    err = capsys.readouterr().err
+    assert f"error: {tmp_path / 'y.mcap'}" in err and "No space left on device" in err and ": : " not in err
