@@ -200,11 +200,15 @@ def _cmd_docs(args) -> int:
 def _write_exclusive(out: Path, force: bool, write) -> Path:
     """`write(path)` into ``<out>.partial``, created exclusively, then published as `out`
     (never replacing a file there unless `force`: `record.files`)."""
+    from .errors import ConfigError
     from .record.files import check_free, create_exclusive, publish
 
     check_free(out, force)
     tmp = out.with_name(out.name + ".partial")
-    create_exclusive(tmp).close()
+    try:
+        create_exclusive(tmp).close()
+    except OSError as exc:
+        raise ConfigError(f"cannot write {out}: {exc.strerror or exc}") from None
     try:
         write(tmp)
         publish(tmp, out, force)
@@ -228,9 +232,12 @@ def _cmd_recover(args) -> int:
 def _cmd_export(args) -> int:
     if not (args.ssp or args.fmu):
         return _error("export: give --ssp OUT.ssp, --fmu OUT.fmu or both", EXIT_CONFIG)
+    from .errors import ConfigError
     from .record.files import check_free
 
-    for out in (args.ssp, args.fmu):   # both refused before either is written
+    for out, ext in ((args.ssp, "ssp"), (args.fmu, "fmu")):   # both refused before either is written
+        if out is not None and out.is_dir():
+            raise ConfigError(f"cannot write {out}: it is a folder (give a file name, e.g. {out / args.scenario}.{ext})")
         if out is not None:
             check_free(out, args.force)
     scenario = _load(args, args.set or [])

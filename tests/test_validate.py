@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 
 from cosim.record import reader as log_reader
 from cosim import cli as cosim_cli
@@ -198,8 +199,13 @@ def test_every_check_has_a_log_broken_for_it(paper_logs):
 
 
 def test_damaged_bytes_fail_the_readable_rule(short_logs, tmp_path):
-    data = bytearray(short_logs["positioning-kinematic"].read_bytes())
-    k = len(data) // 3
+    path = short_logs["positioning-kinematic"]
+    data = bytearray(path.read_bytes())
+    # inside a chunk's compressed records (the CRC covers them; a message index, say, has no CRC
+    # and the reader does not need it, so damage there is no damage to the log)
+    with open(path, "rb") as f:
+        chunk = make_reader(f).get_summary().chunk_indexes[1]
+    k = chunk.chunk_start_offset + chunk.chunk_length // 2
     data[k:k + 16] = bytes(b ^ 0xFF for b in data[k:k + 16])
     bad = tmp_path / "flipped.mcap"
     bad.write_bytes(bytes(data))
@@ -343,7 +349,8 @@ def test_cli_run_then_validate(fmu_dir, tmp_path):
     ok = subprocess.run(args + ["--set", "stop_time=4"], cwd=REPO, capture_output=True, text=True, env=env)
     assert ok.returncode == 0 and "converged" in ok.stdout and "0 failed" in ok.stdout, ok.stdout + ok.stderr
     # a run that completes but breaks a claim: lambda 1/s has not converged by 3 s
-    slow = subprocess.run(args + ["--set", "stop_time=4", "--set", "visual_controller.lambda=[1, 1, 1]"], cwd=REPO,
+    # --force: the same --out again (an existing log is never replaced without it)
+    slow = subprocess.run(args + ["--force", "--set", "stop_time=4", "--set", "visual_controller.lambda=[1, 1, 1]"], cwd=REPO,
                           capture_output=True, text=True, env=env)
     assert slow.returncode == 1 and "FAIL" in slow.stdout and "failed validation" in slow.stderr
 
