@@ -267,3 +267,17 @@ def test_a_signal_that_reaches_a_run_in_process_stops_the_study_without_a_half_r
     result = run_study(write(tmp_path, SLOWER), StudyOptions(out=tmp_path / "out", in_process=True))
     assert calls["sent"] and result.interrupted
     assert result.computed == 2 and len(result.table) == 2 and (result.table["outcome"] == "complete").all()
+
+
+def test_resuming_with_logs_reruns_a_row_whose_earlier_attempt_left_a_partial_log(tmp_path):
+    text = SMALL.replace('"camera.delay_frames" = [0, 2]', '"camera.delay_frames" = [1]').replace(
+        "levels = [10.0, 100.0, 1500.0]", "levels = [10.0]")
+    study = write(tmp_path, text)
+    first = run_study(study, StudyOptions(out=tmp_path / "out", in_process=True, logs=True))
+    log = Path(first.table.iloc[0]["log"])
+    # as if the row had been interrupted: no finished row, its torn log left behind
+    (tmp_path / "out" / "parts" / f"{first.table.iloc[0]['key']}.parquet").unlink()
+    log.rename(log.with_name(log.name + ".partial"))
+    again = run_study(study, StudyOptions(out=tmp_path / "out", in_process=True, logs=True))
+    assert again.computed == 1 and again.table.iloc[0]["outcome"] == "complete" and log.is_file()
+    assert not log.with_name(log.name + ".partial").exists()
