@@ -1,0 +1,308 @@
+"""The issue "Fast co-simulation"'s ratios, measured side by side in one run, against their targets.
+
+    PYTHONPATH=. python benchmarks/bench_ratios.py [--only numpy,engines,log,tools,startup]
+                                                   [--repeat 3] [--quick]
+
+Ratios hold on a noisy machine, absolute times do not: every pair is run interleaved (A B A B ...,
+--repeat times) in this one process (or its children) and the table shows medians.
+
+  numpy    tracking-compensated, full default log (Foxglove topics and the 50 fps image)
+           against benchmarks/numpy_yardstick.py, the same sampled system as one NumPy loop
+           (tests/test_yardstick.py checks they agree). Target: NumPy / co-simulation >= 50.
+  engines  our master without log against ecos per tick, on the same SSP export
+           (positioning-kinematic, Jacobi); libcosim reported too. Target: master / ecos <= 1.
+  log      tracking-compensated with the default log / without log (target <= 1.5), and the
+           default log / --no-image (the image's share; no target).
+  tools    `scara-cosim validate` and `plot` of the 60 s positioning-dynamic log, each in a child
+           process: wall time and peak memory (ru_maxrss of that child). Targets <= 3 s, <= 150 MB.
+  startup  `scara-cosim run positioning-kinematic --no-log` in a child: time from before its
+           process starts to the master's first tick (target: none set; reported), and the
+           heavy top-level imports of that process (python -X importtime).
+
+--quick shortens every run (a smoke test of the script; its numbers are not the targets').
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from cosim.run import RunOptions, run_scenario          # noqa: E402
+from cosim.system.scenario import load_scenario         # noqa: E402
+
+SECTIONS = ("numpy", "engines", "log", "tools", "startup")
+
+
+def _yardstick():
+    spec = importlib.util.spec_from_file_location("numpy_yardstick", ROOT / "benchmarks" / "numpy_yardstick.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def _median(values):
+    return statistics.median(values)
+
+
+def _env():
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+class Table:
+    def __init__(self):
+        self.rows = []
+
+    def add(self, what, value, target, ok, detail=""):
+        self.rows.append((what, value, target, ok, detail))
+        print(f"  -> {what}: {value}  (target {target})  {detail}", flush=True)
+
+    def print(self):
+        w = max(len(r[0]) for r in self.rows)
+        print()
+        print(f"{'ratio / measure':{w}s}  {'measured':>12s}  {'target':>10s}  met  detail")
+        for what, value, target, ok, detail in self.rows:
+            mark = "-" if ok is None else ("yes" if ok else "NO")
+            print(f"{what:{w}s}  {value:>12s}  {target:>10s}  {mark:3s}  {detail}")
+
+
+# ---------------------------------------------------------------- 1. against NumPy
+def bench_numpy(args, table, tmp):
+    y = _yardstick()
+    stop = args.stop
+    scenario = load_scenario("tracking-compensated", [f"stop_time={stop}"])
+    ticks = round(stop * 1000)
+    cosim, numpy_ = [], []
+    for k in range(args.repeat):
+        cosim.append(run_scenario(scenario, RunOptions(output=tmp / f"np{k}.mcap")).wall_time_s)
+        numpy_.append(y.run(scenario).wall_s)
+        print(f"  numpy rep {k}: cosim+log {cosim[-1]:.3f} s, numpy {numpy_[-1]:.3f} s", flush=True)
+    c, n = _median(cosim), _median(numpy_)
+    table.add("NumPy / cosim (full log)", f"{n / c:.2f}x", ">= 50x", n / c >= 50,
+              f"tracking-compensated {stop} s: cosim {1e6 * c / ticks:.0f} us/tick, NumPy {1e6 * n / ticks:.0f} us/tick")
+
+
+# ---------------------------------------------------------------- 2. against ecos and libcosim
+def _ecos_time(ssp, n_steps, base_s, parameter_set):
+    from ecospy.EcosSimulation import EcosSimulation
+    sim = EcosSimulation(step_size=base_s, ssp_path=str(ssp))
+    try:
+        sim.init(parameter_set=parameter_set)
+        start = time.perf_counter()
+        sim.step(n_steps)
+        return time.perf_counter() - start
+    finally:
+        sim.terminate()
+        sim.free()
+
+
+def _libcosim_time(ssp, n_steps):
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy import CosimLogging
+    CosimLogging.log_output_level(CosimLogging.CosimLogLevel.WARNING)
+    ex = CosimExecution.from_ssp_file(str(ssp))
+    start = time.perf_counter()
+    assert ex.step(n_steps), "libcosim step failed"
+    return time.perf_counter() - start
+
+
+def bench_engines(args, table, tmp):
+    from cosim.export.ssp import PARAMETER_SET, write_ssp
+    scenario = load_scenario("positioning-kinematic", [f"stop_time={args.engine_stop}", "algorithm=jacobi"])
+    ssp = write_ssp(scenario, tmp / "positioning-kinematic.ssp")
+    n = (scenario.system.stop_ns - scenario.system.start_ns) // scenario.system.base_step_ns
+    base_s = scenario.system.base_step_ns / 1e9
+    engines = {"ours": lambda: run_scenario(scenario, RunOptions(log=False)).wall_time_s,
+               "ecos": lambda: _ecos_time(ssp, n, base_s, PARAMETER_SET),
+               "libcosim": lambda: _libcosim_time(ssp, n)}
+    times = {k: [] for k in engines}
+    for k in range(args.repeat):
+        for name, fn in engines.items():
+            try:
+                times[name].append(fn())
+            except (ImportError, OSError) as exc:
+                print(f"  {name} unavailable: {exc}", flush=True)
+        print("  engines rep %d: " % k + ", ".join(f"{a} {1e6 * v[-1] / n:.1f} us/tick" for a, v in times.items() if v),
+              flush=True)
+    med = {k: _median(v) / n * 1e6 for k, v in times.items() if v}
+    if "ecos" in med:
+        r = med["ours"] / med["ecos"]
+        table.add("master (no log) / ecos", f"{r:.2f}x", "<= 1x", r <= 1.0,
+                  f"positioning-kinematic Jacobi {n} ticks: ours {med['ours']:.1f}, ecos {med['ecos']:.1f} us/tick")
+    if "libcosim" in med:
+        r = med["ours"] / med["libcosim"]
+        table.add("master (no log) / libcosim", f"{r:.2f}x", "(reported)", None,
+                  f"libcosim {med['libcosim']:.1f} us/tick (thread pool: varies with load)")
+
+
+# ---------------------------------------------------------------- 3. what the log costs
+def bench_log(args, table, tmp):
+    stop = args.stop
+    scenario = load_scenario("tracking-compensated", [f"stop_time={stop}"])
+    no_image = load_scenario("tracking-compensated", [f"stop_time={stop}", "log.image=false"])
+    ticks = round(stop * 1000)
+    t = {"log": [], "nolog": [], "noimage": []}
+    for k in range(args.repeat):
+        t["log"].append(run_scenario(scenario, RunOptions(output=tmp / f"log{k}.mcap")).wall_time_s)
+        t["nolog"].append(run_scenario(scenario, RunOptions(log=False)).wall_time_s)
+        t["noimage"].append(run_scenario(no_image, RunOptions(output=tmp / f"noimage{k}.mcap")).wall_time_s)
+        print("  log rep %d: " % k + ", ".join(f"{a} {v[-1]:.3f} s" for a, v in t.items()), flush=True)
+    med = {k: _median(v) for k, v in t.items()}
+    r = med["log"] / med["nolog"]
+    table.add("default log / no log", f"{r:.2f}x", "<= 1.5x", r <= 1.5,
+              f"tracking-compensated {stop} s: log {1e6 * med['log'] / ticks:.0f}, "
+              f"no log {1e6 * med['nolog'] / ticks:.0f} us/tick")
+    r = med["log"] / med["noimage"]
+    table.add("default log / --no-image", f"{r:.2f}x", "(reported)", None,
+              f"no image {1e6 * med['noimage'] / ticks:.0f} us/tick; "
+              f"log {(tmp / 'log0.mcap').stat().st_size / 1e6:.1f} MB vs {(tmp / 'noimage0.mcap').stat().st_size / 1e6:.1f} MB")
+
+
+# ---------------------------------------------------------------- 4. validate and plot
+def _child(cmd) -> tuple[float, float, int]:
+    """Run cmd; (wall s, peak RSS MB of that child alone, exit code)."""
+    start = time.perf_counter()
+    p = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(p.pid, 0)
+    wall = time.perf_counter() - start
+    p.returncode = os.waitstatus_to_exitcode(status)
+    err = p.stderr.read().decode(errors="replace")
+    p.stderr.close()
+    if p.returncode not in (0, 1):   # validate exits 1 when a rule fails: still a measured run
+        raise RuntimeError(f"{cmd} exited {p.returncode}: {err[-2000:]}")
+    return wall, usage.ru_maxrss / 1024.0, p.returncode   # ru_maxrss in KiB on Linux
+
+
+def bench_tools(args, table, tmp):
+    stop = args.tools_stop
+    log = tmp / "positioning-dynamic.mcap"
+    start = time.perf_counter()
+    summary = run_scenario(load_scenario("positioning-dynamic", [f"stop_time={stop}"]), RunOptions(output=log))
+    print(f"  positioning-dynamic {stop} s log: {log.stat().st_size / 1e6:.1f} MB, written in "
+          f"{time.perf_counter() - start:.1f} s ({summary.outcome})", flush=True)
+    cmds = {"validate": [sys.executable, "-m", "cosim", "validate", str(log)],
+            "plot": [sys.executable, "-m", "cosim", "plot", str(log), "--out", None]}
+    res = {k: [] for k in cmds}
+    for k in range(args.repeat):
+        for name, cmd in cmds.items():
+            cmd = [c if c is not None else str(tmp / f"figures{k}") for c in cmd]
+            res[name].append(_child(cmd))
+        print("  tools rep %d: " % k + ", ".join(f"{a} {v[-1][0]:.2f} s {v[-1][1]:.0f} MB (exit {v[-1][2]})"
+                                                for a, v in res.items()), flush=True)
+    for name, rows in res.items():
+        wall = _median([r[0] for r in rows])
+        mem = max(r[1] for r in rows)
+        table.add(f"{name} {stop:g} s log: time", f"{wall:.2f} s", "<= 3 s", wall <= 3.0,
+                  f"positioning-dynamic, {log.stat().st_size / 1e6:.0f} MB log")
+        table.add(f"{name} {stop:g} s log: peak RSS", f"{mem:.0f} MB", "<= 150 MB", mem <= 150.0,
+                  "ru_maxrss of the child (largest of the repetitions)")
+
+
+# ---------------------------------------------------------------- 5. start-up
+_FIRST_TICK = r"""
+import sys, time
+import cosim.runtime.master as _m
+_run = _m.Master.run
+def run(self, *a, stop_requested=None, **k):
+    seen = []
+    def first(inner=stop_requested):
+        if not seen:
+            seen.append(1)
+            sys.stderr.write("FIRST_TICK %.6f\n" % time.time())
+            sys.stderr.flush()
+        return inner() if inner is not None else None
+    return _run(self, *a, stop_requested=first, **k)
+_m.Master.run = run
+from cosim.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def _importtime(args_run) -> list[tuple[float, str]]:
+    """Top-level modules imported by a run, by cumulative import time (s), largest first."""
+    p = subprocess.run([sys.executable, "-X", "importtime", "-c", _FIRST_TICK, *args_run], env=_env(),
+                       capture_output=True, text=True)
+    tops = {}
+    for line in p.stderr.splitlines():
+        if not line.startswith("import time:") or "cumulative" in line:
+            continue
+        _, cum, name = line[len("import time:"):].split("|")
+        if not name.startswith(" ") or name.startswith("  "):   # nested: two or more spaces
+            continue
+        tops[name.strip()] = int(cum) / 1e6
+    return sorted(((v, k) for k, v in tops.items()), reverse=True)
+
+
+def bench_startup(args, table, tmp):
+    run_args = ["run", "positioning-kinematic", "--no-log", "--quiet", "--set", "stop_time=0.01"]
+    first, total = [], []
+    for k in range(args.repeat):
+        t0 = time.time()
+        p = subprocess.run([sys.executable, "-c", _FIRST_TICK, *run_args], env=_env(), capture_output=True, text=True)
+        t1 = time.time()
+        if p.returncode != 0:
+            raise RuntimeError(p.stderr[-2000:])
+        mark = [l for l in p.stderr.splitlines() if l.startswith("FIRST_TICK")]
+        first.append(float(mark[0].split()[1]) - t0)
+        total.append(t1 - t0)
+        print(f"  startup rep {k}: first tick after {first[-1]:.3f} s, process done after {total[-1]:.3f} s",
+              flush=True)
+    t_bare = _median([_bare_python() for _ in range(args.repeat)])
+    tops = _importtime(run_args)
+    heavy = ", ".join(f"{name} {1e3 * s:.0f} ms" for s, name in tops[:6])
+    f = _median(first)
+    table.add("start-up to first tick", f"{f:.2f} s", "(reported)", None,
+              f"bare python -c pass {t_bare:.2f} s; whole 10-tick run {_median(total):.2f} s")
+    table.add("heaviest imports of a run", f"{sum(s for s, _ in tops):.2f} s", "(reported)", None, heavy)
+
+
+def _bare_python() -> float:
+    t0 = time.time()
+    subprocess.run([sys.executable, "-c", "pass"], check=True)
+    return time.time() - t0
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--only", default=",".join(SECTIONS), help="comma-separated subset of " + ", ".join(SECTIONS))
+    p.add_argument("--repeat", type=int, default=3, help="interleaved repetitions (medians)")
+    p.add_argument("--stop", type=float, default=2.0, help="simulated s of the tracking-compensated runs")
+    p.add_argument("--engine-stop", type=float, default=3.0, help="simulated s of the engine comparison")
+    p.add_argument("--tools-stop", type=float, default=60.0, help="simulated s of the log validate/plot read")
+    p.add_argument("--quick", action="store_true", help="short runs, one repetition (checks the script only)")
+    args = p.parse_args()
+    if args.quick:
+        args.repeat, args.stop, args.engine_stop, args.tools_stop = 1, 0.2, 0.3, 2.0
+    only = [s.strip() for s in args.only.split(",") if s.strip()]
+    unknown = set(only) - set(SECTIONS)
+    if unknown:
+        p.error(f"unknown section(s) {sorted(unknown)}; choose from {', '.join(SECTIONS)}")
+    load = os.getloadavg()
+    print(f"bench_ratios: {', '.join(only)}; repeat {args.repeat}; {os.cpu_count()} CPUs, "
+          f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}", flush=True)
+    table = Table()
+    with tempfile.TemporaryDirectory() as tmp:
+        for section in SECTIONS:
+            if section in only:
+                print(f"[{section}]", flush=True)
+                globals()[f"bench_{section}"](args, table, Path(tmp))
+    load = os.getloadavg()
+    table.print()
+    print(f"\nload average at the end {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+
+
+if __name__ == "__main__":
+    main()
