@@ -231,19 +231,20 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
-def _importtime(args_run) -> list[tuple[float, str]]:
-    """Top-level modules imported by a run, by cumulative import time (s), largest first."""
+def _importtime(args_run) -> list[tuple[float, str, int]]:
+    """Packages imported by a run: (own import time in s summed over the package's modules, package,
+    module count), largest first. Own (self) times add up without counting a nested import twice."""
     p = subprocess.run([sys.executable, "-X", "importtime", "-c", _FIRST_TICK, *args_run], env=_env(),
                        capture_output=True, text=True)
-    tops = {}
+    own, count = {}, {}
     for line in p.stderr.splitlines():
         if not line.startswith("import time:") or "cumulative" in line:
             continue
-        _, cum, name = line[len("import time:"):].split("|")
-        if not name.startswith(" ") or name.startswith("  "):   # nested: two or more spaces
-            continue
-        tops[name.strip()] = int(cum) / 1e6
-    return sorted(((v, k) for k, v in tops.items()), reverse=True)
+        self_us, _, name = line[len("import time:"):].split("|")
+        package = name.strip().split(".")[0]
+        own[package] = own.get(package, 0.0) + int(self_us) / 1e6
+        count[package] = count.get(package, 0) + 1
+    return sorted(((v, k, count[k]) for k, v in own.items()), reverse=True)
 
 
 def bench_startup(args, table, tmp):
@@ -262,11 +263,11 @@ def bench_startup(args, table, tmp):
               flush=True)
     t_bare = _median([_bare_python() for _ in range(args.repeat)])
     tops = _importtime(run_args)
-    heavy = ", ".join(f"{name} {1e3 * s:.0f} ms" for s, name in tops[:6])
+    heavy = ", ".join(f"{name} {1e3 * s:.0f} ms ({n} modules)" for s, name, n in tops[:8])
     f = _median(first)
     table.add("start-up to first tick", f"{f:.2f} s", "(reported)", None,
               f"bare python -c pass {t_bare:.2f} s; whole 10-tick run {_median(total):.2f} s")
-    table.add("heaviest imports of a run", f"{sum(s for s, _ in tops):.2f} s", "(reported)", None, heavy)
+    table.add("heaviest imports of a run", f"{sum(t[0] for t in tops):.2f} s", "(reported)", None, heavy)
 
 
 def _bare_python() -> float:
