@@ -4,7 +4,8 @@
                                                    [--repeat 3] [--quick]
 
 Ratios hold on a noisy machine, absolute times do not: every pair is run interleaved (A B A B ...,
---repeat times) in this one process (or its children) and the table shows medians.
+--repeat times) in this one process (or its children); the table shows the median of the
+per-repetition ratios and the median times.
 
   numpy    tracking-compensated, full default log (Foxglove topics and the 50 fps image)
            against benchmarks/numpy_yardstick.py, the same sampled system as one NumPy loop
@@ -56,6 +57,12 @@ def _median(values):
     return statistics.median(values)
 
 
+def _ratio(a, b):
+    """Median of the per-repetition ratios a[k] / b[k]: each pair ran back to back, so a burst of
+    load hits both of a pair, where the ratio of two medians could mix a quiet A with a busy B."""
+    return statistics.median(x / y for x, y in zip(a, b))
+
+
 def _env():
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
@@ -91,7 +98,8 @@ def bench_numpy(args, table, tmp):
         numpy_.append(y.run(scenario).wall_s)
         print(f"  numpy rep {k}: cosim+log {cosim[-1]:.3f} s, numpy {numpy_[-1]:.3f} s", flush=True)
     c, n = _median(cosim), _median(numpy_)
-    table.add("NumPy / cosim (full log)", f"{n / c:.2f}x", ">= 50x", n / c >= 50,
+    r = _ratio(numpy_, cosim)
+    table.add("NumPy / cosim (full log)", f"{r:.2f}x", ">= 50x", r >= 50,
               f"tracking-compensated {stop} s: cosim {1e6 * c / ticks:.0f} us/tick, NumPy {1e6 * n / ticks:.0f} us/tick")
 
 
@@ -139,11 +147,11 @@ def bench_engines(args, table, tmp):
               flush=True)
     med = {k: _median(v) / n * 1e6 for k, v in times.items() if v}
     if "ecos" in med:
-        r = med["ours"] / med["ecos"]
+        r = _ratio(times["ours"], times["ecos"])
         table.add("master (no log) / ecos", f"{r:.2f}x", "<= 1x", r <= 1.0,
                   f"positioning-kinematic Jacobi {n} ticks: ours {med['ours']:.1f}, ecos {med['ecos']:.1f} us/tick")
     if "libcosim" in med:
-        r = med["ours"] / med["libcosim"]
+        r = _ratio(times["ours"], times["libcosim"])
         table.add("master (no log) / libcosim", f"{r:.2f}x", "(reported)", None,
                   f"libcosim {med['libcosim']:.1f} us/tick (thread pool: varies with load)")
 
@@ -161,11 +169,11 @@ def bench_log(args, table, tmp):
         t["noimage"].append(run_scenario(no_image, RunOptions(output=tmp / f"noimage{k}.mcap")).wall_time_s)
         print("  log rep %d: " % k + ", ".join(f"{a} {v[-1]:.3f} s" for a, v in t.items()), flush=True)
     med = {k: _median(v) for k, v in t.items()}
-    r = med["log"] / med["nolog"]
+    r = _ratio(t["log"], t["nolog"])
     table.add("default log / no log", f"{r:.2f}x", "<= 1.5x", r <= 1.5,
               f"tracking-compensated {stop} s: log {1e6 * med['log'] / ticks:.0f}, "
               f"no log {1e6 * med['nolog'] / ticks:.0f} us/tick")
-    r = med["log"] / med["noimage"]
+    r = _ratio(t["log"], t["noimage"])
     table.add("default log / --no-image", f"{r:.2f}x", "(reported)", None,
               f"no image {1e6 * med['noimage'] / ticks:.0f} us/tick; "
               f"log {(tmp / 'log0.mcap').stat().st_size / 1e6:.1f} MB vs {(tmp / 'noimage0.mcap').stat().st_size / 1e6:.1f} MB")
