@@ -68,8 +68,24 @@ def _cmd_run(args) -> int:
     scenario = _load(args, overrides)
     interactive = sys.stderr.isatty() and not os.environ.get("CI") and not args.quiet
     progress = _Progress(scenario.system.stop_ns, interactive, lines=args.progress_lines)
-    options = RunOptions(output=args.out, log=not args.no_log, debug_logging=args.debug_logging, force=args.force)
-    summary = run_scenario(scenario, options, progress=progress)
+    options = RunOptions(output=args.out, log=not args.no_log, debug_logging=args.debug_logging, force=args.force,
+                         realtime=args.realtime)
+    if args.realtime is not None and not args.realtime > 0:
+        return _error(f"--realtime {args.realtime}: the factor must be positive", EXIT_CONFIG)
+    if args.live is not None:
+        if args.no_log:
+            return _error("--live serves the log's topics: it cannot go with --no-log", EXIT_CONFIG)
+        from .record.live import LiveError, LiveServer
+        try:   # before anything runs: a taken port is one line, not a simulation thrown away
+            options.live = LiveServer(args.live)
+        except LiveError as exc:
+            return _error(str(exc), EXIT_CONFIG)
+        print(f"live view on {options.live.url} (Foxglove WebSocket)", file=sys.stderr, flush=True)
+    try:
+        summary = run_scenario(scenario, options, progress=progress)
+    finally:
+        if options.live is not None:
+            options.live.close()
     progress.done()
     print("\n".join(summary.lines()))
     if args.validate and summary.log_path is not None:
@@ -286,6 +302,11 @@ def _parser() -> argparse.ArgumentParser:
                        help="leave the camera image out even if the scenario asks for it (--set log.image=false)")
     r.add_argument("--no-foxglove", action="store_true",
                    help="leave every Foxglove topic (/tf, /scene, camera) out of the log (--set log.foxglove=false)")
+    r.add_argument("--live", type=int, nargs="?", const=8765, metavar="PORT",
+                   help="also serve the log's topics live over the Foxglove WebSocket protocol on 127.0.0.1:PORT "
+                        "(default 8765; needs the 'live' extra; see docs/foxglove.md#live-view)")
+    r.add_argument("--realtime", type=float, nargs="?", const=1.0, metavar="FACTOR",
+                   help="pace the run to wall time: FACTOR 1 (the default) real time, 0.5 half speed")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--progress-lines", action="store_true",
                    help="report progress as plain lines on stderr ('progress t = 1.500 s  2.5 %%', every 500 "

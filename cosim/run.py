@@ -35,6 +35,7 @@ from .record.foxglove_view import FoxgloveView
 from .record.mcap_log import McapLog
 from .record.metadata import run_metadata
 from .runtime.master import Master
+from .runtime.pacing import Pacer
 from .runtime.protocols import RunResult
 from .runtime.slave import FMUSlave
 from .errors import ScenarioError
@@ -58,6 +59,8 @@ class RunOptions:
     observers: tuple = ()             # extra observers: callables (components, system) -> Observer
     force: bool = False               # replace an existing log at the output path
     logs_dir: Path = Path("logs")     # the folder a scenario's output template is relative to
+    live: object = None               # a started `record.live.LiveServer` the log tees into (the caller closes it)
+    realtime: float | None = None     # pace the run to this many times real time (`runtime.pacing.Pacer`)
 
 
 @dataclass
@@ -223,10 +226,13 @@ def _run(scenario: Scenario, options: RunOptions, progress, stop) -> RunSummary:
                       for i in system.instances]
         stats = ImageErrorStats(components, system.roles.visual_controller)
         observers = [stats] + [make(components, system) for make in options.observers]
+        if options.realtime:
+            observers.insert(0, Pacer(options.realtime, [i.step_ns for i in system.instances]))
         if options.log:
             path = Path(options.output) if options.output else default_log_path(scenario, options.logs_dir)
             metadata = run_metadata(scenario)
-            log = McapLog(path, components, metadata, flush_every=options.flush_every, force=options.force)
+            log = McapLog(path, components, metadata, flush_every=options.flush_every, force=options.force,
+                         live=options.live)
             roles = system.roles
             if scenario.log.foxglove and roles.plant is not None:
                 # before the log: the view's last messages must precede the log's end

@@ -100,8 +100,11 @@ class McapLog:
 
     def __init__(self, path: str | Path, components: Sequence, metadata: dict[str, dict[str, str]],
                  epoch_ns: int = 0, flush_every: int = 1000, flush_every_ns: int = FLUSH_EVERY_NS,
-                 force: bool = False):
+                 force: bool = False, live=None):
         self.path = Path(path)
+        # the tee: a `live.LiveServer` (or None) that gets every channel and message the log gets
+        self._live = live
+        self._live_handles: dict[int, int] = {}
         self.partial = self.path.with_name(self.path.name + ".partial")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.epoch_ns = epoch_ns
@@ -129,8 +132,8 @@ class McapLog:
             sid = self._writer.register_schema(name=f"scara_cosim.{comp.name}", encoding="jsonschema",
                                                data=json.dumps(schema).encode())
             topic = f"/{comp.name}"
-            self._channels.append(self._writer.register_channel(topic=topic, message_encoding="json",
-                                                                schema_id=sid))
+            self._channels.append(self._register(topic, f"scara_cosim.{comp.name}", json.dumps(schema).encode(),
+                                                 sid))
             self.counts[topic] = 0
             self._layouts.append(layout)
             self._converters.append([_encoder(pos, is_array, comp.logged_types[pos[0]])
@@ -140,9 +143,9 @@ class McapLog:
                          "properties": {"t": {"type": "number"}, "level": {"type": "string"},
                                         "message": {"type": "string"}},
                          "required": ["t", "level", "message"], "additionalProperties": False}
-        sid = self._writer.register_schema(name="scara_cosim.Status", encoding="jsonschema",
-                                           data=json.dumps(status_schema).encode())
-        self._status = self._writer.register_channel(topic=STATUS_TOPIC, message_encoding="json", schema_id=sid)
+        status_bytes = json.dumps(status_schema).encode()
+        sid = self._writer.register_schema(name="scara_cosim.Status", encoding="jsonschema", data=status_bytes)
+        self._status = self._register(STATUS_TOPIC, "scara_cosim.Status", status_bytes, sid)
         self.counts[STATUS_TOPIC] = 0
         self._since_flush = 0
         self._flushed_ns = 0
@@ -157,9 +160,16 @@ class McapLog:
         if topic in self.counts:
             raise ValueError(f"topic {topic} is already registered")
         sid = self._writer.register_schema(name=schema_name, encoding="jsonschema", data=schema)
-        channel = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        channel = self._register(topic, schema_name, schema, sid)
         self.counts[topic] = 0
         self._extra_topics[channel] = topic
+        return channel
+
+    def _register(self, topic: str, schema_name: str, schema: bytes, schema_id: int) -> int:
+        """A JSON channel in the file and, with a live server, the same topic and schema there."""
+        channel = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=schema_id)
+        if self._live is not None:
+            self._live_handles[channel] = self._live.add_channel(topic, schema_name, schema)
         return channel
 
     def write(self, channel: int, t_ns: int, payload: bytes) -> None:
@@ -174,6 +184,8 @@ class McapLog:
         stamp = self.epoch_ns + t_ns
         self._writer.add_message(channel, log_time=stamp, publish_time=stamp, data=payload,
                                  sequence=self.counts[topic])
+        if self._live is not None:
+            self._live.publish(self._live_handles[channel], stamp, payload)
         self.counts[topic] += 1
         self._since_flush += 1
         if self._since_flush >= self.flush_every or t_ns - self._flushed_ns >= self.flush_every_ns:
