@@ -1,0 +1,151 @@
+"""`run --live`: the log's topics served over the Foxglove WebSocket protocol while the run goes on.
+
+A client (the `websockets` package) subscribes to
+every channel the server advertises during a paced run (--realtime) and what it
+receives must be what the same run wrote into its log: same topics, schema names
+and schemas, and each message byte for byte at the same log time.
+
+The client offers both names of the protocol, as Lichtblick and the Foxglove app do:
+foxglove-sdk's server (0.30) answers only to ``foxglove.sdk.v1``, which is the
+Foxglove WebSocket protocol ``foxglove.websocket.v1`` renamed (same messages).
+"""
+
+import asyncio
+import json
+import os
+import re
+import socket
+import struct
+import subprocess
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("foxglove")
+websockets = pytest.importorskip("websockets")
+
+from mcap.reader import make_reader  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SUBPROTOCOLS = ["foxglove.websocket.v1", "foxglove.sdk.v1"]
+
+
+def _start(args, fmu_dir):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.Popen([sys.executable, "-m", "cosim", "run", "tracking-compensated", "--fmu-dir", str(fmu_dir),
+                             "--quiet", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            cwd=ROOT)
+
+
+def _live_url(proc) -> str:
+    line = proc.stderr.readline()
+    m = re.match(r"live view on (ws://127\.0\.0\.1:\d+) ", line)
+    assert m, line + proc.stderr.read()
+    return m.group(1)
+
+
+async def _watch(url: str, proc, deadline: float):
+    """Subscribe to every advertised channel (as they come) and collect the messages until the server
+    goes away. Returns (channels by id, [(channel id, log time, payload, while the run was going on)])."""
+    channels, received, next_sub, sub_to_chan = {}, [], 1, {}
+    async with websockets.connect(url, subprotocols=SUBPROTOCOLS, max_size=None) as ws:
+        assert ws.subprotocol in SUBPROTOCOLS
+        try:
+            while time.monotonic() < deadline:
+                frame = await asyncio.wait_for(ws.recv(), timeout=deadline - time.monotonic())
+                if isinstance(frame, str):
+                    msg = json.loads(frame)
+                    if msg["op"] == "advertise":
+                        subs = []
+                        for ch in msg["channels"]:
+                            channels[ch["id"]] = ch
+                            subs.append({"id": next_sub, "channelId": ch["id"]})
+                            sub_to_chan[next_sub] = ch["id"]
+                            next_sub += 1
+                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                elif frame[0] == 0x01:   # message data: opcode, subscription id u32, log time u64, payload
+                    sub, log_time = struct.unpack_from("<IQ", frame, 1)
+                    received.append((sub_to_chan[sub], log_time, bytes(frame[13:]), proc.poll() is None))
+        except websockets.ConnectionClosed:
+            pass   # the run ended and the server stopped
+    return channels, received
+
+
+def test_live_serves_what_the_log_holds(fmu_dir, tmp_path):
+    out = tmp_path / "live.mcap"
+    proc = _start(["--set", "stop_time=2", "--out", str(out), "--live", "0", "--realtime", "1"], fmu_dir)
+    try:
+        url = _live_url(proc)
+        channels, received = asyncio.run(_watch(url, proc, time.monotonic() + 25))
+        _, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == 0, err
+
+    with open(out, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        logged = defaultdict(list)
+        for _, channel, message in reader.iter_messages():
+            logged[(channel.topic, message.log_time)].append(message.data)
+    log_channels = {c.topic: (summary.schemas[c.schema_id], c.message_encoding) for c in summary.channels.values()}
+
+    # the same topics with the same schema names, schemas and encoding
+    assert {c["topic"] for c in channels.values()} == set(log_channels)
+    for c in channels.values():
+        schema, encoding = log_channels[c["topic"]]
+        assert (c["encoding"], c["schemaName"], c["schemaEncoding"]) == (encoding, schema.name, "jsonschema")
+        assert json.loads(c["schema"]) == json.loads(schema.data)
+
+    # every message received is in the log at its log time, byte for byte
+    per_topic = defaultdict(int)
+    for cid, log_time, payload, _ in received:
+        topic = channels[cid]["topic"]
+        assert payload in logged[(topic, log_time)], (topic, log_time)
+        per_topic[topic] += 1
+    # each topic written while the run goes on arrives while it goes on (the /scene carries the
+    # whole desired path, so it is written when the run ends; /cosim/status only has the final line)
+    during = {channels[cid]["topic"] for cid, _, _, running in received if running}
+    assert set(log_channels) - {"/scene", "/cosim/status"} <= during, sorted(set(log_channels) - during)
+    # nothing of the paced run is lost by a client keeping up: the /plant messages all arrived
+    assert per_topic["/plant"] == sum(len(v) for (t, _), v in logged.items() if t == "/plant")
+
+
+def test_without_live_nothing_listens(fmu_dir, tmp_path):
+    psutil = pytest.importorskip("psutil")
+    proc = _start(["--set", "stop_time=1", "--out", str(tmp_path / "x.mcap"), "--realtime", "1",
+                   "--progress-lines"], fmu_dir)
+    try:
+        assert proc.stderr.readline().startswith("progress"), "the run did not start"
+        listening = [c for c in psutil.Process(proc.pid).net_connections(kind="inet") if c.status == "LISTEN"]
+        assert listening == []
+        proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == 0
+
+
+def test_live_on_a_taken_port_fails_before_the_run(fmu_dir, tmp_path):
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        out = tmp_path / "x.mcap"
+        proc = _start(["--set", "stop_time=1", "--out", str(out), "--live", str(port), "--progress-lines"], fmu_dir)
+        stdout, err = proc.communicate(timeout=30)
+    assert proc.returncode == 2
+    assert err.splitlines() == [f"scara-cosim: error: cannot serve on 127.0.0.1:{port}: Failed to bind port: "
+                                "Address already in use (os error 98)"]
+    assert stdout == "" and not out.exists() and not Path(str(out) + ".partial").exists()
+
+
+def test_live_needs_the_log(fmu_dir):
+    proc = _start(["--set", "stop_time=1", "--no-log", "--live", "0"], fmu_dir)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 2 and err.splitlines() == [
+        "scara-cosim: error: --live serves the log's topics: it cannot go with --no-log"]
