@@ -7,6 +7,10 @@ Foxglove plots ``/plant.q[0]``), a jsonschema per channel, and a
 publish_time = simulation time in integer ns (plus `epoch_ns`, recorded in the
 metadata).
 
+Live view: given a `live.LiveServer` (``run --live``), the log tees into it every
+channel it registers (same topic, schema name and JSON schema) and every message
+it writes (same bytes, same log time), so a client sees what the file gets.
+
 Crash safety: the writer flushes a chunk (to the operating system, not just
 Python's buffer) every `flush_every` messages and whenever the log's time has
 advanced `flush_every_ns` (0.1 s of simulated time) since the last flush, so a
