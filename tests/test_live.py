@@ -29,6 +29,8 @@ websockets = pytest.importorskip("websockets")
 
 from mcap.reader import make_reader  # noqa: E402
 
+from cosim.runtime.pacing import Pacer  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 SUBPROTOCOLS = ["foxglove.websocket.v1", "foxglove.sdk.v1"]
 
@@ -80,11 +82,13 @@ def test_live_serves_what_the_log_holds(fmu_dir, tmp_path):
     try:
         url = _live_url(proc)
         channels, received = asyncio.run(_watch(url, proc, time.monotonic() + 25))
-        _, err = proc.communicate(timeout=30)
+        stdout, err = proc.communicate(timeout=30)
     finally:
         proc.kill()
         proc.wait()
     assert proc.returncode == 0, err
+    # --realtime 1: 2 s simulated take at least 2 s
+    assert float(re.search(r"^wall time +([0-9.]+) s$", stdout, re.M).group(1)) >= 1.95, stdout
 
     with open(out, "rb") as f:
         reader = make_reader(f)
@@ -149,3 +153,21 @@ def test_live_needs_the_log(fmu_dir):
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 2 and err.splitlines() == [
         "scara-cosim: error: --live serves the log's topics: it cannot go with --no-log"]
+
+
+def test_pacer_holds_simulated_time_to_the_wall_clock():
+    pacer = Pacer(2.0, [5_000_000, 1_000_000, 20_000_000])
+    assert pacer.instances == {1}   # the instance with the smallest step
+    start = time.perf_counter()
+    for k in range(101):                      # 0.1 s simulated at factor 2: at least 0.05 s
+        pacer.on_values(1, 1_000_000 * k, None)
+    assert 0.05 <= time.perf_counter() - start < 1.0
+    with pytest.raises(ValueError):
+        Pacer(0, [1])
+
+
+def test_realtime_factor_must_be_positive(fmu_dir):
+    proc = _start(["--set", "stop_time=1", "--no-log", "--realtime", "0"], fmu_dir)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 2 and err.splitlines() == [
+        "scara-cosim: error: --realtime 0.0: the factor must be positive"]
