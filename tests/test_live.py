@@ -115,8 +115,11 @@ def test_live_serves_what_the_log_holds(fmu_dir, tmp_path):
     # whole desired path, so it is written when the run ends; /cosim/status only has the final line)
     during = {channels[cid]["topic"] for cid, _, _, running in received if running}
     assert set(log_channels) - {"/scene", "/cosim/status"} <= during, sorted(set(log_channels) - during)
-    # nothing of the paced run is lost by a client keeping up: the /plant messages all arrived
-    assert per_topic["/plant"] == sum(len(v) for (t, _), v in logged.items() if t == "/plant")
+    # nothing of the paced run is lost by a client keeping up: from the first /plant message it got
+    # on (the run does not wait for the client to subscribe), it got every one, in order
+    got = [log_time for cid, log_time, _, _ in received if channels[cid]["topic"] == "/plant"]
+    wrote = sorted(t for (topic, t), v in logged.items() if topic == "/plant")
+    assert got == wrote[wrote.index(got[0]):]
 
 
 def test_without_live_nothing_listens(fmu_dir, tmp_path):
