@@ -113,14 +113,19 @@ def _cmd_validate(args) -> int:
 
 def _cmd_plot(args) -> int:
     from .record.reader import read_run_log as read_log
-    from .analysis.plot import compare_figures, log_figures
+    from .analysis.plot import FigureOptions, compare_figures, log_figures
 
+    if args.dpi <= 0:
+        return _error(f"--dpi {args.dpi}: must be positive", EXIT_CONFIG)
+    if args.max_points < 0:
+        return _error(f"--max-points {args.max_points}: must be 0 (every sample) or more", EXIT_CONFIG)
+    options = FigureOptions(fmt=args.format, dpi=args.dpi, max_points=args.max_points)
     log = read_log(args.log)
     out = args.out or args.log.with_name(args.log.name.split(".")[0] + "-figures")
     try:
-        paths = log_figures(log, out)
+        paths = log_figures(log, out, options)
         if args.compare:
-            paths += compare_figures([log] + [read_log(p) for p in args.compare], out)
+            paths += compare_figures([log] + [read_log(p) for p in args.compare], out, options)
     except (KeyError, ValueError, IndexError, TypeError, ZeroDivisionError, OverflowError, AttributeError) as exc:
         # a log whose metadata is damaged (bad JSON, a step of 0 ns, ...)
         return _error(f"cannot plot {args.log}: {type(exc).__name__}: {exc}", EXIT_CONFIG)
@@ -313,11 +318,17 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--force", action="store_true", help="replace an existing --json REPORT")
     v.set_defaults(func=_cmd_validate)
 
-    f = sub.add_parser("plot", help="write PNG figures of a log (like the paper's figures 3-10)")
+    f = sub.add_parser("plot", help="write figures of a log (like the paper's figures 3-10)")
     f.add_argument("log", type=Path, help="an .mcap log")
     f.add_argument("--compare", action="append", type=Path, metavar="LOG",
-                   help="overlay this log's error norm and image path too; repeatable")
-    f.add_argument("--out", type=Path, metavar="DIR", help="folder for the PNGs (default: <log>-figures/)")
+                   help="overlay this log's features, errors, estimates, image and tool paths with LOG's "
+                        "(compare_*.FORMAT); repeatable")
+    f.add_argument("--out", type=Path, metavar="DIR", help="folder for the figures (default: <log>-figures/)")
+    f.add_argument("--format", choices=("png", "pdf", "svg"), default="png", help="file format (default png)")
+    f.add_argument("--dpi", type=int, default=110, help="resolution of PNG (and rasters in PDF/SVG); default 110")
+    f.add_argument("--max-points", type=int, default=4000, metavar="N",
+                   help="decimate each line to about N points keeping every bucket's min and max "
+                        "(default 4000; 0 draws every sample)")
     f.set_defaults(func=_cmd_plot)
 
     a = sub.add_parser("analyze", help="stability limit, margins and convergence rate of the vision loop",

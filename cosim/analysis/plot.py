@@ -1,15 +1,20 @@
-"""Figures from a log, like the paper's figures 3 to 10, as PNG files.
+"""Figures from a log, like the paper's figures 3 to 10 (PNG, PDF or SVG).
 
-Per log: image features against the desired ones, the image error norm, the
-vision estimates against the truth, the feature trajectory in the image plane,
-and with a compensator its velocity error and robot-parameter estimates.
-`compare_figures` overlays several logs (e.g. tracking on the kinematic robot,
-on the dynamic robot, and compensated). Everything comes from the log alone.
+Per log: image features against the desired ones, the image error (norm and components), the vision
+estimates against the truth, the feature trajectory in the image plane, the tool's Cartesian path
+against the target x_d, the joint positions and velocities, and with a compensator the norm of its
+velocity error and its robot-parameter estimates. `compare_figures` overlays several logs (e.g. tracking
+on the kinematic robot, on the dynamic robot, and compensated) in the same panels, as the paper's
+figures 3-10 overlay its cases. Everything comes from the log alone.
+
+Long logs are decimated per line to at most `max_points` points, keeping each bucket's minimum and
+maximum (`decimate`), so spikes survive and drawing stays fast.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -18,10 +23,52 @@ from ..geometry import CameraModel
 from ..record.reader import Log
 from ..roles import ROBOT_PARAMETERS
 
-__all__ = ["log_figures", "compare_figures"]
+__all__ = ["log_figures", "compare_figures", "decimate", "FigureOptions", "FORMATS",
+           "settled_index", "image_limits"]
 
 X_NAMES = ROBOT_PARAMETERS
 FEATURES = (("x1", "px"), ("y1", "px"), ("d_I", "px"))
+JOINTS = (("q1", "rad", "rad/s"), ("q2", "rad", "rad/s"), ("q3", "m", "m/s"))
+AXES = ("x", "y", "z")
+FORMATS = ("png", "pdf", "svg")
+SETTLE_FRACTION = 0.05     # the error-components panel is scaled from when |e| stays below 5 % of |e(0)|
+DESIRED = dict(color="k", ls="--", lw=1.3, zorder=5)   # desired/true values: on top, in black
+
+
+@dataclass(frozen=True)
+class FigureOptions:
+    fmt: str = "png"
+    dpi: int = 110
+    max_points: int = 4000    # per line; 0 draws every sample
+
+    def __post_init__(self):
+        if self.fmt not in FORMATS:
+            raise ValueError(f"figure format {self.fmt!r}: use one of {', '.join(FORMATS)}")
+        if self.dpi <= 0:
+            raise ValueError(f"dpi {self.dpi}: must be positive")
+
+
+def decimate(t: np.ndarray, y: np.ndarray, max_points: int = 4000) -> tuple[np.ndarray, np.ndarray]:
+    """At most about `max_points` samples of (t, y), keeping the minimum and maximum of every bucket of
+    samples (of each column, for a 2-D y) plus the first and last sample, in time order."""
+    t, y = np.asarray(t), np.asarray(y)
+    n = len(t)
+    if max_points <= 0 or n <= max_points:
+        return t, y
+    cols = y.reshape(n, -1)
+    buckets = max(1, max_points // (2 * cols.shape[1]))
+    size = -(-n // buckets)
+    full = n // size
+    keep = [np.array([0, n - 1])]
+    body = cols[:full * size].reshape(full, size, -1)
+    base = (np.arange(full) * size)[:, None]
+    keep += [(base + np.nanargmin(body, axis=1)).ravel(), (base + np.nanargmax(body, axis=1)).ravel()] \
+        if np.isfinite(body).any() else []
+    if full * size < n:
+        tail = cols[full * size:]
+        keep += [full * size + np.array([np.argmin(tail, axis=0), np.argmax(tail, axis=0)]).ravel()]
+    idx = np.unique(np.concatenate(keep))
+    return t[idx], y[idx]
 
 
 def _pyplot():
@@ -38,82 +85,71 @@ def _controller(log: Log) -> str:
     return name
 
 
+def _has(log: Log, instance: str | None) -> bool:
+    return instance is not None and log.channel(instance) is not None and len(log.channel(instance)) > 0
+
+
 def _camera(log: Log, vc: str) -> CameraModel | None:
     """The true camera whose features the controller `vc` receives, if the log says which."""
     found = log.source(vc, "s")
     return CameraModel.from_parameters(log.parameters(found[0])) if found else None
 
 
-def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    _pyplot().close(fig)
-    return path
+class _Figures:
+    """Draws and saves with one set of options."""
+
+    def __init__(self, out: Path, options: FigureOptions):
+        self.out, self.o = out, options
+
+    def line(self, ax, t, y, *args, **kw):
+        td, yd = decimate(t, y, self.o.max_points)
+        return ax.plot(td, yd, *args, **kw)
+
+    def save(self, fig, stem: str) -> Path:
+        path = self.out / f"{stem}.{self.o.fmt}"
+        fig.savefig(path, dpi=self.o.dpi, bbox_inches="tight")
+        _pyplot().close(fig)
+        return path
 
 
 def _title(log: Log) -> str:
     return f"{log.name}" + ("" if log.outcome == "complete" else f" ({log.outcome}, partial)")
 
 
-def features_figure(log: Log, out: Path) -> Path:
-    """Features s (camera) and s_d (desired) against time, one panel per feature (paper figs. 3, 6, 8)."""
-    plt = _pyplot()
-    vc = _controller(log)
-    t, ch = log.times_s(vc), log.channel(vc)
-    s, s_d = ch.array("s"), ch.array("s_d")
-    fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True)
-    for k, (ax, (name, unit)) in enumerate(zip(axes, FEATURES)):
-        ax.plot(t, s[:, k], label=f"{name} (measured)")
-        ax.plot(t, s_d[:, k], "--", label=f"{name} desired")
-        ax.set_ylabel(f"{name} ({unit})")
-        ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
-    axes[0].set_title(f"{_title(log)}: image features")
-    axes[-1].set_xlabel("time (s)")
-    return _save(fig, out / "features.png")
+def _legend_outside(ax, **kw):
+    """The legend right of the axes, never over the data."""
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, borderaxespad=0, **kw)
 
 
-def error_figure(log: Log, out: Path) -> Path:
-    """Image error: its norm on a log scale and its components (paper figs. 4, 7, 9)."""
-    plt = _pyplot()
-    vc = _controller(log)
-    t, e = log.times_s(vc), log.channel(vc).array("e")
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    norm = np.linalg.norm(e, axis=1)
-    a1.semilogy(t, np.maximum(norm, 1e-14), color="k", label="|e|")
-    a1.axhline(1.0, color="r", lw=0.8, ls=":", label="1 px")
-    a1.set_ylabel("|e| (px)")
-    a1.set_title(f"{_title(log)}: image error")
-    for k, (name, unit) in enumerate(FEATURES):
-        a2.plot(t, e[:, k], label=f"e_{name}")
-    a2.set_ylabel("e (px)")
-    a2.set_xlabel("time (s)")
-    for ax in (a1, a2):
-        ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
-    return _save(fig, out / "error.png")
+def settled_index(norm: np.ndarray, fraction: float = SETTLE_FRACTION) -> int:
+    """The first sample from which `norm` stays below `fraction` of its start (0 if it starts at zero
+    or does not end below it: then nothing is taken as the transient)."""
+    if not len(norm) or not np.isfinite(norm[0]) or norm[0] <= 0:
+        return 0
+    above = np.nonzero(~(norm < fraction * norm[0]))[0]
+    i = int(above[-1]) + 1
+    return i if i < len(norm) else 0
 
 
-def vision_estimates_figure(log: Log, out: Path) -> Path:
-    """theta_hat and alpha_hat against their true values (paper figs. 5, 10)."""
-    plt = _pyplot()
-    vc = _controller(log)
-    t, ch = log.times_s(vc), log.channel(vc)
-    truth = _camera(log, vc)
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    a1.plot(t, np.degrees(ch.array("theta_hat")), label="theta_hat")
-    a2.plot(t, ch.array("alpha_hat"), label="alpha_hat")
-    if truth:
-        a1.axhline(math.degrees(truth.theta), color="k", ls="--", lw=1, label="theta (true)")
-        a2.axhline(truth.alpha, color="k", ls="--", lw=1, label="alpha (true)")
-    a1.set_ylabel("theta (deg)")
-    a2.set_ylabel("alpha (px)")
-    a2.set_xlabel("time (s)")
-    a1.set_title(f"{_title(log)}: estimated vision parameters")
-    for ax in (a1, a2):
-        ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
-    return _save(fig, out / "vision_estimates.png")
+def _limits(values: np.ndarray, pad: float = 0.08) -> tuple[float, float]:
+    v = values[np.isfinite(values)]
+    if not len(v):
+        return -1.0, 1.0
+    lo, hi = float(v.min()), float(v.max())
+    span = hi - lo or max(abs(hi), 1e-9)
+    return lo - pad * span, hi + pad * span
+
+
+def image_limits(paths: list[np.ndarray], width: float, height: float) -> tuple[tuple, tuple]:
+    """(x limits, y limits) of the image plane holding the whole border and every point of `paths`;
+    y decreasing (image rows grow downwards)."""
+    pts = [np.asarray(p)[:, :2] for p in paths] + [np.array([[0.0, 0.0], [width, height]])]
+    allp = np.concatenate(pts)
+    allp = allp[np.isfinite(allp).all(axis=1)]
+    xlo, xhi = allp[:, 0].min(), allp[:, 0].max()
+    ylo, yhi = allp[:, 1].min(), allp[:, 1].max()
+    m = 0.04 * max(xhi - xlo, yhi - ylo)
+    return (xlo - m, xhi + m), (yhi + m, ylo - m)
 
 
 def _image_size(log: Log, vc: str) -> tuple[float, float]:
@@ -121,106 +157,381 @@ def _image_size(log: Log, vc: str) -> tuple[float, float]:
     return (float(camera.width), float(camera.height)) if camera else (640.0, 480.0)
 
 
-def _image_axes(ax, width, height):
-    ax.add_patch(_pyplot().Rectangle((0, 0), width, height, fill=False, ec="0.5", lw=1, ls="--"))
-    ax.set_xlim(-0.05 * width, 1.05 * width)
-    ax.set_ylim(1.05 * height, -0.05 * height)     # image rows grow downwards
+def _image_axes(ax, width, height, paths):
+    ax.add_patch(_pyplot().Rectangle((0, 0), width, height, fill=True, fc="0.96", ec="0.3", lw=1.2,
+                                     zorder=0, label=f"image border ({width:.0f} x {height:.0f})"))
+    xl, yl = image_limits(paths, width, height)
+    ax.set_xlim(*xl)
+    ax.set_ylim(*yl)
     ax.set_aspect("equal")
     ax.set_xlabel("x1 (px)")
     ax.set_ylabel("y1 (px)")
     ax.grid(alpha=0.3)
 
 
-def image_plane_figure(log: Log, out: Path) -> Path:
-    """The tool mark's path in the image against the desired path, inside the image border."""
+# ---------------------------------------------------------------------------------------- one log
+
+def features_figure(log: Log, f: _Figures) -> Path:
+    """Features s (camera) and s_d (desired) against time, one panel per feature (paper figs. 3, 6)."""
+    plt = _pyplot()
+    vc = _controller(log)
+    t, ch = log.times_s(vc), log.channel(vc)
+    s, s_d = ch.array("s"), ch.array("s_d")
+    fig, axes = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True)
+    for k, (ax, (name, unit)) in enumerate(zip(axes, FEATURES)):
+        f.line(ax, t, s[:, k], color="C0", lw=1.2, label=f"{name} (measured)")
+        f.line(ax, t, s_d[:, k], label=f"{name} desired", **DESIRED)
+        ax.set_ylabel(f"{name} ({unit})")
+        ax.grid(alpha=0.3)
+        _legend_outside(ax)
+    axes[0].set_title(f"{_title(log)}: image features")
+    axes[-1].set_xlabel("time (s)")
+    return f.save(fig, "features")
+
+
+def error_figure(log: Log, f: _Figures) -> Path:
+    """Image error: its norm on a log scale (paper figs. 4, 7) and its components, scaled to after the
+    start transient."""
+    plt = _pyplot()
+    vc = _controller(log)
+    t, e = log.times_s(vc), log.channel(vc).array("e")
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
+    norm = np.linalg.norm(e, axis=1)
+    f.line(a1, t, np.maximum(norm, 1e-14), color="k", label="|e|")
+    a1.set_yscale("log")
+    a1.axhline(1.0, color="r", lw=0.8, ls=":", label="1 px")
+    a1.set_ylabel("|e| (px)")
+    a1.set_title(f"{_title(log)}: image error")
+    for k, (name, unit) in enumerate(FEATURES):
+        f.line(a2, t, e[:, k], lw=1, label=f"e_{name}")
+    i0 = settled_index(norm)
+    a2.set_ylim(*_limits(e[i0:]))
+    a2.set_ylabel("e (px)")
+    a2.set_xlabel("time (s)")
+    if i0 > 0:
+        a1.axvline(t[i0], color="0.5", lw=0.8, ls="--")
+        a2.axvline(t[i0], color="0.5", lw=0.8, ls="--", label=f"t = {t[i0]:.2f} s")
+        a2.set_title(f"components, y scaled to t >= {t[i0]:.2f} s (|e| stays < {SETTLE_FRACTION:.0%} of "
+                     f"|e(0)| = {norm[0]:.0f} px); the start transient is clipped", fontsize=9)
+    else:
+        a2.set_title("components (full range)", fontsize=9)
+    for ax in (a1, a2):
+        ax.grid(alpha=0.3)
+        _legend_outside(ax)
+    return f.save(fig, "error")
+
+
+def vision_estimates_figure(log: Log, f: _Figures) -> Path:
+    """theta_hat and alpha_hat against their true values (paper figs. 5, 8)."""
+    plt = _pyplot()
+    vc = _controller(log)
+    t, ch = log.times_s(vc), log.channel(vc)
+    truth = _camera(log, vc)
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    f.line(a1, t, np.degrees(ch.array("theta_hat")), color="C0", label="theta_hat")
+    f.line(a2, t, ch.array("alpha_hat"), color="C0", label="alpha_hat")
+    if truth:
+        a1.axhline(math.degrees(truth.theta), label="theta (true)", **DESIRED)
+        a2.axhline(truth.alpha, label="alpha (true)", **DESIRED)
+    a1.set_ylabel("theta (deg)")
+    a2.set_ylabel("alpha (px)")
+    a2.set_xlabel("time (s)")
+    a1.set_title(f"{_title(log)}: estimated vision parameters")
+    for ax in (a1, a2):
+        ax.grid(alpha=0.3)
+        _legend_outside(ax)
+    return f.save(fig, "vision_estimates")
+
+
+def image_plane_figure(log: Log, f: _Figures) -> Path:
+    """The tool mark's path in the image against the desired path; the axes hold the whole path and
+    the image border, so a path that leaves the image is seen leaving it."""
     plt = _pyplot()
     vc = _controller(log)
     ch = log.channel(vc)
     s, s_d = ch.array("s"), ch.array("s_d")
-    fig, ax = plt.subplots(figsize=(8, 6.4))
-    _image_axes(ax, *_image_size(log, vc))
-    ax.plot(s_d[:, 0], s_d[:, 1], "--", color="C1", lw=1, label="desired")
-    ax.plot(*s_d[-1, :2], "*", color="C1", ms=12, label="desired at the end")
-    ax.plot(s[:, 0], s[:, 1], color="C0", lw=1, label="measured")
-    ax.plot(*s[0, :2], "o", color="C0", label="start")
-    ax.plot(*s[-1, :2], "x", color="C0", ms=9, label="end")
-    ax.set_title(f"{_title(log)}: image plane (dashed: 640 x 480 border)")
-    ax.legend(loc="best", fontsize=8)
-    return _save(fig, out / "image_plane.png")
+    w, h = _image_size(log, vc)
+    fig, ax = plt.subplots(figsize=(9, 6.4))
+    _image_axes(ax, w, h, [s, s_d])
+    sd, sdd = decimate(s[:, 0], s[:, 1:2], f.o.max_points)
+    ax.plot(sd, sdd[:, 0], color="C0", lw=1.2, label="measured")
+    dd, ddd = decimate(s_d[:, 0], s_d[:, 1:2], f.o.max_points)
+    ax.plot(dd, ddd[:, 0], label="desired", **DESIRED)
+    ax.plot(*s_d[-1, :2], "*", color="k", ms=12, zorder=6, label="desired at the end")
+    ax.plot(*s[0, :2], "o", color="C0", zorder=6, label="start")
+    ax.plot(*s[-1, :2], "X", color="C3", ms=9, zorder=6, label="end")
+    outside = ~((s[:, 0] >= 0) & (s[:, 0] <= w) & (s[:, 1] >= 0) & (s[:, 1] <= h))
+    note = f"; {outside.mean():.0%} of the samples outside the image" if outside.any() else ""
+    ax.set_title(f"{_title(log)}: image plane{note}")
+    _legend_outside(ax)
+    return f.save(fig, "image_plane")
 
 
-def velocity_error_figure(log: Log, out: Path, compensator: str) -> Path:
-    """The compensator's velocity error q' - q'_d per joint (the paper's speed-error figure)."""
+def _velocity_error(log: Log) -> tuple[np.ndarray, np.ndarray] | None:
+    """(t, q' - q'_d): the compensator's own error if there is one, else the plant's q' against the
+    visual controller's q'_d (interpolated onto the plant's times)."""
+    comp, plant, vc = log.roles.compensator, log.roles.plant, log.roles.visual_controller
+    if _has(log, comp):
+        return log.times_s(comp), log.channel(comp).array("q_dot_err")
+    if _has(log, plant) and _has(log, vc):
+        t, q_dot = log.times_s(plant), log.channel(plant).array("q_dot")
+        tv, qd = log.times_s(vc), log.channel(vc).array("q_dot_d")
+        return t, q_dot - np.column_stack([np.interp(t, tv, qd[:, k]) for k in range(qd.shape[1])])
+    return None
+
+
+def velocity_error_figure(log: Log, f: _Figures) -> Path:
+    """The norm of the velocity error |q' - q'_d| (paper fig. 9), and its components below."""
     plt = _pyplot()
-    t, err = log.times_s(compensator), log.channel(compensator).array("q_dot_err")
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    for k, unit in enumerate(("rad/s", "rad/s", "m/s")):
-        ax.plot(t, err[:, k], label=f"joint {k + 1} ({unit})")
-    ax.set_yscale("symlog", linthresh=0.01)
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("q' - q'_d")
-    ax.set_title(f"{_title(log)}: velocity error of the dynamic compensator")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
-    return _save(fig, out / "velocity_error.png")
+    t, err = _velocity_error(log)
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
+    f.line(a1, t, np.linalg.norm(err, axis=1), color="k", lw=1, label="|q'~|")
+    a1.set_ylabel("|q' - q'_d|  (rad/s, m/s mixed)")
+    a1.set_title(f"{_title(log)}: velocity error norm (as the paper's fig. 9)")
+    for k, (name, _, unit) in enumerate(JOINTS):
+        f.line(a2, t, err[:, k], lw=1, label=f"{name}' error ({unit})")
+    i0 = settled_index(np.linalg.norm(err, axis=1))
+    a2.set_ylim(*_limits(err[i0:]))
+    a2.set_title("components" + (f", y scaled to t >= {t[i0]:.2f} s (start transient clipped)" if i0 else ""),
+                 fontsize=9)
+    a2.set_xlabel("time (s)")
+    a2.set_ylabel("q' - q'_d")
+    for ax in (a1, a2):
+        ax.grid(alpha=0.3)
+        _legend_outside(ax)
+    return f.save(fig, "velocity_error")
 
 
-def robot_estimates_figure(log: Log, out: Path, compensator: str) -> Path:
-    """The compensator's estimates X_hat relative to the true robot parameters X."""
-    plt = _pyplot()
+def _true_x(log: Log, compensator: str) -> np.ndarray | None:
     plant = (log.source(compensator, "q") or (None,))[0]
-    t, X_hat = log.times_s(compensator), log.channel(compensator).array("X_hat")
-    X = np.array([float(log.parameter(plant, k)) for k in X_NAMES]) if plant else None
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    for k, name in enumerate(X_NAMES):
-        ax.plot(t, X_hat[:, k] / X[k] if X is not None else X_hat[:, k], label=name)
-    if X is not None:
-        ax.axhline(1.0, color="k", ls="--", lw=1, label="true value")
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("X_hat / X" if X is not None else "X_hat")
-    ax.set_title(f"{_title(log)}: estimated robot parameters")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=8, ncol=4)
-    return _save(fig, out / "robot_estimates.png")
+    try:
+        return np.array([float(log.parameter(plant, k)) for k in X_NAMES]) if plant else None
+    except KeyError:
+        return None
 
 
-def log_figures(log: Log, out: Path) -> list[Path]:
+def robot_estimates_figure(log: Log, f: _Figures) -> Path:
+    """The compensator's estimates X_hat, one panel per parameter, against the true X (paper fig. 10)."""
+    plt = _pyplot()
+    comp = log.roles.compensator
+    t, X_hat = log.times_s(comp), log.channel(comp).array("X_hat")
+    X = _true_x(log, comp)
+    fig, axes = plt.subplots(2, 3, figsize=(11, 5.5), sharex=True)
+    for k, (ax, name) in enumerate(zip(axes.flat, X_NAMES)):
+        f.line(ax, t, X_hat[:, k], color="C0", lw=1.2, label="X_hat")
+        if X is not None:
+            ax.axhline(X[k], label="X (true)", **DESIRED)
+            ax.set_title(f"{name}: end {X_hat[-1, k]:.4g}, true {X[k]:.4g}", fontsize=9)
+        else:
+            ax.set_title(name, fontsize=9)
+        ax.grid(alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    axes[0, -1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)
+    fig.suptitle(f"{_title(log)}: estimated robot parameters")
+    fig.tight_layout()
+    return f.save(fig, "robot_estimates")
+
+
+def tool_path_figure(log: Log, f: _Figures) -> Path:
+    """The tool position x (plant) against the target x_d, per axis, and |x - x_d|."""
+    plt = _pyplot()
+    plant, target = log.roles.plant, log.roles.target
+    t, x = log.times_s(plant), log.channel(plant).array("x")
+    fig, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
+    xd = None
+    if _has(log, target):
+        tt, xd_raw = log.times_s(target), log.channel(target).array("x_d")
+        xd = np.column_stack([np.interp(t, tt, xd_raw[:, k]) for k in range(3)])
+    for k, (ax, name) in enumerate(zip(axes, AXES)):
+        f.line(ax, t, x[:, k], color="C0", lw=1.2, label=f"{name} (tool)")
+        if xd is not None:
+            f.line(ax, t, xd[:, k], label=f"{name}_d (target)", **DESIRED)
+        ax.set_ylabel(f"{name} (m)")
+        ax.grid(alpha=0.3)
+        _legend_outside(ax)
+    if xd is not None:
+        f.line(axes[3], t, np.maximum(np.linalg.norm(x - xd, axis=1), 1e-9), color="C3", lw=1,
+               label="|x - x_d|")
+        axes[3].set_yscale("log")
+    axes[3].set_ylabel("|x - x_d| (m)")
+    axes[3].grid(alpha=0.3)
+    _legend_outside(axes[3])
+    axes[0].set_title(f"{_title(log)}: tool position (world frame) against the target")
+    axes[-1].set_xlabel("time (s)")
+    return f.save(fig, "tool_path")
+
+
+def joints_figure(log: Log, f: _Figures) -> Path:
+    """Joint positions q and velocities q' (with the commanded q'_d), one row per joint."""
+    plt = _pyplot()
+    plant, vc = log.roles.plant, log.roles.visual_controller
+    t, ch = log.times_s(plant), log.channel(plant)
+    q, q_dot = ch.array("q"), ch.array("q_dot")
+    qd = (log.times_s(vc), log.channel(vc).array("q_dot_d")) if _has(log, vc) else None
+    fig, axes = plt.subplots(3, 2, figsize=(12, 7.5), sharex=True)
+    for k, (name, u_pos, u_vel) in enumerate(JOINTS):
+        f.line(axes[k, 0], t, q[:, k], color="C0", lw=1.2, label=name)
+        axes[k, 0].set_ylabel(f"{name} ({u_pos})")
+        f.line(axes[k, 1], t, q_dot[:, k], color="C0", lw=1.2, label=f"{name}'")
+        if qd is not None:
+            f.line(axes[k, 1], qd[0], qd[1][:, k], label=f"{name}'_d (visual controller)",
+                   **{**DESIRED, "lw": 0.9})
+        axes[k, 1].set_ylabel(f"{name}' ({u_vel})")
+        for ax in axes[k]:
+            ax.grid(alpha=0.3)
+    axes[0, 1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    axes[0, 0].set_title("joint positions")
+    axes[0, 1].set_title("joint velocities")
+    fig.suptitle(f"{_title(log)}: joints")
+    fig.tight_layout()
+    return f.save(fig, "joints")
+
+
+def log_figures(log: Log, out: Path, options: FigureOptions | None = None) -> list[Path]:
     """Every figure that applies to `log`, written into the folder `out`."""
     out.mkdir(parents=True, exist_ok=True)
-    paths = [features_figure(log, out), error_figure(log, out), vision_estimates_figure(log, out),
-             image_plane_figure(log, out)]
-    comp = log.roles.compensator
-    if comp is not None and log.channel(comp) is not None and len(log.channel(comp)):
-        paths += [velocity_error_figure(log, out, comp), robot_estimates_figure(log, out, comp)]
+    f = _Figures(out, options or FigureOptions())
+    paths = [features_figure(log, f), error_figure(log, f), vision_estimates_figure(log, f),
+             image_plane_figure(log, f)]
+    if _has(log, log.roles.plant):
+        paths += [tool_path_figure(log, f), joints_figure(log, f)]
+    if _has(log, log.roles.compensator):
+        paths += [velocity_error_figure(log, f), robot_estimates_figure(log, f)]
     return paths
 
 
-def compare_figures(logs: list[Log], out: Path) -> list[Path]:
-    """Error norms and image-plane paths of several logs overlaid (the paper's discussion of figs. 6-9)."""
+# ------------------------------------------------------------------------------------ several logs
+
+def _colors(n):
+    return [f"C{k % 10}" for k in range(n)]
+
+
+def compare_figures(logs: list[Log], out: Path, options: FigureOptions | None = None) -> list[Path]:
+    """Several logs overlaid in the same panels as the per-log figures (the paper's figs. 3-10 show
+    the kinematic, dynamic and compensated cases together): features, error norm, vision estimates,
+    image plane, tool path, and where available velocity error norm and robot estimates."""
     plt = _pyplot()
     out.mkdir(parents=True, exist_ok=True)
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    for log in logs:
-        vc = _controller(log)
+    f = _Figures(out, options or FigureOptions())
+    vcs = [_controller(log) for log in logs]
+    colors = _colors(len(logs))
+    first, vc0 = logs[0], vcs[0]
+    t0 = first.times_s(vc0)
+    paths = []
+
+    fig, axes = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True)
+    for k, (ax, (name, unit)) in enumerate(zip(axes, FEATURES)):
+        for log, vc, c in zip(logs, vcs, colors):
+            f.line(ax, log.times_s(vc), log.channel(vc).array("s")[:, k], color=c, lw=1, label=_title(log))
+        f.line(ax, t0, first.channel(vc0).array("s_d")[:, k], label=f"desired ({first.name})", **DESIRED)
+        ax.set_ylabel(f"{name} ({unit})")
+        ax.grid(alpha=0.3)
+    _legend_outside(axes[0])
+    axes[0].set_title("image features")
+    axes[-1].set_xlabel("time (s)")
+    paths.append(f.save(fig, "compare_features"))
+
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    for log, vc, c in zip(logs, vcs, colors):
         norm = np.linalg.norm(log.channel(vc).array("e"), axis=1)
-        ax.semilogy(log.times_s(vc), np.maximum(norm, 1e-14), lw=1, label=_title(log))
+        f.line(ax, log.times_s(vc), np.maximum(norm, 1e-14), color=c, lw=1, label=_title(log))
+    ax.set_yscale("log")
     ax.axhline(1.0, color="r", lw=0.8, ls=":", label="1 px")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("|e| (px)")
     ax.set_title("image error norm")
     ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
-    paths = [_save(fig, out / "compare_error.png")]
+    _legend_outside(ax)
+    paths.append(f.save(fig, "compare_error"))
 
-    fig, ax = plt.subplots(figsize=(8, 6.4))
-    first = logs[0]
-    _image_axes(ax, *_image_size(first, _controller(first)))
-    s_d = first.channel(_controller(first)).array("s_d")
-    ax.plot(s_d[:, 0], s_d[:, 1], "--", color="k", lw=1, label=f"desired ({first.name})")
-    for log in logs:
-        s = log.channel(_controller(log)).array("s")
-        ax.plot(s[:, 0], s[:, 1], lw=1, label=_title(log))
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    truths = []
+    for log, vc, c in zip(logs, vcs, colors):
+        t, ch = log.times_s(vc), log.channel(vc)
+        f.line(a1, t, np.degrees(ch.array("theta_hat")), color=c, lw=1, label=_title(log))
+        f.line(a2, t, ch.array("alpha_hat"), color=c, lw=1, label=_title(log))
+        truth = _camera(log, vc)
+        if truth and (truth.theta, truth.alpha) not in truths:
+            truths.append((truth.theta, truth.alpha))
+            a1.axhline(math.degrees(truth.theta), label=f"true ({log.name})", **DESIRED)
+            a2.axhline(truth.alpha, label=f"true ({log.name})", **DESIRED)
+    a1.set_ylabel("theta (deg)")
+    a2.set_ylabel("alpha (px)")
+    a2.set_xlabel("time (s)")
+    a1.set_title("estimated vision parameters")
+    for ax in (a1, a2):
+        ax.grid(alpha=0.3)
+    _legend_outside(a1)
+    paths.append(f.save(fig, "compare_vision_estimates"))
+
+    fig, ax = plt.subplots(figsize=(9, 6.4))
+    s_all = [log.channel(vc).array("s") for log, vc in zip(logs, vcs)]
+    s_d = first.channel(vc0).array("s_d")
+    _image_axes(ax, *_image_size(first, vc0), s_all + [s_d])
+    for log, s, c in zip(logs, s_all, colors):
+        xs, ys = decimate(s[:, 0], s[:, 1:2], f.o.max_points)
+        ax.plot(xs, ys[:, 0], color=c, lw=1, label=_title(log))
+    xs, ys = decimate(s_d[:, 0], s_d[:, 1:2], f.o.max_points)
+    ax.plot(xs, ys[:, 0], label=f"desired ({first.name})", **DESIRED)
     ax.set_title("image plane")
-    ax.legend(loc="best", fontsize=8)
-    paths.append(_save(fig, out / "compare_image_plane.png"))
+    _legend_outside(ax)
+    paths.append(f.save(fig, "compare_image_plane"))
+
+    with_plant = [(log, c) for log, c in zip(logs, colors) if _has(log, log.roles.plant)]
+    if with_plant:
+        fig, axes = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True)
+        for log, c in with_plant:
+            x = log.channel(log.roles.plant).array("x")
+            for k, ax in enumerate(axes):
+                f.line(ax, log.times_s(log.roles.plant), x[:, k], color=c, lw=1, label=_title(log))
+        ref = next((log for log, _ in with_plant if _has(log, log.roles.target)), None)
+        if ref is not None:
+            xd = ref.channel(ref.roles.target).array("x_d")
+            for k, ax in enumerate(axes):
+                f.line(ax, ref.times_s(ref.roles.target), xd[:, k], label=f"x_d ({ref.name})", **DESIRED)
+        for ax, name in zip(axes, AXES):
+            ax.set_ylabel(f"{name} (m)")
+            ax.grid(alpha=0.3)
+        _legend_outside(axes[0])
+        axes[0].set_title("tool position against the target")
+        axes[-1].set_xlabel("time (s)")
+        paths.append(f.save(fig, "compare_tool_path"))
+
+        vel = [(log, c, _velocity_error(log)) for log, c in with_plant]
+        vel = [(log, c, v) for log, c, v in vel if v is not None]
+        if vel:
+            fig, ax = plt.subplots(figsize=(9, 4.5))
+            for log, c, (t, err) in vel:
+                f.line(ax, t, np.linalg.norm(err, axis=1), color=c, lw=1, label=_title(log))
+            ax.set_xlabel("time (s)")
+            ax.set_ylabel("|q' - q'_d|  (rad/s, m/s mixed)")
+            ax.set_title("velocity error norm (paper fig. 9)")
+            ax.grid(alpha=0.3)
+            _legend_outside(ax)
+            paths.append(f.save(fig, "compare_velocity_error"))
+
+    comps = [(log, c) for log, c in zip(logs, colors) if _has(log, log.roles.compensator)]
+    if comps:
+        fig, axes = plt.subplots(2, 3, figsize=(11, 5.5), sharex=True)
+        shown = set()
+        for log, c in comps:
+            comp = log.roles.compensator
+            t, X_hat = log.times_s(comp), log.channel(comp).array("X_hat")
+            X = _true_x(log, comp)
+            for k, (ax, name) in enumerate(zip(axes.flat, X_NAMES)):
+                f.line(ax, t, X_hat[:, k], color=c, lw=1, label=_title(log))
+                if X is not None and (k, X[k]) not in shown:
+                    shown.add((k, X[k]))
+                    ax.axhline(X[k], label="X (true)", **DESIRED)
+                ax.set_title(name, fontsize=9)
+                ax.grid(alpha=0.3)
+        for ax in axes[-1]:
+            ax.set_xlabel("time (s)")
+        axes[0, -1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)
+        fig.suptitle("estimated robot parameters")
+        fig.tight_layout()
+        paths.append(f.save(fig, "compare_robot_estimates"))
     return paths
