@@ -122,11 +122,13 @@ def _legend_outside(ax, **kw):
 
 
 def settled_index(norm: np.ndarray, fraction: float = SETTLE_FRACTION) -> int:
-    """The first sample from which `norm` stays below `fraction` of its start (0 if it starts at zero
-    or does not end below it: then nothing is taken as the transient)."""
-    if not len(norm) or not np.isfinite(norm[0]) or norm[0] <= 0:
+    """The first sample from which `norm` stays below `fraction` of its peak (|e(0)| for an error that
+    starts at its largest); 0 if it is all zero or does not end below that: nothing is then taken as
+    the transient."""
+    peak = float(np.nanmax(norm)) if len(norm) and np.isfinite(norm).any() else 0.0
+    if peak <= 0 or not np.isfinite(peak):
         return 0
-    above = np.nonzero(~(norm < fraction * norm[0]))[0]
+    above = np.nonzero(~(norm < fraction * peak))[0]
     i = int(above[-1]) + 1
     return i if i < len(norm) else 0
 
@@ -212,7 +214,7 @@ def error_figure(log: Log, f: _Figures) -> Path:
         a1.axvline(t[i0], color="0.5", lw=0.8, ls="--")
         a2.axvline(t[i0], color="0.5", lw=0.8, ls="--", label=f"t = {t[i0]:.2f} s")
         a2.set_title(f"components, y scaled to t >= {t[i0]:.2f} s (|e| stays < {SETTLE_FRACTION:.0%} of "
-                     f"|e(0)| = {norm[0]:.0f} px); the start transient is clipped", fontsize=9)
+                     f"its peak {np.nanmax(norm):.0f} px); the start transient is clipped", fontsize=9)
     else:
         a2.set_title("components (full range)", fontsize=9)
     for ax in (a1, a2):
@@ -285,14 +287,16 @@ def velocity_error_figure(log: Log, f: _Figures) -> Path:
     plt = _pyplot()
     t, err = _velocity_error(log)
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
-    f.line(a1, t, np.linalg.norm(err, axis=1), color="k", lw=1, label="|q'~|")
+    f.line(a1, t, np.maximum(np.linalg.norm(err, axis=1), 1e-12), color="k", lw=1, label="|q'~|")
+    a1.set_yscale("log")
     a1.set_ylabel("|q' - q'_d|  (rad/s, m/s mixed)")
     a1.set_title(f"{_title(log)}: velocity error norm (as the paper's fig. 9)")
     for k, (name, _, unit) in enumerate(JOINTS):
         f.line(a2, t, err[:, k], lw=1, label=f"{name}' error ({unit})")
     i0 = settled_index(np.linalg.norm(err, axis=1))
     a2.set_ylim(*_limits(err[i0:]))
-    a2.set_title("components" + (f", y scaled to t >= {t[i0]:.2f} s (start transient clipped)" if i0 else ""),
+    a2.set_title("components" + (f", y scaled to t >= {t[i0]:.2f} s (|q'~| stays < "
+                                f"{SETTLE_FRACTION:.0%} of its peak; start transient clipped)" if i0 else ""),
                  fontsize=9)
     a2.set_xlabel("time (s)")
     a2.set_ylabel("q' - q'_d")
@@ -505,7 +509,9 @@ def compare_figures(logs: list[Log], out: Path, options: FigureOptions | None = 
         if vel:
             fig, ax = plt.subplots(figsize=(9, 4.5))
             for log, c, (t, err) in vel:
-                f.line(ax, t, np.linalg.norm(err, axis=1), color=c, lw=1, label=_title(log))
+                f.line(ax, t, np.maximum(np.linalg.norm(err, axis=1), 1e-12), color=c, lw=1,
+                       label=_title(log))
+            ax.set_yscale("log")
             ax.set_xlabel("time (s)")
             ax.set_ylabel("|q' - q'_d|  (rad/s, m/s mixed)")
             ax.set_title("velocity error norm (paper fig. 9)")
