@@ -1,20 +1,23 @@
-"""Figures: every shipped log gives its PNGs, and they show the logged data."""
+"""Figures: every shipped log gives its PNGs, and they show the logged data; PDF and SVG open; the
+image plane holds the whole path; decimation keeps the extremes."""
 
 import os
+import shutil
 import subprocess
 import sys
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from cosim.analysis.plot import compare_figures, log_figures
+from cosim.analysis.plot import FigureOptions, compare_figures, decimate, image_limits, log_figures, settled_index
 from cosim.run import RunOptions, run_scenario
 from cosim.system.scenario import load_scenario, shipped_scenarios
 
 REPO = Path(__file__).resolve().parent.parent
-BASIC = {"features.png", "error.png", "vision_estimates.png", "image_plane.png"}
+BASIC = {"features.png", "error.png", "vision_estimates.png", "image_plane.png", "tool_path.png", "joints.png"}
 WITH_COMPENSATOR = BASIC | {"velocity_error.png", "robot_estimates.png"}
 # the default run draws the tracking logs (the other tests here read them anyway): with and without the
 # compensator's figures; every other shipped log's figures are a slow test
@@ -59,11 +62,18 @@ def test_figures_change_with_the_data(figures):
 def test_compare_overlays_several_logs(paper_logs, tmp_path):
     logs = [paper_logs[n].log for n in ("tracking-kinematic", "tracking-dynamic", "tracking-compensated")]
     paths = compare_figures(logs, tmp_path)
-    assert {p.name for p in paths} == {"compare_error.png", "compare_image_plane.png"}
+    names = ["compare_features", "compare_error", "compare_vision_estimates", "compare_image_plane",
+             "compare_tool_path", "compare_velocity_error", "compare_robot_estimates"]
+    assert [p.name for p in paths] == [n + ".png" for n in names]
+    for p in paths:
+        assert _is_picture(p), p
     single = compare_figures(logs[:1], tmp_path / "one")
+    # the kinematic log alone has no compensator: no robot estimates
+    assert [p.name for p in single] == [p.name for p in paths[:-1]]
     # three curves draw more ink than one
     ink = lambda p: float((imread(p)[..., :3].mean(axis=2) < 0.9).mean())  # noqa: E731
-    assert ink(paths[0]) > 1.2 * ink(single[0])
+    for many, one in zip(paths[:-1], single[:-1]):
+        assert ink(many) > 1.05 * ink(one), many.name
 
 
 def test_cli_plot(fmu_dir, tmp_path):
@@ -76,7 +86,97 @@ def test_cli_plot(fmu_dir, tmp_path):
                         "--out", str(tmp_path / "fig")],
                        capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr
-    assert len(r.stdout.split()) == 8 and all(Path(p).is_file() for p in r.stdout.split())
+    # 8 figures of the compensated log, 7 overlays
+    assert len(r.stdout.split()) == 15 and all(Path(p).is_file() for p in r.stdout.split())
     bad = subprocess.run([sys.executable, "-m", "cosim", "plot", str(tmp_path / "missing.mcap")],
                          capture_output=True, text=True, env=env)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
+
+
+def test_cli_plot_formats_and_options(fmu_dir, tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    log = run_scenario(load_scenario("tracking-dynamic", ["stop_time=0.3"], fmu_dir=fmu_dir),
+                       RunOptions(output=tmp_path / "t.mcap")).log_path
+    r = subprocess.run([sys.executable, "-m", "cosim", "plot", str(log), "--format", "svg", "--dpi", "50",
+                        "--max-points", "500", "--out", str(tmp_path / "svg")], capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() and all(p.endswith(".svg") and Path(p).is_file() for p in r.stdout.split())
+    for bad in (["--format", "gif"], ["--dpi", "0"], ["--max-points", "-1"]):
+        b = subprocess.run([sys.executable, "-m", "cosim", "plot", str(log), *bad, "--out", str(tmp_path / "x")],
+                           capture_output=True, text=True, env=env)
+        assert b.returncode == 2 and "Traceback" not in b.stderr, bad
+
+
+@pytest.fixture(scope="module")
+def short_log(fmu_dir, tmp_path_factory):
+    """A 0.5 s compensated run: every kind of figure, quickly."""
+    out = tmp_path_factory.mktemp("short")
+    from cosim.record.reader import read_log
+    return read_log(run_scenario(load_scenario("tracking-compensated", ["stop_time=0.5"], fmu_dir=fmu_dir),
+                                 RunOptions(output=out / "short.mcap")).log_path)
+
+
+def test_pdf_figures_render(short_log, tmp_path):
+    if shutil.which("pdftoppm") is None:
+        if os.environ.get("SCARA_COSIM_CI") == "1":
+            pytest.fail("pdftoppm (Debian poppler-utils) is needed to open the PDF figures")
+        pytest.skip("pdftoppm (poppler-utils) is not installed")
+    paths = log_figures(short_log, tmp_path, FigureOptions(fmt="pdf", dpi=72))
+    assert {p.name for p in paths} == {n.replace(".png", ".pdf") for n in WITH_COMPENSATOR}
+    for p in paths:
+        assert p.read_bytes()[:5] == b"%PDF-", p
+        png = tmp_path / p.stem
+        subprocess.run(["pdftoppm", "-png", "-r", "60", "-singlefile", str(p), str(png)], check=True)
+        assert _is_picture(png.with_suffix(".png")), p
+
+
+def test_svg_figures_parse(short_log, tmp_path):
+    paths = log_figures(short_log, tmp_path, FigureOptions(fmt="svg"))
+    assert {p.name for p in paths} == {n.replace(".png", ".svg") for n in WITH_COMPENSATOR}
+    for p in paths:
+        root = ET.parse(p).getroot()
+        assert root.tag.endswith("svg"), p
+        assert len(root.findall(".//{http://www.w3.org/2000/svg}path")) > 20, p
+
+
+def test_figure_options_are_checked():
+    with pytest.raises(ValueError):
+        FigureOptions(fmt="gif")
+    with pytest.raises(ValueError):
+        FigureOptions(dpi=0)
+
+
+def test_image_axes_hold_every_path_point(paper_logs):
+    # a path leaving the image (as positioning-dynamic's, which reaches y1 = 668 px) and a real log's
+    leaving = np.array([[150.0, 145.0], [440.0, 668.0], [700.0, -30.0], [-12.0, 300.0]])
+    logs = [leaving] + [paper_logs["tracking-dynamic"].log.channel("visual_controller").array(k)
+                        for k in ("s", "s_d")]
+    for path in logs:
+        (x0, x1), (y_bottom, y_top) = image_limits([path], 640, 480)
+        assert y_bottom > y_top      # rows grow downwards
+        assert x0 <= path[:, 0].min() and path[:, 0].max() <= x1
+        assert y_top <= path[:, 1].min() and path[:, 1].max() <= y_bottom
+        assert x0 <= 0 and x1 >= 640 and y_top <= 0 and y_bottom >= 480     # the border too
+
+
+def test_decimation_keeps_the_extremes():
+    rng = np.random.default_rng(1)
+    t = np.linspace(0, 60, 600_001)
+    y = np.column_stack([np.sin(t) + 0.01 * rng.standard_normal(len(t)), np.cos(3 * t)])
+    y[123_457, 0], y[400_001, 0], y[7, 1] = 9.0, -7.0, 5.0      # single-sample spikes
+    td, yd = decimate(t, y, 2000)
+    assert len(td) <= 2100 and np.all(np.diff(td) > 0)
+    assert td[0] == t[0] and td[-1] == t[-1]
+    for k in range(2):
+        assert yd[:, k].max() == y[:, k].max() and yd[:, k].min() == y[:, k].min()
+    one_t, one = decimate(t, y[:, 0], 1000)
+    assert one.max() == 9.0 and one.min() == -7.0 and len(one) <= 1100
+    assert decimate(t[:50], y[:50], 2000)[0] is not None and len(decimate(t[:50], y[:50], 2000)[0]) == 50
+
+
+def test_settled_index():
+    t = np.linspace(0, 10, 1001)
+    norm = 100 * np.exp(-t) * np.abs(np.cos(5 * t)) + 0.1     # dips below 5 % while still ringing
+    i = settled_index(norm, 0.05)
+    assert np.all(norm[i:] < 5) and norm[i - 1] >= 5 and norm[np.argmax(norm < 5)] < 5 and np.argmax(norm < 5) < i
+    assert settled_index(np.zeros(10)) == 0 and settled_index(np.ones(10)) == 0
