@@ -270,15 +270,21 @@ def image_plane_figure(log: Log, f: _Figures) -> Path:
 
 
 def _velocity_error(log: Log) -> tuple[np.ndarray, np.ndarray] | None:
-    """(t, q' - q'_d): the compensator's own error if there is one, else the plant's q' against the
-    visual controller's q'_d (interpolated onto the plant's times)."""
+    """(t, q' - q'_d): the compensator's own error if there is one; else the plant's q' against the
+    q'_d it received (its input q_dot_ref, logged with it: the visual controller's q'_d as the
+    co-simulation delivered it, so a step of transport delay is not counted as error); else against
+    the visual controller's q'_d interpolated onto the plant's times."""
     comp, plant, vc = log.roles.compensator, log.roles.plant, log.roles.visual_controller
     if _has(log, comp):
         return log.times_s(comp), log.channel(comp).array("q_dot_err")
-    if _has(log, plant) and _has(log, vc):
-        t, q_dot = log.times_s(plant), log.channel(plant).array("q_dot")
+    if not _has(log, plant):
+        return None
+    t, ch = log.times_s(plant), log.channel(plant)
+    if "q_dot_ref" in ch.messages[0]:
+        return t, ch.array("q_dot") - ch.array("q_dot_ref")
+    if _has(log, vc):
         tv, qd = log.times_s(vc), log.channel(vc).array("q_dot_d")
-        return t, q_dot - np.column_stack([np.interp(t, tv, qd[:, k]) for k in range(qd.shape[1])])
+        return t, ch.array("q_dot") - np.column_stack([np.interp(t, tv, qd[:, k]) for k in range(qd.shape[1])])
     return None
 
 
