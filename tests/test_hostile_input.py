@@ -100,7 +100,7 @@ def _step_zero(records):
     _set("scenario", "as_run", '{"validation": 3}'),
 ], ids=["as_run-json", "instances-json", "step-0", "stop-overflow", "instances-int", "parameters-list",
         "validation-int"])
-@pytest.mark.parametrize("command", ["validate", "plot"])
+@pytest.mark.parametrize("command", ["validate", pytest.param("plot", marks=pytest.mark.slow)])
 def test_damaged_metadata_never_gives_a_traceback(fmu_dir, short_log, tmp_path, change, command):
     path = _damaged(short_log, tmp_path, change)
     args = [command, str(path)] + (["--out", str(tmp_path / "figs")] if command == "plot" else [])

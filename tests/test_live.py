@@ -31,6 +31,9 @@ from mcap.reader import make_reader  # noqa: E402
 
 from cosim.runtime.pacing import Pacer  # noqa: E402
 
+# a paced 2 s run served over WebSocket to a client: CI runs it (slow)
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 SUBPROTOCOLS = ["foxglove.websocket.v1", "foxglove.sdk.v1"]
 

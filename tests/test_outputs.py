@@ -23,6 +23,9 @@ from cosim.run import default_log_path
 from cosim.system.scenario import load_scenario
 from logread import counted_messages, outcome_record
 
+# many concurrent runs, a SIGKILLed run and its recovery: subprocesses each; CI runs them (slow)
+pytestmark = pytest.mark.slow
+
 REPO = Path(__file__).resolve().parents[1]
 SHORT = ["--set", "stop_time=0.2", "--no-foxglove"]
 PLANT_POINTS = 201   # /plant messages of a complete 0.2 s run (1 ms steps, both ends)

@@ -174,6 +174,7 @@ def test_every_validate_reads_logs_made_before_it():
             assert logs and all(log in made for log in logs), c
 
 
+@pytest.mark.slow
 def test_readme_commands_run_in_bash(readme_runs):
     if "bash" not in readme_runs:
         pytest.skip("bash is not installed")
@@ -189,6 +190,7 @@ def test_readme_commands_run_in_bash(readme_runs):
     assert not failures, f"{len(failures)} README command(s) failed in bash:\n" + "\n".join(failures)
 
 
+@pytest.mark.slow
 def test_readme_commands_run_in_zsh(readme_runs):
     if "zsh" not in readme_runs:
         if _zsh_required():

@@ -61,6 +61,7 @@ def test_a_grid_study_has_one_row_per_combination_with_its_factors_and_metrics(i
     assert wild["diverged"].all() and wild["error"].notna().all()
 
 
+@pytest.mark.slow
 def test_a_dask_cluster_of_two_workers_gives_the_in_process_table(in_process_table, tmp_path):
     result = run_study(write(tmp_path, SMALL), StudyOptions(out=tmp_path / "out", workers=2))
     a, b = in_process_table.table.drop(columns=VARYING), result.table.drop(columns=VARYING)
@@ -164,6 +165,7 @@ def test_a_bad_study_file_is_one_line_naming_file_and_key_exit_2_and_nothing_run
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_an_unreachable_scheduler_is_exit_2_and_nothing_run(tmp_path, capsys):
     study = write(tmp_path, 'scenario = "positioning-kinematic"\n[factors]\n"camera.delay_frames" = [0]\n')
     assert main(["sweep", str(study), "--out", str(tmp_path / "out"), "--scheduler", "tcp://127.0.0.1:9"]) == 2
@@ -181,6 +183,7 @@ lambda = {keys = ["visual_controller.lambda[1]", "visual_controller.lambda[2]", 
 """
 
 
+@pytest.mark.slow
 def test_killing_a_worker_mid_study_loses_no_row(tmp_path):
     from dask.distributed import Client, LocalCluster
 
@@ -207,7 +210,8 @@ def _default_stop_signals():
         signal.signal(s, signal.SIG_DFL)
 
 
-@pytest.mark.parametrize("sig, runner", [(signal.SIGTERM, ["--in-process"]), (signal.SIGINT, ["--workers", "2"])],
+@pytest.mark.parametrize("sig, runner", [(signal.SIGTERM, ["--in-process"]),
+                                         pytest.param(signal.SIGINT, ["--workers", "2"], marks=pytest.mark.slow)],
                          ids=["sigterm-in-process", "ctrl-c-on-dask"])
 def test_a_signal_keeps_every_finished_row_and_says_how_to_resume(sig, runner, tmp_path):
     study = write(tmp_path, SLOWER)

@@ -319,6 +319,7 @@ def cli(*args):
                           text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
 
 
+@pytest.mark.slow
 def test_cli_validate_table_json_and_exit_codes(paper_logs, short_logs, tmp_path):
     log = path_of(paper_logs, "tracking-compensated")
     ok = cli("validate", log, "--compare", path_of(paper_logs, "tracking-dynamic"),
