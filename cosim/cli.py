@@ -222,7 +222,7 @@ def _write_exclusive(out: Path, force: bool, write) -> Path:
     """`write(path)` into ``<out>.partial``, created exclusively, then published as `out`
     (never replacing a file there unless `force`: `record.files`)."""
     from .errors import ConfigError
-    from .record.files import check_free, create_exclusive, publish
+    from .record.files import check_free, create_exclusive, discard, publish
 
     check_free(out, force)
     tmp = out.with_name(out.name + ".partial")
@@ -234,10 +234,7 @@ def _write_exclusive(out: Path, force: bool, write) -> Path:
         write(tmp)
         publish(tmp, out, force)
     except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
+        discard(tmp)
         raise
     return out
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from ..errors import UserError
 
-__all__ = ["OutputTaken", "create_exclusive", "publish", "check_free", "write_new"]
+__all__ = ["OutputTaken", "create_exclusive", "publish", "check_free", "write_new", "discard"]
 
 _FLAGS = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
 
@@ -78,8 +78,13 @@ def write_new(path: Path, data: bytes, force: bool = False) -> None:
             f.write(data)
         publish(tmp, path, force)
     except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
+        discard(tmp)
         raise
+
+
+def discard(tmp: Path) -> None:
+    """Remove a temporary output that will not be published; one already gone is fine."""
+    try:
+        os.unlink(tmp)
+    except OSError:
+        pass

@@ -12,7 +12,6 @@ with "killed at t = ... s".
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,7 +21,7 @@ from mcap.writer import CompressionType, Writer
 
 from .. import __version__
 from ..errors import LogError
-from .files import check_free, create_exclusive, publish
+from .files import check_free, create_exclusive, discard, publish
 from .mcap_log import PROFILE
 
 __all__ = ["Recovered", "recover_log", "recovered_path"]
@@ -128,9 +127,6 @@ def recover_log(log: str | Path, out: str | Path | None = None) -> Recovered:
             writer.finish()
         publish(tmp, out)
     except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
+        discard(tmp)
         raise
     return Recovered(out, n, end_ns, tear)
