@@ -258,6 +258,7 @@ def run_study(study: Study | str | Path, options: StudyOptions = StudyOptions())
         signal.signal(signal.SIGTERM, on_term)
     except ValueError:              # not the main thread: leave signals alone
         previous = None
+    each = None
     try:
         (out / PARTS).mkdir(parents=True, exist_ok=True)
         if options.logs:
@@ -283,6 +284,8 @@ def run_study(study: Study | str | Path, options: StudyOptions = StudyOptions())
                 signal.signal(signal.SIGTERM, previous)
             except ValueError:
                 pass
+        if each is not None:
+            each.close()    # cancels the rows still on Dask while the client can still do it
         if client is not None:
             client.close()
         if cluster is not None:
