@@ -194,8 +194,10 @@ def _dask_client(options: StudyOptions, study: Study):
     except ValueError:          # not the main thread
         previous = None
     try:
+        # run_row never raises (a row says its error), so Dask's own logs are only shutdown noise, such as
+        # workers' heartbeats to a scheduler already gone after Ctrl-C: keep only the critical ones
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                               silence_logs=logging.ERROR)
+                               silence_logs=logging.CRITICAL)
     finally:
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
