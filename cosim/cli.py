@@ -69,7 +69,7 @@ def _cmd_run(args) -> int:
     interactive = sys.stderr.isatty() and not os.environ.get("CI") and not args.quiet
     progress = _Progress(scenario.system.stop_ns, interactive, lines=args.progress_lines)
     options = RunOptions(output=args.out, log=not args.no_log, debug_logging=args.debug_logging, force=args.force,
-                         realtime=args.realtime)
+                         realtime=args.realtime, engine=args.engine)
     if args.realtime is not None and not args.realtime > 0:
         return _error(f"--realtime {args.realtime}: the factor must be positive", EXIT_CONFIG)
     if args.live is not None:
@@ -314,6 +314,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="report progress as plain lines on stderr ('progress t = 1.500 s  2.5 %%', every 500 "
                         "base steps), even when stderr is not a terminal; for scripts")
     r.add_argument("--debug-logging", action="store_true", help="turn on the FMUs' debug logging")
+    r.add_argument("--engine", choices=("auto", "python", "compiled"), default="auto",
+                   help="the master: compiled tick executor or Python (default auto: compiled when it can run "
+                        "the components; docs/engines.md)")
     r.add_argument("--fmu-dir", type=Path, help="where built FMUs live (default: fmus/ in a source checkout, else a per-user cache; see docs/fmus.md)")
     r.add_argument("--fmi", type=int, choices=(2, 3),
                    help="run the components' FMI 2.0 or 3.0 build (the scenario's fmi_version, default 2)")

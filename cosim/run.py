@@ -34,7 +34,7 @@ from .analysis.validate import check_scenario_rules
 from .record.foxglove_view import FoxgloveView
 from .record.mcap_log import McapLog
 from .record.metadata import run_metadata
-from .runtime.master import Master
+from .runtime.executor import make_master
 from .runtime.pacing import Pacer
 from .runtime.protocols import RunResult
 from .runtime.slave import FMUSlave
@@ -61,6 +61,7 @@ class RunOptions:
     logs_dir: Path = Path("logs")     # the folder a scenario's output template is relative to
     live: object = None               # a started `record.live.LiveServer` the log tees into (the caller closes it)
     realtime: float | None = None     # pace the run to this many times real time (`runtime.pacing.Pacer`)
+    engine: str = "auto"              # "auto", "python" or "compiled" (`runtime.executor.make_master`)
 
 
 @dataclass
@@ -76,6 +77,7 @@ class RunSummary:
     result: RunResult
     counts: dict[str, int] = field(default_factory=dict)
     stop_signal: int | None = None    # the first stop signal received during the run, if any
+    engine: str = "python"            # the master that ran it: "python" or "compiled"
 
     @property
     def real_time_factor(self) -> float:
@@ -112,12 +114,22 @@ class ImageErrorStats:
         self.sum_sq, self.n, self.last, self.max = 0.0, 0, None, 0.0
 
     def on_values(self, instance, t_ns, values):
+        self.on_values_block(instance, (t_ns,), values[np.newaxis, :])
+
+    def on_values_block(self, instance, t_ns, values):
+        """The same figures from one row or many (`runtime.protocols.BlockObserver`): each norm
+        and the running sum of squares in the same operations, so that both give the same bits."""
         if instance == self.instance:
-            norm = float(np.linalg.norm(values[self.index]))
-            self.sum_sq += norm * norm
-            self.n += 1
-            self.last = norm
-            self.max = max(self.max, norm)
+            e = values[:, self.index]
+            squares = e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1] + e[:, 2] * e[:, 2]
+            for sq in squares.tolist():
+                self.sum_sq += sq
+            norms = np.sqrt(squares)
+            self.n += len(norms)
+            self.last = float(norms[-1])
+            compared = norms[~np.isnan(norms)]   # as max() row by row: a NaN is never larger
+            if compared.size:
+                self.max = max(self.max, float(compared.max()))
 
     def on_status(self, t_ns, level, message):
         pass
@@ -239,7 +251,7 @@ def _run(scenario: Scenario, options: RunOptions, progress, stop) -> RunSummary:
                 parameters = {name: json.loads(v) for name, v in metadata["parameters"].items()}
                 observers.append(FoxgloveView(log, system, components, roles, parameters, scenario.log))
             observers.append(log)
-        master = Master(system, components, observers)
+        master = make_master(options.engine, system, components, observers)
         start = time.perf_counter()
         result = master.run(progress=progress, stop_requested=stop)
         wall = time.perf_counter() - start
@@ -253,4 +265,4 @@ def _run(scenario: Scenario, options: RunOptions, progress, stop) -> RunSummary:
                       sim_time_s=(result.end_ns - system.start_ns) / NS_PER_S, wall_time_s=wall,
                       final_error_px=stats.last, rms_error_px=stats.rms, max_error_px=stats.max if stats.n else None,
                       log_path=getattr(log, "final_path", None), result=result,
-                      counts=dict(log.counts) if log else {})
+                      counts=dict(log.counts) if log else {}, engine=master.engine)

@@ -31,7 +31,7 @@ from ..errors import BuildError
 from . import codegen
 from .spec import COMPONENT_FOLDERS, COMPONENTS_DIR, IN_CHECKOUT, ComponentSpec, load_component
 
-__all__ = ["BuildError", "BuiltFMU", "build_component", "build_all", "default_fmu_dir", "fmu_file",
+__all__ = ["BuildError", "BuiltFMU", "build_component", "build_all", "build_executor", "default_fmu_dir", "fmu_file",
            "version_dir", "write_zip", "PLATFORMS", "FMI_HEADER_DIRS", "FRAMEWORK_SOURCES", "CFLAGS", "FMI_VERSIONS"]
 
 FRAMEWORK_DIR = COMPONENTS_DIR / "fmi"
@@ -48,7 +48,8 @@ FMI_HEADER_DIRS = {2: Path(fmpy.__file__).parent / "c-code", 3: FRAMEWORK_DIR / 
 headers (v3.0.2, kept with their licence in components/fmi/fmi3_headers)."""
 PLATFORMS = {2: "linux64", 3: "x86_64-linux"}
 """binaries/ folder names of this platform: FMI 2.0 and FMI 3.0 name it differently."""
-
+EXECUTOR_SOURCE = Path(__file__).resolve().parents[1] / "runtime" / "tick_executor.c"
+"""The compiled tick executor (`cosim.runtime.executor`): package data, like the components' sources."""
 
 
 @dataclass(frozen=True)
@@ -108,6 +109,19 @@ def _sources(spec: ComponentSpec, fmi_version: int) -> dict[str, bytes]:
     return files
 
 
+def _build_key(cc: list[str], parts) -> str:
+    """A hash of everything that goes into a build: when it is unchanged, so is the output."""
+    digest = hashlib.sha256()
+    for part in ([__version__, " ".join(cc), " ".join(CFLAGS), sys.platform], *parts):
+        for item in part:
+            digest.update(item.encode() if isinstance(item, str) else item)
+    return digest.hexdigest()
+
+
+def _up_to_date(target: Path, stamp: Path, key: str) -> bool:
+    return target.exists() and stamp.exists() and stamp.read_text().strip() == key
+
+
 def _compiler() -> list[str]:
     cc = shlex.split(os.environ.get("CC", "cc"))
     if shutil.which(cc[0]) is None:
@@ -145,16 +159,11 @@ def build_component(folder: str | Path, fmu_dir: Path | None = None, force: bool
 
     # the FMI headers compiled against count too: a different fmpy or header copy rebuilds
     fmi_headers = sorted(FMI_HEADER_DIRS[fmi_version].glob(f"fmi{fmi_version}*.h"))
-    digest = hashlib.sha256()
-    for part in ([__version__, " ".join(cc), " ".join(CFLAGS), sys.platform],
-                 [f"{k}\0{v!r}" for k, v in sorted(sources.items())], [repr(xml)],
-                 [h.read_bytes() for h in fmi_headers]):
-        for item in part:
-            digest.update(item.encode() if isinstance(item, str) else item)
-    key = digest.hexdigest()
+    key = _build_key(cc, ([f"{k}\0{v!r}" for k, v in sorted(sources.items())], [repr(xml)],
+                          [h.read_bytes() for h in fmi_headers]))
     target = fmu_dir / f"{spec.name}.fmu"
     stamp = fmu_dir / f".{spec.name}.build-hash"
-    if not force and target.exists() and stamp.exists() and stamp.read_text().strip() == key:
+    if not force and _up_to_date(target, stamp, key):
         return BuiltFMU(spec.name, target, rebuilt=False)
 
     with tempfile.TemporaryDirectory(prefix=f"build-{spec.name}-") as tmp:
@@ -181,3 +190,29 @@ def build_all(fmu_dir: Path | None = None, force: bool = False,
               fmi_versions: tuple[int, ...] = (2,)) -> list[BuiltFMU]:
     """Build every component for each of `fmi_versions` (only what changed, unless `force`)."""
     return [build_component(COMPONENTS_DIR / f, fmu_dir, force, v) for v in fmi_versions for f in COMPONENT_FOLDERS]
+
+
+def build_executor(fmu_dir: Path | None = None, force: bool = False) -> BuiltFMU:
+    """Compile the tick executor into ``<fmu_dir>/lib/tick_executor.so`` unless it is up to date.
+
+    It calls FMI 2.0 and FMI 3.0 functions, so it compiles against both versions' headers. The
+    library is written through a temporary name: a process that has the old one loaded keeps it."""
+    out = Path(fmu_dir or default_fmu_dir()) / "lib"
+    out.mkdir(parents=True, exist_ok=True)
+    cc = _compiler()
+    headers = [FMI_HEADER_DIRS[3], FMI_HEADER_DIRS[2]]    # the standard's FMI 3.0 headers before fmpy's copy
+    key = _build_key(cc, ([EXECUTOR_SOURCE.read_bytes()],
+                          [h.read_bytes() for d in headers for h in sorted(d.glob("fmi*.h"))]))
+    target = out / "tick_executor.so"
+    stamp = out / ".tick_executor.build-hash"
+    if not force and _up_to_date(target, stamp, key):
+        return BuiltFMU("tick_executor", target, rebuilt=False)
+    tmp = out / f".tick_executor.{os.getpid()}.so"
+    command = [*cc, *CFLAGS, *[f"-I{d}" for d in headers], str(EXECUTOR_SOURCE), "-o", str(tmp)]
+    result = subprocess.run(command, capture_output=True, text=True)
+    if result.returncode != 0:
+        tmp.unlink(missing_ok=True)
+        raise BuildError(f"compiling the tick executor failed:\n{result.stderr.strip()}")
+    os.replace(tmp, target)
+    stamp.write_text(key + "\n")
+    return BuiltFMU("tick_executor", target, rebuilt=True)

@@ -8,7 +8,7 @@ version branches.
 
 from __future__ import annotations
 
-from ctypes import byref, c_bool, c_double, c_int
+from ctypes import byref, c_bool, c_double, c_int, c_void_p, cast
 from typing import Callable
 
 from fmpy import fmi2, fmi3
@@ -30,6 +30,11 @@ class Binding:
     names: dict[str, str]
     value_ctypes: dict[str, type]
     component = None              # the FMI instance handle, once instantiated
+
+    def address(self, call: str) -> int:
+        """The address of the FMI function `names[call]` as fmpy loaded it, for a compiled caller
+        (`runtime.executor`); `call` is a value type (a get), "set" or "step"."""
+        return cast(self.fmu._functions[self.names[call]], c_void_p).value
 
     def free(self, instantiated: bool) -> None:
         """Terminate and free the instance (if it was made), then unload the library."""

@@ -20,6 +20,7 @@ turns stop signals into such requests).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
@@ -29,11 +30,60 @@ from ..system.system import NS_PER_S, System, data_flow_order
 from .algorithm import ALGORITHMS
 from .protocols import Component, Observer, RunResult
 
-__all__ = ["Master"]
+__all__ = ["Master", "Feed", "TickPlan", "plan_ticks"]
+
+
+@dataclass(frozen=True)
+class Feed:
+    """Inputs of one target set from one source's outputs, in one call."""
+
+    source: int             # the source instance
+    outputs: np.ndarray     # indices into the source's output_names
+    inputs: np.ndarray      # indices into the target's input_names, element by element
+
+
+@dataclass(frozen=True)
+class TickPlan:
+    """What is decided before the first tick: the Python master runs it, and so does the compiled
+    executor (`runtime.executor`), which is why it is worked out in one place."""
+
+    decimation: list[int]        # instance i is due at ticks k with k % decimation[i] == 0
+    feeds: list[list[Feed]]      # per target instance, in the order they are set
+    order: list[int]             # instances with feedthrough, in data-flow order
+    no_feedthrough: list[int]    # the others, in declaration order
+
+
+def plan_ticks(system: System, components: Sequence[Component]) -> TickPlan:
+    """The plan of a checked `system` run on `components` (one per instance, in order); a
+    ConfigError if they do not match or a connection names what a component lacks."""
+    names = [c.name for c in components]
+    if names != [i.name for i in system.instances]:
+        raise ConfigError("components do not match the system's instances")
+    index = {n: i for i, n in enumerate(names)}
+    grouped: dict[tuple[int, int], tuple[list[int], list[int]]] = {}
+    for c in system.connections:
+        src, dst = index[c.source], index[c.target]
+        outs, ins = components[src].output_names, components[dst].input_names
+        if c.output not in outs:
+            raise ConfigError(f"connection {c}: {c.source} has no output {c.output!r}")
+        if c.input not in ins:
+            raise ConfigError(f"connection {c}: {c.target} has no input {c.input!r}")
+        o, i = grouped.setdefault((dst, src), ([], []))
+        o.append(list(outs).index(c.output))
+        i.append(list(ins).index(c.input))
+    feeds: list[list[Feed]] = [[] for _ in components]
+    for (dst, src), (o, i) in grouped.items():
+        feeds[dst].append(Feed(src, np.array(o, dtype=np.intp), np.array(i, dtype=np.intp)))
+    ft = [c.feedthrough for c in components]
+    edges = [(index[c.source], index[c.target]) for c in system.connections]
+    return TickPlan(decimation=[inst.step_ns // system.base_step_ns for inst in system.instances], feeds=feeds,
+                    order=data_flow_order(names, ft, edges), no_feedthrough=[i for i, f in enumerate(ft) if not f])
 
 
 class Master:
     """Runs a checked `System` of components and tells observers what happened."""
+
+    engine = "python"
 
     def __init__(self, system: System, components: Sequence[Component],
                  observers: Sequence[Observer] = ()):
@@ -41,36 +91,19 @@ class Master:
         self.system = system
         self.components = list(components)
         self.observers = list(observers)
-        names = [c.name for c in self.components]
-        if names != [i.name for i in system.instances]:
-            raise ConfigError("components do not match the system's instances")
-        self.index = {n: i for i, n in enumerate(names)}
-        self.decimation = [inst.step_ns // system.base_step_ns for inst in system.instances]
+        self.plan = plan_ticks(system, self.components)
+        self.index = {c.name: i for i, c in enumerate(self.components)}
+        self.decimation = self.plan.decimation
+        self.order, self.no_feedthrough = self.plan.order, self.plan.no_feedthrough
         self.outputs: list[np.ndarray] = [np.zeros(len(c.output_names)) for c in self.components]
         # per target instance: list of (source, source output indices, input setter)
-        self.feeds: list[list[tuple[int, np.ndarray, Callable]]] = [[] for _ in self.components]
-        self._plan_connections()
-        ft = [c.feedthrough for c in self.components]
-        edges = [(self.index[c.source], self.index[c.target]) for c in system.connections]
-        self.order = data_flow_order(names, ft, edges)
-        self.no_feedthrough = [i for i, f in enumerate(ft) if not f]
+        self.feeds: list[list[tuple[int, np.ndarray, Callable]]] = [
+            [(f.source, f.outputs, self.components[dst].input_setter(f.inputs)) for f in feeds]
+            for dst, feeds in enumerate(self.plan.feeds)]
+        # per instance: the observers that want its values (an ``instances`` attribute, or all)
+        self.watchers = [[o for o in self.observers if i in getattr(o, "instances", range(len(self.components)))]
+                         for i in range(len(self.components))]
         self.exception: Exception | None = None   # an unexpected error that ended the last run
-
-    def _plan_connections(self) -> None:
-        grouped: dict[tuple[int, int], tuple[list[int], list[int]]] = {}
-        for c in self.system.connections:
-            src, dst = self.index[c.source], self.index[c.target]
-            outs, ins = self.components[src].output_names, self.components[dst].input_names
-            if c.output not in outs:
-                raise ConfigError(f"connection {c}: {c.source} has no output {c.output!r}")
-            if c.input not in ins:
-                raise ConfigError(f"connection {c}: {c.target} has no input {c.input!r}")
-            o, i = grouped.setdefault((dst, src), ([], []))
-            o.append(list(outs).index(c.output))
-            i.append(list(ins).index(c.input))
-        for (dst, src), (o, i) in grouped.items():
-            setter = self.components[dst].input_setter(np.array(i, dtype=np.intp))
-            self.feeds[dst].append((src, np.array(o, dtype=np.intp), setter))
 
     # -- one tick ---------------------------------------------------------------------------
 
@@ -83,8 +116,9 @@ class Master:
         for src, out_idx, setter in self.feeds[i]:
             setter(self.outputs[src][out_idx])
 
-    def _relay_messages(self, i: int, t: int) -> None:
-        for level, text in self.components[i].drain_messages():
+    def _relay_messages(self, i: int, t: int, messages=None) -> None:
+        """Give instance i's logger messages (default: all it has) to every observer, at `t`."""
+        for level, text in self.components[i].drain_messages() if messages is None else messages:
             for obs in self.observers:
                 obs.on_status(t, level, f"{self.components[i].name}: {text}")
 
@@ -100,51 +134,19 @@ class Master:
         string ends the run at that tick (not stepped, not observed) as "interrupted", with the
         string as its error. A KeyboardInterrupt raised anywhere in the loop ends it the same
         way, but wherever it struck (prefer `stop_requested`)."""
-        sysm = self.system
-        start, stop, base = sysm.start_ns, sysm.stop_ns, sysm.base_step_ns
-        steps = {c.name: 0 for c in self.components}
-        watchers = [[o for o in self.observers if i in getattr(o, "instances", range(len(self.components)))]
-                    for i in range(len(self.components))]
-        result = RunResult("complete", start, steps=steps)
-        algorithm = ALGORITHMS[sysm.algorithm]
-        t = start
+        start, stop = self.system.start_ns, self.system.stop_ns
+        result = RunResult("complete", start, steps={c.name: 0 for c in self.components})
         try:
             for c in self.components:
                 c.initialize(start / NS_PER_S, stop / NS_PER_S)
-            n_ticks = (stop - start) // base
-            for tick in range(n_ticks + 1):
-                t = start + tick * base
-                if stop_requested is not None:
-                    reason = stop_requested()
-                    if reason is not None:
-                        result.outcome, result.error, result.end_ns = "interrupted", reason, t
-                        break
-                due = [i for i, d in enumerate(self.decimation) if tick % d == 0]
-                algorithm.exchange(self, due, tick == 0)
-                for i in due:
-                    if watchers[i]:
-                        values = self.components[i].get_logged()
-                        for obs in watchers[i]:
-                            obs.on_values(i, t, values)
-                    self._relay_messages(i, t)   # always drained: messages must not pile up
-                for i in due:
-                    h = sysm.instances[i].step_ns
-                    if t + h <= stop:
-                        self.components[i].do_step(t / NS_PER_S, h / NS_PER_S)
-                        steps[self.components[i].name] += 1
-                result.end_ns = t
-                if progress and tick % progress_every == 0:
-                    progress(t)
+            self._run_ticks(result, progress, progress_every, stop_requested)
         except ComponentError as exc:
             result.outcome, result.error = "failed", str(exc)
             result.failed_instance, result.messages = exc.instance, exc.messages
-            result.end_ns = t
         except KeyboardInterrupt:
             result.outcome, result.error = "interrupted", "interrupted by the user (Ctrl-C)"
-            result.end_ns = t
         except Exception as exc:  # an observer or component bug: still close everything, finish the log
             result.outcome, result.error = "failed", f"{type(exc).__name__}: {exc}"
-            result.end_ns = t
             self.exception = exc
         finally:
             for c in self.components:
@@ -165,3 +167,34 @@ class Master:
             self.exception = self.exception or finish_error
             raise finish_error
         return result
+
+    def _run_ticks(self, result: RunResult, progress, progress_every: int, stop_requested) -> None:
+        """Every tick from the start time to the stop time, one at a time. `result.end_ns` is the
+        tick under way (what a failure reports), `result.steps` counts each instance's steps."""
+        sysm = self.system
+        start, stop, base = sysm.start_ns, sysm.stop_ns, sysm.base_step_ns
+        algorithm = ALGORITHMS[sysm.algorithm]
+        n_ticks = (stop - start) // base
+        for tick in range(n_ticks + 1):
+            t = start + tick * base
+            result.end_ns = t
+            if stop_requested is not None:
+                reason = stop_requested()
+                if reason is not None:
+                    result.outcome, result.error = "interrupted", reason
+                    return
+            due = [i for i, d in enumerate(self.decimation) if tick % d == 0]
+            algorithm.exchange(self, due, tick == 0)
+            for i in due:
+                if self.watchers[i]:
+                    values = self.components[i].get_logged()
+                    for obs in self.watchers[i]:
+                        obs.on_values(i, t, values)
+                self._relay_messages(i, t)   # always drained: messages must not pile up
+            for i in due:
+                h = sysm.instances[i].step_ns
+                if t + h <= stop:
+                    self.components[i].do_step(t / NS_PER_S, h / NS_PER_S)
+                    result.steps[self.components[i].name] += 1
+            if progress and tick % progress_every == 0:
+                progress(t)

@@ -11,7 +11,7 @@ from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
-__all__ = ["Component", "Observer", "RunResult"]
+__all__ = ["Component", "Observer", "BlockObserver", "RunResult"]
 
 
 class Component(Protocol):
@@ -44,7 +44,8 @@ class Observer(Protocol):
 
     An observer may have an attribute ``instances`` (a set of instance indices):
     then it only receives those instances' values, and instances no observer
-    wants are not read at all.
+    wants are not read at all. It may also have `BlockObserver.on_values_block`,
+    a faster way to take many communication points at once.
     """
 
     def on_values(self, instance: int, t_ns: int, values: np.ndarray) -> None:
@@ -53,6 +54,24 @@ class Observer(Protocol):
         """A message from a component or from the master (level: info, warning, error)."""
     def on_finish(self, result: "RunResult") -> None:
         """The run ended (completed or not); called once."""
+
+
+class BlockObserver(Observer, Protocol):
+    """An observer that also takes values a block at a time (optional; `Observer` is enough).
+
+    The compiled executor (`runtime.executor`) runs ticks in chunks and then hands each observer
+    with this method one block per instance it watches, in instance order, after the chunk's
+    row-by-row `on_values` calls to the observers without it. A chunk in which a component message
+    is relayed comes to every observer row by row instead, so that `on_status` keeps its place
+    among the values. The Python master always calls `on_values`. If the run ends inside a chunk
+    (a stop request, another observer's error) the blocks hold the points the Python master would
+    have delivered by then. An error raised here ends the run at the block's first point.
+    """
+
+    def on_values_block(self, instance: int, t_ns: np.ndarray, values: np.ndarray) -> None:
+        """Instance `instance`'s logged values at its communication points `t_ns` (int64 ns, rising):
+        ``values[k]`` is what `on_values` would get for ``t_ns[k]``. Both arrays are only valid
+        during the call (the executor reuses them): copy what you keep."""
 
 
 @dataclass

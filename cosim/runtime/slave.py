@@ -11,6 +11,7 @@ carries the FMU's logger messages.
 from __future__ import annotations
 
 from ctypes import POINTER, c_double, c_uint
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -20,9 +21,25 @@ from ..errors import ComponentError
 from ..fmu.model_description import has_feedthrough
 from .fmpy_binding import BINDINGS, STATUS_NAMES, FmiCallFailed
 
-__all__ = ["FMUSlave"]
+__all__ = ["FMUSlave", "DirectCalls"]
 
 LEVELS = {0: "info", 1: "warning", 2: "warning", 3: "error", 4: "error", 5: "info"}
+
+
+@dataclass(frozen=True)
+class DirectCalls:
+    """What a compiled loop (`runtime.executor`) needs to call an initialized instance's FMU itself.
+
+    Value groups are (type, value references, positions): one get call of that FMI type whose
+    values go to those positions of the output_names (`outputs`) or logged_names (`logged`) row,
+    in the order the instance's own reads make them."""
+
+    fmi_version: int
+    component: int                    # the FMI instance handle (an address)
+    functions: dict[str, int]         # "Real", "Integer", "Boolean" (gets), "set", "step" -> address
+    outputs: list[tuple[str, list[int], list[int]]]
+    logged: list[tuple[str, list[int], list[int]]]
+    input_vrs: list[int]              # value reference of each input, in input_names order
 
 
 class FMUSlave:
@@ -41,7 +58,8 @@ class FMUSlave:
         self.parameters = dict(parameters)
         self.debug_logging = debug_logging
         self._binding_type = BINDINGS[md.fmiVersion]
-        self._messages: list[tuple[int, str]] = []
+        self._messages: list[tuple[int, str, int | None]] = []   # (FMI status, text, relay stamp)
+        self.clock: Callable[[], int] | None = None   # stamps messages while a compiled loop runs
         self._fmi = None   # the binding, once initialize() loaded the library
         self._instantiated = False
         by_causality = {c: [v for v in md.modelVariables if v.causality == c]
@@ -79,18 +97,43 @@ class FMUSlave:
                          np.array(pos, dtype=np.intp)))
         return plan, np.zeros(len(variables))
 
+    def failure(self, status: int, call: str) -> ComponentError:
+        """The error for FMI `status` (worse than Warning) returned by `call` (as the call_* methods
+        name it), with the logger messages not yet drained."""
+        return ComponentError(self.name, call, STATUS_NAMES[status] if 0 <= status < 6 else str(status),
+                              [m for _, m, _ in self._messages])
+
     def _check(self, status: int, call: str) -> None:
         if status > 1:   # worse than Warning, numbered alike in FMI 2.0 and 3.0
-            raise ComponentError(self.name, call, STATUS_NAMES[status] if status < 6 else str(status),
-                                 [m for _, m in self._messages])
+            raise self.failure(status, call)
 
     def _on_log(self, status: int, text: str) -> None:
-        self._messages.append((status, text))
+        self._messages.append((status, text, self.clock() if self.clock is not None else None))
 
-    def drain_messages(self) -> list[tuple[str, str]]:
-        out = [(LEVELS.get(s, "info"), m) for s, m in self._messages]
-        self._messages.clear()
-        return out
+    def drain_messages(self, until: int | None = None) -> list[tuple[str, str]]:
+        """Logger messages (level, text) since the last call; with `until`, only those whose stamp
+        (what `clock` said when they came; None: no clock) is None or at most `until`."""
+        if until is None:
+            taken, self._messages = self._messages, []
+        else:
+            taken = [m for m in self._messages if m[2] is None or m[2] <= until]
+            self._messages = [m for m in self._messages if not (m[2] is None or m[2] <= until)]
+        return [(LEVELS.get(s, "info"), m) for s, m, _ in taken]
+
+    @property
+    def has_messages(self) -> bool:
+        return bool(self._messages)
+
+    # -- what each call is called in error messages ---------------------------------------------
+
+    def call_get(self, vtype: str) -> str:
+        return self._binding_type.names[vtype]
+
+    def call_set(self, index) -> str:
+        return f"{self._binding_type.names['set']}({', '.join(self.inputs[k].name for k in index)})"
+
+    def call_step(self, t: float, h: float) -> str:
+        return f"{self._binding_type.names['step']}(t = {t:.9g} s, h = {h:.9g} s)"
 
     # -- Component interface ----------------------------------------------------------------
 
@@ -105,7 +148,7 @@ class FMUSlave:
             fmi.instantiate(self._on_log, self.debug_logging)
         except Exception as exc:
             raise ComponentError(self.name, binding.names["instantiate"], "Error",
-                                 [m for _, m in self._messages] or [str(exc)]) from exc
+                                 [m for _, m, _ in self._messages] or [str(exc)]) from exc
         self._instantiated = True
         before, around = fmi.initialization_steps(start, stop)
         for call, fn in before:
@@ -121,24 +164,21 @@ class FMUSlave:
         try:
             return fn(*args, **kwargs)
         except FmiCallFailed as exc:
-            raise ComponentError(self.name, call, STATUS_NAMES[exc.status] if exc.status < 6 else str(exc.status),
-                                 [m for _, m in self._messages]) from exc
+            raise self.failure(exc.status, call) from exc
 
     def input_setter(self, index: np.ndarray) -> Callable[[np.ndarray], None]:
         vrs = (c_uint * len(index))(*[self.inputs[k].valueReference for k in index])
         n = len(index)
         buf = np.zeros(n)
         ptr = buf.ctypes.data_as(POINTER(c_double))
-        name = self.name
-        call = self._binding_type.names["set"]
 
         def set_inputs(values: np.ndarray) -> None:
             buf[:] = values
             status = self._fmi.set_real(self._fmi.component, vrs, n, ptr)
             if status > 1:
-                self._check(status, f"{call}({', '.join(self.inputs[k].name for k in index)})")
+                self._check(status, self.call_set(index))
 
-        set_inputs.__qualname__ = f"{name}.set_inputs"
+        set_inputs.__qualname__ = f"{self.name}.set_inputs"
         return set_inputs
 
     def _read(self, reader) -> np.ndarray:
@@ -148,7 +188,7 @@ class FMUSlave:
         for vtype, vrs, n, buf, view, pos in plan:
             status = get[vtype](comp, vrs, n, buf)
             if status > 1:
-                self._check(status, self._binding_type.names[vtype])
+                self._check(status, self.call_get(vtype))
             out[pos] = view
         return out
 
@@ -161,7 +201,18 @@ class FMUSlave:
     def do_step(self, t: float, h: float) -> None:
         status = self._fmi.do_step(self._fmi.component, t, h)
         if status > 1:
-            self._check(status, f"{self._binding_type.names['step']}(t = {t:.9g} s, h = {h:.9g} s)")
+            self._check(status, self.call_step(t, h))
+
+    def direct_calls(self) -> DirectCalls:
+        """The FMU's functions and this instance's value references, for a compiled loop; only
+        between initialize() and close()."""
+        fmi = self._fmi
+
+        def groups(reader):
+            return [(vtype, list(vrs), pos.tolist()) for vtype, vrs, _, _, _, pos in reader[0]]
+        return DirectCalls(self.fmi_version, fmi.component,
+                           {c: fmi.address(c) for c in ("Real", "Integer", "Boolean", "set", "step")},
+                           groups(self._out), groups(self._log), [v.valueReference for v in self.inputs])
 
     def close(self) -> None:
         """Terminate and free, whatever state the instance is in; safe to call twice."""
