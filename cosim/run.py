@@ -34,7 +34,7 @@ from .analysis.validate import check_scenario_rules
 from .record.foxglove_view import FoxgloveView
 from .record.mcap_log import McapLog
 from .record.metadata import run_metadata
-from .runtime.executor import make_master
+from .runtime.executor import engine_for, make_master
 from .runtime.pacing import Pacer
 from .runtime.protocols import RunResult
 from .runtime.slave import FMUSlave
@@ -88,6 +88,7 @@ class RunSummary:
             return "n/a" if v is None else f"{v:.4g} px"
         out = [f"scenario          {self.scenario}",
                f"outcome           {self.outcome}" + (f" ({self.result.error})" if self.result.error else ""),
+               f"engine            {self.engine}",
                f"simulated time    {self.sim_time_s:.6g} s",
                f"wall time         {self.wall_time_s:.3f} s",
                f"real-time factor  {self.real_time_factor:.2f}",
@@ -236,6 +237,7 @@ def _run(scenario: Scenario, options: RunOptions, progress, stop) -> RunSummary:
         components = [FMUSlave(i.name, scenario.model_descriptions[i.name], unzipped[scenario.fmu_paths[i.name]],
                                scenario.parameters[i.name], debug_logging=options.debug_logging)
                       for i in system.instances]
+        engine = engine_for(options.engine, components)   # before a log is made: a refusal leaves no file
         stats = ImageErrorStats(components, system.roles.visual_controller)
         observers = [stats] + [make(components, system) for make in options.observers]
         if options.realtime:
@@ -251,7 +253,7 @@ def _run(scenario: Scenario, options: RunOptions, progress, stop) -> RunSummary:
                 parameters = {name: json.loads(v) for name, v in metadata["parameters"].items()}
                 observers.append(FoxgloveView(log, system, components, roles, parameters, scenario.log))
             observers.append(log)
-        master = make_master(options.engine, system, components, observers)
+        master = make_master(engine, system, components, observers)
         start = time.perf_counter()
         result = master.run(progress=progress, stop_requested=stop)
         wall = time.perf_counter() - start

@@ -32,7 +32,7 @@ from .master import Master
 from .protocols import Component, Observer, RunResult
 from .slave import FMUSlave
 
-__all__ = ["CompiledMaster", "make_master", "load_library", "ENGINES", "CHUNK_TICKS"]
+__all__ = ["CompiledMaster", "engine_for", "make_master", "load_library", "ENGINES", "CHUNK_TICKS"]
 
 ENGINES = ("auto", "python", "compiled")
 """`make_master`'s choices: auto (compiled when it can run the components), or either one."""
@@ -157,15 +157,15 @@ class CompiledMaster(Master):
     engine = "compiled"
 
     def __init__(self, system: System, components: Sequence[Component], observers: Sequence[Observer] = (),
-                 library: CDLL | None = None, chunk_ticks: int = CHUNK_TICKS):
+                 library: CDLL | None = None, chunk_ticks: int | None = None):
         super().__init__(system, components, observers)
         for c in self.components:
             if not isinstance(c, FMUSlave):
                 raise ConfigError(f"the compiled executor runs FMUs only: instance {c.name} is not one")
-        if chunk_ticks < 1:
+        if chunk_ticks is not None and chunk_ticks < 1:
             raise ValueError(f"chunk_ticks must be at least 1, not {chunk_ticks}")
         self.library = library or load_library()
-        self.chunk_ticks = chunk_ticks
+        self.chunk_ticks = chunk_ticks or CHUNK_TICKS
         # per instance: (position among the observers, observer) of all that want its values, of
         # those served row by row and of those served in blocks
         n = len(self.components)
@@ -324,26 +324,31 @@ class CompiledMaster(Master):
                     raise
 
 
-def make_master(engine: str, system: System, components: Sequence[Component],
-                observers: Sequence[Observer] = ()) -> Master:
-    """The master for `engine` (one of ENGINES): "compiled" when every component is an `FMUSlave`
-    and the executor compiles (ConfigError otherwise, naming why), "python" always the Python
-    master, "auto" the compiled one when it can be had."""
+def engine_for(engine: str, components: Sequence[Component]) -> str:
+    """The engine that will run `components` for the choice `engine` (one of ENGINES): "compiled"
+    when every component is an `FMUSlave` and the executor compiles, "python" otherwise, unless
+    "compiled" was asked for: then a ConfigError naming why it cannot be had."""
     if engine not in ENGINES:
         raise ConfigError(f"engine {engine!r}: choose one of {', '.join(ENGINES)}")
     if engine == "python":
-        return Master(system, components, observers)
-    reason, library = None, None
+        return engine
     others = [c.name for c in components if not isinstance(c, FMUSlave)]
-    if others:
-        reason = f"instance {others[0]} is not an FMU"
-    else:
+    reason = f"instance {others[0]} is not an FMU" if others else None
+    if reason is None:
         try:
-            library = load_library()
+            load_library()
         except (BuildError, OSError) as exc:
             reason = f"the tick executor is not available: {exc}"
     if reason is None:
-        return CompiledMaster(system, components, observers, library)
+        return "compiled"
     if engine == "compiled":
         raise ConfigError(f"engine compiled: {reason}")
+    return "python"
+
+
+def make_master(engine: str, system: System, components: Sequence[Component],
+                observers: Sequence[Observer] = ()) -> Master:
+    """The master `engine_for(engine, components)` names, on `system` with `observers`."""
+    if engine_for(engine, components) == "compiled":
+        return CompiledMaster(system, components, observers)
     return Master(system, components, observers)

@@ -1,0 +1,395 @@
+"""The compiled tick executor (cosim/runtime/executor.py, tick_executor.c) against the Python master.
+
+The Python master is the reference: on the same scenario the executor must make the same FMI calls
+in the same order with the same arguments, tell every observer the same things in the same order
+(values, FMU messages, the outcome) and so write a byte-identical log; and where a run ends early
+(an FMU error, a stop request, an observer's error) it must end at the same tick, as the Python
+master would. The runs here use short chunks (`CHUNK`, a prime) so that chunk boundaries fall
+anywhere against the 5 ms camera's frames and the failures; the slow test runs the default chunk.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import random
+from pathlib import Path
+
+import fmpy.fmi1
+import numpy as np
+import pytest
+
+from cosim import cli
+from cosim.errors import BuildError, ConfigError
+from cosim.run import RunOptions, run_scenario
+from cosim.runtime import executor
+from cosim.runtime.executor import CompiledMaster, make_master
+from cosim.runtime.master import Master
+from cosim.runtime.slave import FMUSlave
+from cosim.system.scenario import load_scenario, shipped_scenarios
+from cosim.system.system import NS_PER_S
+from fakes import Counter, Recorder
+from logdigest import digest
+from test_master import make_system
+
+CHUNK = 37
+
+
+@pytest.fixture
+def short_chunks(monkeypatch):
+    monkeypatch.setattr(executor, "CHUNK_TICKS", CHUNK)
+
+
+def cli_run(fmu_dir, out: Path, engine: str, name: str, *args: str) -> Path:
+    """`scara-cosim run` with `engine`; the log's path (the .partial one of a run that did not complete)."""
+    code = cli.main(["run", name, *args, "--engine", engine, "--quiet", "--fmu-dir", str(fmu_dir), "--out", str(out)])
+    path = out if out.exists() else out.with_name(out.name + ".partial")
+    assert code in (0, 1) and path.exists(), code
+    return path
+
+
+def same_log(fmu_dir, tmp_path, name, *args) -> tuple[str, int]:
+    python = digest(cli_run(fmu_dir, tmp_path / "python.mcap", "python", name, *args))
+    compiled = digest(cli_run(fmu_dir, tmp_path / "compiled.mcap", "compiled", name, *args))
+    assert compiled == python
+    return python
+
+
+# -- 1. the same log -------------------------------------------------------------------------------
+
+SHORT = {"positioning-kinematic": 0.4, "positioning-dynamic": 0.5, "positioning-law-b": 0.4,
+         "tracking-kinematic": 0.3, "tracking-dynamic": 0.3, "tracking-compensated": 0.3, "realistic-200fps": 0.4}
+
+
+def test_every_shipped_scenario_is_compared():
+    assert set(SHORT) == set(shipped_scenarios())
+
+
+@pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
+@pytest.mark.parametrize("name", sorted(SHORT))
+def test_a_shortened_shipped_scenario_gives_the_python_masters_log(fmu_dir, tmp_path, short_chunks, name, algorithm):
+    _, n = same_log(fmu_dir, tmp_path, name, "--set", f"stop_time={SHORT[name]}", "--set", f"algorithm={algorithm}")
+    assert n > 100
+
+
+@pytest.mark.parametrize("name,args", [
+    ("realistic-200fps", ["--set", "camera.noise_std=0.5", "--set", "camera.delay_frames=2", "--set", "stop_time=0.5"]),
+    ("tracking-compensated", ["--set", "log.image_step=0.001", "--set", "stop_time=0.1"]),   # every image
+    ("tracking-compensated", ["--set", "algorithm=jacobi", "--set", "stop_time=2"]),          # NaN at 11 ms: failed
+    ("positioning-kinematic", ["--set", "camera.t_c=[0.5, -0.15, 0.42]"]),                    # depth error at 0.245 s
+    # the camera clamps from 0.33 s, and debug logging relays its events and everyone's initialization
+    ("positioning-dynamic", ["--set", "camera.clip=true", "--debug-logging", "--set", "stop_time=0.5"]),
+], ids=["noise-delay", "image", "jacobi-nan", "depth-error", "debug-messages"])
+def test_variants_give_the_python_masters_log(fmu_dir, tmp_path, short_chunks, name, args):
+    same_log(fmu_dir, tmp_path, name, *args)
+
+
+@pytest.mark.parametrize("name,algorithm", [("realistic-200fps", "jacobi"), ("tracking-compensated", "gauss-seidel"),
+                                            ("positioning-dynamic", "gauss-seidel")])
+def test_fmi3_builds_give_the_python_masters_log(fmu_dir, fmi3_fmu_paths, tmp_path, short_chunks, name, algorithm):
+    same_log(fmu_dir, tmp_path, name, "--fmi", "3", "--set", f"algorithm={algorithm}", "--set", "stop_time=0.3")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fmi", ["2", "3"])
+@pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
+@pytest.mark.parametrize("name", sorted(SHORT))
+def test_a_full_length_shipped_scenario_gives_the_python_masters_log(fmu_dir, fmi3_fmu_paths, tmp_path, name,
+                                                                     algorithm, fmi):
+    same_log(fmu_dir, tmp_path, name, "--fmi", fmi, "--set", f"algorithm={algorithm}")
+
+
+def test_a_failed_run_is_partial_with_every_tick_before_the_failure(fmu_dir, tmp_path, short_chunks):
+    from logread import read_log
+    path = cli_run(fmu_dir, tmp_path / "f.mcap", "compiled", "positioning-kinematic",
+                   "--set", "camera.t_c=[0.5, -0.15, 0.42]", "--no-foxglove")
+    assert path.name == "f.mcap.partial"
+    log = read_log(path)
+    outcome = log["metadata"]["outcome"]
+    assert outcome["outcome"] == "failed" and outcome["failed_instance"] == "camera"
+    end_ms = int(outcome["end_ns"]) // 1_000_000
+    assert 0 < end_ms < 1000 and end_ms % CHUNK != 0          # inside a chunk
+    assert log["counts"]["/plant"] == end_ms                   # points 0 .. end - 1 ms
+
+
+# -- 2. the same FMI calls and the same observations, injected failures and messages included ------------
+
+class Journal:
+    """An observer keeping everything it is told, in order (values as bytes: exact)."""
+
+    def __init__(self, components=None, system=None):
+        self.entries = []
+
+    def on_values(self, instance, t_ns, values):
+        assert type(t_ns) is int
+        self.entries.append(("values", instance, t_ns, np.asarray(values, dtype=np.float64).tobytes()))
+
+    def on_status(self, t_ns, level, message):
+        self.entries.append(("status", t_ns, level, message))
+
+    def on_finish(self, result):
+        self.entries.append(("finish", result.outcome, result.end_ns, result.error, result.failed_instance,
+                             result.messages, dict(result.steps)))
+
+
+class FmiTap:
+    """Wraps the FMI functions the loop calls (gets, set, step) of every FMU loaded while installed:
+    records each call (instance, function, arguments, values) and may make a chosen call fail or
+    log a message through its instance's logger, the way an FMU does."""
+
+    FUNCTIONS = {"fmi2": ("fmi2GetReal", "fmi2GetInteger", "fmi2GetBoolean", "fmi2SetReal", "fmi2DoStep"),
+                 "fmi3": ("fmi3GetFloat64", "fmi3GetInt32", "fmi3GetBoolean", "fmi3SetFloat64", "fmi3DoStep")}
+
+    def __init__(self, monkeypatch, fail=None, messages=()):
+        """fail: (instance, function, n): the n-th call (1-based) returns Error after logging why.
+        messages: (instance, function, every, level): every `every`-th call logs a message."""
+        self.calls, self.fail, self.messages = [], fail, list(messages)
+        self.slaves: dict[str, FMUSlave] = {}
+        self.count: dict[tuple[str, str], int] = {}
+        tap, load, initialize = self, fmpy.fmi1._FMU._loadFunctions, FMUSlave.initialize
+
+        def loaded(fmu):
+            load(fmu)
+            tap._wrap(fmu)
+
+        def initialized(slave, start, stop):
+            tap.slaves[slave.name] = slave
+            return initialize(slave, start, stop)
+        monkeypatch.setattr(fmpy.fmi1._FMU, "_loadFunctions", loaded)
+        monkeypatch.setattr(FMUSlave, "initialize", initialized)
+
+    def _wrap(self, fmu):
+        name = fmu.instanceName
+        for fname in self.FUNCTIONS["fmi2" if "fmi2GetReal" in fmu._functions else "fmi3"]:
+            real = fmu._functions[fname]
+            proto = ctypes.CFUNCTYPE(real.restype, *real.argtypes)
+            wrapper = proto(self._wrapper(name, fname, real))
+            wrapper.argtypes, wrapper.argnames = real.argtypes, getattr(real, "argnames", None)
+            fmu._functions[fname] = wrapper
+            setattr(fmu, f"_tap_{fname}", wrapper)   # kept alive with the FMU
+
+    def _wrapper(self, name, fname, real):
+        def call(*args):
+            key = (name, fname)
+            self.count[key] = n = self.count.get(key, 0) + 1
+            for inst, f, every, level in self.messages:
+                if (inst, f) == key and n % every == 0:
+                    self.slaves[name]._on_log({"info": 0, "warning": 1}[level], f"{f} call {n}")
+            if self.fail == (name, fname, n):
+                self.slaves[name]._on_log(3, f"{fname} call {n} refused")
+                self.calls.append((name, fname, n, "refused"))
+                return 3
+            status = real(*args)
+            self.calls.append((name, fname, n, status, self._arguments(fname, args)))
+            return status
+        return call
+
+    @staticmethod
+    def _arguments(fname, args):
+        if fname.endswith("DoStep"):
+            return args[1], args[2], bool(args[3])
+        nvr = args[2]
+        return [args[1][k] for k in range(nvr)], [float(args[3][k]) for k in range(nvr)]
+
+
+def both_engines(monkeypatch, name, overrides, fmu_dir, fail=None, messages=(), engines=("python", "compiled"),
+                 stop_requested=None, observers=(Journal,), chunk=CHUNK):
+    """Per engine: (FMI calls, the Journal's entries, the summary)."""
+    monkeypatch.setattr(executor, "CHUNK_TICKS", chunk)
+    scenario = load_scenario(name, overrides, fmu_dir=fmu_dir)
+    out = {}
+    for engine in engines:
+        with monkeypatch.context() as m:
+            tap = FmiTap(m, fail, messages)
+            made = []
+            options = RunOptions(log=False, engine=engine,
+                                 observers=tuple((lambda c, s, o=o: made.append(o(c, s)) or made[-1]) for o in observers))
+            summary = run_scenario(scenario, options, stop_requested=stop_requested() if stop_requested else None)
+            assert summary.engine == engine
+            out[engine] = (tap.calls, [o.entries for o in made if isinstance(o, Journal)], summary)
+    return out
+
+
+MULTIRATE = ("realistic-200fps", ["stop_time=0.2", "camera.delay_frames=2", "camera.noise_std=0.5"])
+
+
+@pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_the_executor_makes_the_python_masters_fmi_calls(fmu_dir, fmi3_fmu_paths, monkeypatch, fmi, algorithm):
+    name, overrides = MULTIRATE
+    # messages from steps and from gets, at times that are not chunk boundaries
+    f = "fmi2" if fmi == 2 else "fmi3"
+    messages = [("camera", f"{f}DoStep", 3, "warning"), ("plant", f"{f}GetReal" if fmi == 2 else "fmi3GetFloat64", 11,
+                                                          "info")]
+    runs = both_engines(monkeypatch, name, [*overrides, f"algorithm={algorithm}", f"fmi_version={fmi}"], fmu_dir,
+                        messages=messages)
+    (calls_py, journal_py, s_py), (calls_c, journal_c, s_c) = runs["python"], runs["compiled"]
+    assert s_py.outcome == s_c.outcome == "complete"
+    assert len(calls_py) > 2000 and calls_c == calls_py
+    assert journal_c == journal_py
+    statuses = [e for e in journal_py[0] if e[0] == "status"]
+    assert any("DoStep" in e[3] for e in statuses) and any("Get" in e[3] for e in statuses)
+
+
+# the n-th call of each kind, chosen to fall inside a chunk, on each kind of call the loop makes
+FAILURES = [("camera", "fmi2GetReal", 51),       # its odd reads are its outputs (exchange),
+            ("camera", "fmi2GetReal", 52),       # the even ones its logged values (observation)
+            ("visual_controller", "fmi2GetBoolean", 33),
+            ("plant", "fmi2SetReal", 120),       # the plant's inputs from the compensator
+            ("target", "fmi2DoStep", 30),
+            ("visual_controller", "fmi2DoStep", 1)]
+
+
+@pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
+@pytest.mark.parametrize("fail", FAILURES, ids=lambda f: f"{f[0]}-{f[1]}-{f[2]}")
+def test_an_fmu_error_mid_chunk_ends_the_run_as_the_python_master_does(fmu_dir, monkeypatch, fail, algorithm):
+    name, overrides = MULTIRATE
+    runs = both_engines(monkeypatch, name, [*overrides, f"algorithm={algorithm}"], fmu_dir, fail=fail,
+                        messages=[("camera", "fmi2DoStep", 4, "warning")])
+    (calls_py, journal_py, s_py), (calls_c, journal_c, s_c) = runs["python"], runs["compiled"]
+    assert s_py.outcome == "failed" and s_py.result.failed_instance == fail[0]
+    assert f"{fail[1]}" in s_py.result.error and f"call {fail[2]} refused" in s_py.result.error
+    assert calls_c == calls_py and calls_py[-1][:3] == fail
+    assert journal_c == journal_py
+    assert (s_c.outcome, s_c.result.error, s_c.result.end_ns, s_c.result.messages, s_c.result.steps) == \
+        (s_py.outcome, s_py.result.error, s_py.result.end_ns, s_py.result.messages, s_py.result.steps)
+
+
+def test_the_failing_call_is_named_as_the_python_master_names_it(fmu_dir, monkeypatch):
+    """A set names the inputs it sets, a step its time and size."""
+    name, overrides = MULTIRATE
+    for fail, named in [(("plant", "fmi2SetReal", 120), "fmi2SetReal(q_dot_ref[1], q_dot_ref[2], q_dot_ref[3])"),
+                        (("camera", "fmi2DoStep", 7), "fmi2DoStep(t = 0.03 s, h = 0.005 s)")]:
+        s = both_engines(monkeypatch, name, overrides, fmu_dir, fail=fail, engines=("compiled",))["compiled"][2]
+        assert s.result.error.startswith(f"instance {fail[0]}: {named} returned Error"), s.result.error
+
+
+# -- 3. stopping, progress, blocks --------------------------------------------------------------------
+
+class StopAt(Journal):
+    """Asks for a stop once it has seen instance 2 (the plant, every 1 ms) at `at_ns`."""
+
+    at_ns = 123_000_000
+    asked = None
+
+    def on_values(self, instance, t_ns, values):
+        super().on_values(instance, t_ns, values)
+        if instance == 2 and t_ns >= self.at_ns:
+            StopAt.asked = "stop requested by the test"
+
+
+def test_a_stop_request_mid_chunk_ends_the_run_at_the_python_masters_tick(fmu_dir, monkeypatch):
+    def requested():
+        StopAt.asked = None
+        return lambda: StopAt.asked
+    runs = both_engines(monkeypatch, *MULTIRATE, fmu_dir, observers=(StopAt,), stop_requested=requested)
+    (_, journal_py, s_py), (_, journal_c, s_c) = runs["python"], runs["compiled"]
+    assert s_py.outcome == "interrupted" and s_py.result.end_ns == StopAt.at_ns + 1_000_000
+    assert (s_c.outcome, s_c.result.end_ns, s_c.result.steps) == (s_py.outcome, s_py.result.end_ns, s_py.result.steps)
+    assert journal_c == journal_py
+
+
+class Blocks(Journal):
+    """Takes values in blocks (protocols.BlockObserver) and keeps them as rows."""
+
+    def on_values_block(self, instance, t_ns, values):
+        assert t_ns.dtype == np.int64 and values.shape == (len(t_ns), values.shape[1])
+        for t, row in zip(t_ns.tolist(), values):
+            self.entries.append(("values", instance, t, row.tobytes()))
+
+
+def values_of(entries):
+    return sorted(e for e in entries if e[0] == "values")
+
+
+def test_a_block_observer_gets_every_row_the_python_master_gives(fmu_dir, monkeypatch):
+    runs = both_engines(monkeypatch, *MULTIRATE, fmu_dir, observers=(Blocks, Journal))
+    (_, (blocks_py, rows_py), _), (_, (blocks_c, rows_c), _) = runs["python"], runs["compiled"]
+    assert rows_c == rows_py and blocks_py == rows_py     # the Python master calls on_values
+    assert values_of(blocks_c) == values_of(rows_py)
+    assert blocks_c[-1] == rows_py[-1]
+
+
+class RaisesAt(Journal):
+    def on_values(self, instance, t_ns, values):
+        super().on_values(instance, t_ns, values)
+        if instance == 2 and t_ns == 77_000_000:
+            raise RuntimeError("observer bug")
+
+
+def test_an_observer_error_mid_chunk_leaves_block_observers_with_what_the_python_master_gave(fmu_dir, monkeypatch):
+    runs = both_engines(monkeypatch, *MULTIRATE, fmu_dir, observers=(Blocks, RaisesAt, Blocks))
+    (_, (first_py, raising_py, last_py), s_py), (_, (first_c, raising_c, last_c), s_c) = \
+        runs["python"], runs["compiled"]
+    assert s_py.outcome == "failed" and s_py.result.error == "RuntimeError: observer bug"
+    assert (s_c.outcome, s_c.result.error, s_c.result.end_ns, s_c.result.steps) == \
+        (s_py.outcome, s_py.result.error, s_py.result.end_ns, s_py.result.steps)
+    assert raising_c == raising_py
+    # the block before the raising observer got instance 2 at 77 ms, the one after did not
+    assert values_of(first_c) == values_of(first_py) and values_of(last_c) == values_of(last_py)
+    assert len(values_of(first_py)) == len(values_of(last_py)) + 1
+
+
+def test_without_row_observers_a_stop_comes_within_one_chunk_and_progress_is_unchanged(fmu_dir):
+    scenario = load_scenario("positioning-kinematic", ["stop_time=2"], fmu_dir=fmu_dir)
+    base = scenario.system.base_step_ns
+    for engine in ("python", "compiled"):
+        seen = []
+        summary = run_scenario(scenario, RunOptions(log=False, engine=engine), progress=seen.append)
+        assert summary.outcome == "complete" and summary.engine == engine
+        if engine == "python":
+            reference = seen
+    assert seen == reference == list(range(0, 2_000_000_001, 500 * base))
+    asked = []
+    summary = run_scenario(scenario, RunOptions(log=False, engine="compiled"), progress=asked.append,
+                           stop_requested=lambda: "enough" if asked and asked[-1] >= 500 * base else None)
+    assert summary.outcome == "interrupted" and summary.result.error == "enough"
+    # only the image-error statistics watch (a block observer): the chunk ran to its end
+    assert 500 * base < summary.result.end_ns <= 500 * base + executor.CHUNK_TICKS * base
+
+
+# -- 4. the parts ---------------------------------------------------------------------------------------
+
+def test_seconds_of_integer_ns_are_the_python_masters(fmu_dir):
+    """The executor passes FMI times as (double)t_ns / 1e9; Python as t_ns / NS_PER_S (int true division,
+    correctly rounded): the same double below 2^53 ns."""
+    lib = executor.load_library(fmu_dir)
+    rng = random.Random(11)
+    values = [0, 1, 999_999_999, 10**9, 2**53 - 1, 2**53 - 10**9]
+    values += [k * 1_000_000 for k in range(0, 100_000, 7)] + [k * 5_000_000 for k in range(20_000)]
+    values += [rng.randrange(2**53) for _ in range(100_000)] + [rng.randrange(10**13) for _ in range(100_000)]
+    assert all(lib.executor_seconds(t) == t / NS_PER_S for t in values)
+
+
+def test_auto_picks_the_executor_for_fmus_and_the_python_master_otherwise(fmu_dir, monkeypatch):
+    fakes = [Counter("Counter", []), Recorder("Recorder", [])]
+    system = make_system([(fakes[0], 1), (fakes[1], 1)], ["Counter.n -> Recorder.u"])
+    assert type(make_master("auto", system, fakes)) is Master
+    with pytest.raises(ConfigError, match="engine compiled: instance Counter is not an FMU"):
+        make_master("compiled", system, fakes)
+    with pytest.raises(ConfigError, match="engine 'fast'"):
+        make_master("fast", system, fakes)
+    scenario = load_scenario("positioning-kinematic", ["stop_time=0.01"], fmu_dir=fmu_dir)
+    assert run_scenario(scenario, RunOptions(log=False)).engine == "compiled"
+    assert run_scenario(scenario, RunOptions(log=False, engine="python")).engine == "python"
+
+    def no_compiler(fmu_dir=None):
+        raise BuildError("no C compiler: 'cc' not found (install gcc, or set CC)")
+    monkeypatch.setattr(executor, "load_library", no_compiler)
+    assert run_scenario(scenario, RunOptions(log=False)).engine == "python"
+    with pytest.raises(ConfigError, match="engine compiled: the tick executor is not available: no C compiler"):
+        run_scenario(scenario, RunOptions(log=False, engine="compiled"))
+
+
+def test_the_cli_reports_an_engine_it_cannot_have_in_one_line(fmu_dir, monkeypatch, capsys):
+    monkeypatch.setattr(executor, "load_library", lambda fmu_dir=None: (_ for _ in ()).throw(BuildError("no cc")))
+    code = cli.main(["run", "positioning-kinematic", "--engine", "compiled", "--no-log", "--quiet",
+                     "--fmu-dir", str(fmu_dir)])
+    err = capsys.readouterr().err
+    assert code == 2 and err.strip().count("\n") == 0 and "engine compiled" in err and "no cc" in err
+
+
+def test_the_structures_match_the_c_source(fmu_dir):
+    lib = executor.load_library(fmu_dir)
+    for what, struct in enumerate((executor._Plan, executor._Instance, executor._ValueGroup, executor._Feed)):
+        assert lib.executor_sizeof(what) == ctypes.sizeof(struct) > 0
+    assert isinstance(CompiledMaster, type) and issubclass(CompiledMaster, Master)
