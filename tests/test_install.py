@@ -45,6 +45,7 @@ def test_the_wheel_ships_the_c_sources_and_runs_from_them(installed):
     folder, in_checkout = where.stdout.split()
     assert "site-packages" in folder and in_checkout == "False"
     assert (Path(folder) / "plant" / "model.c").is_file() and (Path(folder) / "fmi" / "fmi_instance.c").is_file()
+    assert (Path(folder).parent / "runtime" / "tick_executor.c").is_file()   # the compiled master's source
 
 
 def test_an_installed_run_builds_into_the_user_cache_and_writes_its_log(installed):
@@ -55,6 +56,7 @@ def test_an_installed_run_builds_into_the_user_cache_and_writes_its_log(installe
              "--out", work / "pk.mcap", env=env, cwd=work)
     assert run.returncode == 0, run.stderr
     assert "outcome           complete" in run.stdout and (work / "pk.mcap").is_file()
+    assert "engine            compiled" in run.stdout   # built from the wheel's source, into the cache
     built = {p.name for p in (root / "cache").glob("scara-cosim/*/fmus/*.fmu")}
     assert built == {"Plant.fmu", "Camera.fmu", "Target.fmu", "VisualController.fmu", "Compensator.fmu"}
     check = sh(bin_dir / "scara-cosim", "validate", work / "pk.mcap", env=env, cwd=work)

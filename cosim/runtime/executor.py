@@ -124,7 +124,7 @@ class _Bound:
             ci.rows = rows.ctypes.data_as(POINTER(c_double))
             ci.feeds, ci.n_feeds = feeds, len(plan.feeds[i])
             ci.decimation, ci.step_ns, ci.row_capacity = d, inst.step_ns, rows.shape[0]
-            ci.fmi_version, ci.observed = calls.fmi_version, bool(master.watchers[i])
+            ci.fmi_version, ci.observed = calls.fmi_version, master.observed[i]
         self.plan = _Plan(self.instances, self._new(c_int32, plan.order), self._new(c_int32, plan.no_feedthrough),
                           system.start_ns, system.stop_ns, system.base_step_ns, 0, 0, len(self.calls),
                           len(plan.order), len(plan.no_feedthrough), system.algorithm == "jacobi")
@@ -174,6 +174,7 @@ class CompiledMaster(Master):
         in_blocks = [[callable(getattr(o, "on_values_block", None)) for _, o in w] for w in self.placed]
         self.row_watchers = [[w for w, b in zip(ws, bs) if not b] for ws, bs in zip(self.placed, in_blocks)]
         self.block_watchers = [[w for w, b in zip(ws, bs) if b] for ws, bs in zip(self.placed, in_blocks)]
+        self.observed = [bool(w) for w in self.placed]
 
     def _time(self, tick: int) -> int:
         return self.system.start_ns + tick * self.system.base_step_ns
@@ -225,7 +226,7 @@ class CompiledMaster(Master):
     def _observed_at_failure(self, plan: _Plan) -> int:
         """At the failing tick, the Python master had observed (and relayed) the due instances
         below this index: none if the exchange failed, all if a step did."""
-        return {_GET_OUTPUTS: 0, _SET_INPUTS: 0, _GET_LOGGED: plan.failed_instance,
+        return {_GET_OUTPUTS: 0, _SET_INPUTS: 0, _GET_LOGGED: plan.failed_instance, _PLAN: plan.failed_instance,
                 _DO_STEP: len(self.components)}[plan.failed_call]
 
     def _failure(self, bound: _Bound):
@@ -274,7 +275,7 @@ class CompiledMaster(Master):
                 for i in range(n if tick < reached else limit):
                     if tick % self.decimation[i]:
                         continue
-                    if bound.instances[i].observed:
+                    if self.observed[i]:
                         values = bound.rows[i][delivered[i]]
                         for position, obs in watchers[i]:
                             cut = (tick, i, position)
