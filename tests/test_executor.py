@@ -226,6 +226,9 @@ def test_the_executor_makes_the_python_masters_fmi_calls(fmu_dir, fmi3_fmu_paths
     assert s_py.outcome == s_c.outcome == "complete"
     assert len(calls_py) > 2000 and calls_c == calls_py
     assert journal_c == journal_py
+    # the summary's image-error figures: from rows in the Python master, from blocks here, the same bits
+    figures = [(s.final_error_px, s.rms_error_px, s.max_error_px) for s in (s_py, s_c)]
+    assert figures[0] == figures[1] and all(f is not None for f in figures[0])
     statuses = [e for e in journal_py[0] if e[0] == "status"]
     assert any("DoStep" in e[3] for e in statuses) and any("Get" in e[3] for e in statuses)
 

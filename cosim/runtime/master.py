@@ -16,6 +16,10 @@ tick; when it answers (a reason, e.g. "interrupted by SIGTERM") the run ends
 there as "interrupted", between two ticks, so no observer is ever cut off half
 way through a message. The caller decides what asks for a stop (`cosim.run`
 turns stop signals into such requests).
+
+This class is the reference. `runtime.executor.CompiledMaster` runs the same plan
+(`plan_ticks`) in C, a chunk of ticks at a time, for systems of FMUs, with the same
+calls, observations and logs; it replaces only `_run_ticks`.
 """
 
 from __future__ import annotations
