@@ -11,7 +11,8 @@ per-repetition ratios and the median times.
            against benchmarks/numpy_yardstick.py, the same sampled system as one NumPy loop
            (tests/test_yardstick.py checks they agree). Target: NumPy / co-simulation >= 50.
   engines  our master without log against ecos per tick, on the same SSP export
-           (positioning-kinematic, Jacobi); libcosim reported too. Target: master / ecos <= 1.
+           (positioning-kinematic, Jacobi): "ours" is what `run` picks (the compiled executor),
+           "python" the Python master; libcosim reported too. Target: master / ecos <= 1.
   log      tracking-compensated with the default log / without log (target <= 1.5), and the
            default log / --no-image (the image's share; no target).
   tools    `scara-cosim validate` and `plot` of the 60 s positioning-dynamic log, each in a child
@@ -134,6 +135,7 @@ def bench_engines(args, table, tmp):
     n = (scenario.system.stop_ns - scenario.system.start_ns) // scenario.system.base_step_ns
     base_s = scenario.system.base_step_ns / 1e9
     engines = {"ours": lambda: run_scenario(scenario, RunOptions(log=False)).wall_time_s,
+               "python": lambda: run_scenario(scenario, RunOptions(log=False, engine="python")).wall_time_s,
                "ecos": lambda: _ecos_time(ssp, n, base_s, PARAMETER_SET),
                "libcosim": lambda: _libcosim_time(ssp, n)}
     times = {k: [] for k in engines}
@@ -154,6 +156,11 @@ def bench_engines(args, table, tmp):
         r = _ratio(times["ours"], times["libcosim"])
         table.add("master (no log) / libcosim", f"{r:.2f}x", "(reported)", None,
                   f"libcosim {med['libcosim']:.1f} us/tick (thread pool: varies with load)")
+    if "ecos" in med:
+        r = _ratio(times["python"], times["ecos"])
+        table.add("Python master (no log) / ecos", f"{r:.2f}x", "(reported)", None,
+                  f"--engine python {med['python']:.1f} us/tick; "
+                  f"compiled / Python {_ratio(times['ours'], times['python']):.3f}x")
 
 
 # ---------------------------------------------------------------- 3. what the log costs
