@@ -201,8 +201,13 @@ def both_engines(monkeypatch, name, overrides, fmu_dir, fail=None, messages=(), 
         with monkeypatch.context() as m:
             tap = FmiTap(m, fail, messages)
             made = []
-            options = RunOptions(log=False, engine=engine,
-                                 observers=tuple((lambda c, s, o=o: made.append(o(c, s)) or made[-1]) for o in observers))
+
+            def maker(kind):
+                def make(components, system):
+                    made.append(kind(components, system))
+                    return made[-1]
+                return make
+            options = RunOptions(log=False, engine=engine, observers=tuple(maker(o) for o in observers))
             summary = run_scenario(scenario, options, stop_requested=stop_requested() if stop_requested else None)
             assert summary.engine == engine
             out[engine] = (tap.calls, [o.entries for o in made if isinstance(o, Journal)], summary)
