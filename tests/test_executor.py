@@ -11,7 +11,10 @@ anywhere against the 5 ms camera's frames and the failures; the slow test runs t
 from __future__ import annotations
 
 import ctypes
+import json
+import os
 import random
+import signal
 from pathlib import Path
 
 import fmpy.fmi1
@@ -29,6 +32,7 @@ from cosim.system.scenario import load_scenario, shipped_scenarios
 from cosim.system.system import NS_PER_S
 from fakes import Counter, Recorder
 from logdigest import digest
+from logread import counted_messages, outcome_record, read_log
 from test_master import make_system
 
 CHUNK = 37
@@ -99,7 +103,6 @@ def test_a_full_length_shipped_scenario_gives_the_python_masters_log(fmu_dir, fm
 
 
 def test_a_failed_run_is_partial_with_every_tick_before_the_failure(fmu_dir, tmp_path, short_chunks):
-    from logread import read_log
     path = cli_run(fmu_dir, tmp_path / "f.mcap", "compiled", "positioning-kinematic",
                    "--set", "camera.t_c=[0.5, -0.15, 0.42]", "--no-foxglove")
     assert path.name == "f.mcap.partial"
@@ -401,3 +404,31 @@ def test_the_structures_match_the_c_source(fmu_dir):
     for what, struct in enumerate((executor._Plan, executor._Instance, executor._ValueGroup, executor._Feed)):
         assert lib.executor_sizeof(what) == ctypes.sizeof(struct) > 0
     assert isinstance(CompiledMaster, type) and issubclass(CompiledMaster, Master)
+
+
+@pytest.mark.parametrize("log", [True, False], ids=["log", "no-log"])
+def test_sigterm_mid_run_finishes_the_log_as_interrupted_within_one_chunk(fmu_dir, tmp_path, log):
+    """SIGTERM arrives (from the progress report at 0.5 s, so at a known point) while the compiled
+    master runs: with the log, a row observer, the run ends at the next tick as the Python master's;
+    without, at the next chunk."""
+    scenario = load_scenario("positioning-dynamic", ["stop_time=3"], fmu_dir=fmu_dir)
+    ends = {}
+    for engine in ("python", "compiled"):
+        def progress(t_ns):
+            if t_ns == 500_000_000:
+                os.kill(os.getpid(), signal.SIGTERM)
+        out = tmp_path / f"{engine}.mcap"
+        summary = run_scenario(scenario, RunOptions(output=out, log=log, engine=engine), progress=progress)
+        assert summary.engine == engine and summary.outcome == "interrupted" and summary.stop_signal == signal.SIGTERM
+        assert summary.result.error == "interrupted by SIGTERM"
+        ends[engine] = summary.result.end_ns
+        if log:
+            partial = out.with_name(out.name + ".partial")
+            outcome = outcome_record(partial)
+            assert outcome["outcome"] == "interrupted" and not out.exists()
+            assert counted_messages(partial) == {t: n for t, n in json.loads(outcome["message_counts"]).items() if n}
+    assert ends["python"] == 501_000_000
+    if log:
+        assert ends["compiled"] == ends["python"]
+    else:
+        assert 501_000_000 <= ends["compiled"] <= 500_000_000 + executor.CHUNK_TICKS * 1_000_000
