@@ -265,6 +265,19 @@ def test_an_fmu_error_mid_chunk_ends_the_run_as_the_python_master_does(fmu_dir, 
         (s_py.outcome, s_py.result.error, s_py.result.end_ns, s_py.result.messages, s_py.result.steps)
 
 
+@pytest.mark.parametrize("fail", [("camera", "fmi3GetFloat64", 52), ("visual_controller", "fmi3GetBoolean", 33),
+                                  ("plant", "fmi3SetFloat64", 120), ("camera", "fmi3DoStep", 7)],
+                         ids=lambda f: f"{f[0]}-{f[1]}-{f[2]}")
+def test_an_fmi3_error_mid_chunk_ends_the_run_as_the_python_master_does(fmu_dir, fmi3_fmu_paths, monkeypatch, fail):
+    name, overrides = MULTIRATE
+    runs = both_engines(monkeypatch, name, [*overrides, "fmi_version=3"], fmu_dir, fail=fail,
+                        messages=[("camera", "fmi3DoStep", 4, "warning")])
+    (calls_py, journal_py, s_py), (calls_c, journal_c, s_c) = runs["python"], runs["compiled"]
+    assert s_py.outcome == "failed" and f"{fail[0]}: {fail[1]}" in s_py.result.error
+    assert calls_c == calls_py and calls_py[-1][:3] == fail
+    assert journal_c == journal_py
+
+
 def test_the_failing_call_is_named_as_the_python_master_names_it(fmu_dir, monkeypatch):
     """A set names the inputs it sets, a step its time and size."""
     name, overrides = MULTIRATE
