@@ -276,6 +276,8 @@ def test_an_fmi3_error_mid_chunk_ends_the_run_as_the_python_master_does(fmu_dir,
     assert s_py.outcome == "failed" and f"{fail[0]}: {fail[1]}" in s_py.result.error
     assert calls_c == calls_py and calls_py[-1][:3] == fail
     assert journal_c == journal_py
+    assert (s_c.result.error, s_c.result.end_ns, s_c.result.messages) == \
+        (s_py.result.error, s_py.result.end_ns, s_py.result.messages)
 
 
 def test_the_failing_call_is_named_as_the_python_master_names_it(fmu_dir, monkeypatch):
