@@ -272,19 +272,23 @@ def image_plane_figure(log: Log, f: _Figures) -> Path:
 def _velocity_error(log: Log) -> tuple[np.ndarray, np.ndarray] | None:
     """(t, q' - q'_d): the compensator's own error if there is one; else the plant's q' against the
     q'_d it received (its input q_dot_ref, logged with it: the visual controller's q'_d as the
-    co-simulation delivered it, so a step of transport delay is not counted as error); else against
-    the visual controller's q'_d interpolated onto the plant's times."""
+    co-simulation delivered it); else against the visual controller's q'_d held from its last step.
+
+    A plant row at t_k holds q'(t_k), reached over the step before, and the input set at t_k, which
+    acts over the step after: q'(t_k) is compared with the input of the row before (a kinematic
+    plant's q' is then exactly its q'_ref; in the same row they differ by h q''_d, 0.1-0.4 rad/s)."""
     comp, plant, vc = log.roles.compensator, log.roles.plant, log.roles.visual_controller
     if _has(log, comp):
         return log.times_s(comp), log.channel(comp).array("q_dot_err")
-    if not _has(log, plant):
+    if not _has(log, plant) or len(log.channel(plant)) < 2:
         return None
     t, ch = log.times_s(plant), log.channel(plant)
     if "q_dot_ref" in ch.messages[0]:
-        return t, ch.array("q_dot") - ch.array("q_dot_ref")
+        return t[1:], ch.array("q_dot")[1:] - ch.array("q_dot_ref")[:-1]
     if _has(log, vc):
         tv, qd = log.times_s(vc), log.channel(vc).array("q_dot_d")
-        return t, ch.array("q_dot") - np.column_stack([np.interp(t, tv, qd[:, k]) for k in range(qd.shape[1])])
+        held = qd[np.clip(np.searchsorted(tv, t[:-1], side="right") - 1, 0, None)]
+        return t[1:], ch.array("q_dot")[1:] - held
     return None
 
 
