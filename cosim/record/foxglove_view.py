@@ -18,6 +18,10 @@ marks); the robot and camera geometry come from `cosim.geometry` with the
 parameter values the run metadata records. The /scene messages carry the whole
 desired path as the target produced it, so they are written when the run ends
 (at their own simulation times, from the run's start): a killed run has none.
+With a live server (``run --live``) the server instead gets, every `scene_step`
+while the run goes on, a /scene with the desired path so far, and one with the
+whole path at the end (`McapLog.preview`): the clients are past the times of the
+file's /scene messages when they are written.
 
 It writes through the `McapLog` it is given and must be listed before it among
 the observers, so that its last messages precede the log's end.
@@ -145,8 +149,11 @@ class FoxgloveView:
         start = self.system.start_ns
         if self._due("plant", t_ns) and (t_ns - start) % self.tf_step == 0:
             self._write("/tf", t_ns, dumps(fx.frame_transforms(t_ns, self._transforms())))
-        if self.camera is not None and (t_ns - start) % self.scene_step == 0:
-            self._write("/camera/calibration", t_ns, dumps(fx.camera_calibration(t_ns, self.camera)))
+        if (t_ns - start) % self.scene_step == 0:
+            if self.camera is not None:
+                self._write("/camera/calibration", t_ns, dumps(fx.camera_calibration(t_ns, self.camera)))
+            if self.log.live:
+                self.log.preview(self._topics["/scene"], t_ns, self._scene(t_ns))
         if self.image and self._due("camera", t_ns) and (t_ns - start) % self.image_step == 0:
             self._write_camera(t_ns)
         if self.roles.visual_controller and self._due("visual_controller", t_ns):
@@ -180,7 +187,12 @@ class FoxgloveView:
     def _write_scene(self, end_ns: int) -> None:
         """The /scene messages from the start to `end_ns`, each with the whole scene (so any seek shows it)."""
         start = self.system.start_ns
+        if self.log.live and (end_ns - start) % self.scene_step:    # else `_emit` just sent it, path whole
+            self.log.preview(self._topics["/scene"], end_ns, self._scene(end_ns))
         for t_ns in range(start, end_ns + 1, self.scene_step):
-            entities = fx.scene_entities(t_ns, self.plant, self.camera, self._path,
-                                         with_target=self.roles.target is not None)
-            self._write("/scene", t_ns, dumps(fx.scene_update(entities)))
+            self.log.write(self._topics["/scene"], t_ns, self._scene(t_ns), live=False)
+
+    def _scene(self, t_ns: int) -> bytes:
+        entities = fx.scene_entities(t_ns, self.plant, self.camera, self._path,
+                                     with_target=self.roles.target is not None)
+        return dumps(fx.scene_update(entities))

@@ -9,7 +9,9 @@ metadata).
 
 Live view: given a `live.LiveServer` (``run --live``), the log tees into it every
 channel it registers (same topic, schema name and JSON schema) and every message
-it writes (same bytes, same log time), so a client sees what the file gets.
+it writes (same bytes, same log time), so a client sees what the file gets; an
+observer can `preview` a message the file gets only later, at a time the clients
+are past (the /scene), and write that one to the file alone.
 
 Crash safety: the writer flushes a chunk (to the operating system, not just
 Python's buffer) every `flush_every` messages and whenever the log's time has
@@ -176,19 +178,31 @@ class McapLog:
             self._live_handles[channel] = self._live.add_channel(topic, schema_name, schema)
         return channel
 
-    def write(self, channel: int, t_ns: int, payload: bytes) -> None:
-        """Add one JSON-encoded message (`payload`) at simulation time `t_ns` to a channel from `add_topic`."""
-        self._add(channel, self._extra_topics[channel], t_ns, payload)
+    def write(self, channel: int, t_ns: int, payload: bytes, live: bool = True) -> None:
+        """Add one JSON-encoded message (`payload`) at simulation time `t_ns` to a channel from `add_topic`;
+        not `live`: into the file only (a message written late, at a time the live clients are past)."""
+        self._add(channel, self._extra_topics[channel], t_ns, payload, live)
+
+    @property
+    def live(self) -> bool:
+        """Whether a live server gets the log's messages (``run --live``)."""
+        return self._live is not None
+
+    def preview(self, channel: int, t_ns: int, payload: bytes) -> None:
+        """Send one message on a channel from `add_topic` to the live server only, not into the file: what
+        the log can write only later (the /scene with the whole desired path), as far as it is known now."""
+        if self._live is not None:
+            self._live.publish(self._live_handles[channel], self.epoch_ns + t_ns, payload)
 
     def add_metadata(self, name: str, record: dict[str, str]) -> None:
         """One more metadata record (string values), e.g. describing topics added by another observer."""
         self._writer.add_metadata(name, {k: str(v) for k, v in record.items()})
 
-    def _add(self, channel: int, topic: str, t_ns: int, payload: bytes) -> None:
+    def _add(self, channel: int, topic: str, t_ns: int, payload: bytes, live: bool = True) -> None:
         stamp = self.epoch_ns + t_ns
         self._writer.add_message(channel, log_time=stamp, publish_time=stamp, data=payload,
                                  sequence=self.counts[topic])
-        if self._live is not None:
+        if self._live is not None and live:
             self._live.publish(self._live_handles[channel], stamp, payload)
         self.counts[topic] += 1
         self._since_flush += 1
