@@ -54,16 +54,26 @@ def _live_url(proc) -> str:
 
 async def _watch(url: str, proc, deadline: float):
     """Subscribe to every advertised channel (as they come) and collect the messages until the server
-    goes away. Returns (channels by id, [(channel id, log time, payload, while the run was going on)])."""
-    channels, received, next_sub, sub_to_chan = {}, [], 1, {}
-    async with websockets.connect(url, subprotocols=SUBPROTOCOLS, max_size=None) as ws:
+    goes away. Returns (channels by id, [(channel id, log time, payload, while the run was going on)],
+    the server's capabilities, the times it sent as its clock)."""
+    channels, received, next_sub, sub_to_chan, capabilities, clock = {}, [], 1, {}, [], []
+    while True:     # the server listens from the run's first message on: retry until then
+        try:
+            ws = await websockets.connect(url, subprotocols=SUBPROTOCOLS, max_size=None)
+            break
+        except OSError:
+            assert time.monotonic() < deadline and proc.poll() is None, "the live server never listened"
+            await asyncio.sleep(0.05)
+    async with ws:
         assert ws.subprotocol in SUBPROTOCOLS
         try:
             while time.monotonic() < deadline:
                 frame = await asyncio.wait_for(ws.recv(), timeout=deadline - time.monotonic())
                 if isinstance(frame, str):
                     msg = json.loads(frame)
-                    if msg["op"] == "advertise":
+                    if msg["op"] == "serverInfo":
+                        capabilities = msg["capabilities"]
+                    elif msg["op"] == "advertise":
                         subs = []
                         for ch in msg["channels"]:
                             channels[ch["id"]] = ch
@@ -74,9 +84,11 @@ async def _watch(url: str, proc, deadline: float):
                 elif frame[0] == 0x01:   # message data: opcode, subscription id u32, log time u64, payload
                     sub, log_time = struct.unpack_from("<IQ", frame, 1)
                     received.append((sub_to_chan[sub], log_time, bytes(frame[13:]), proc.poll() is None))
+                elif frame[0] == 0x02:   # time: opcode, timestamp u64; kept with the next message's index
+                    clock.append((len(received), struct.unpack_from("<Q", frame, 1)[0]))
         except websockets.ConnectionClosed:
             pass   # the run ended and the server stopped
-    return channels, received
+    return channels, received, capabilities, clock
 
 
 def test_live_serves_what_the_log_holds(fmu_dir, tmp_path):
@@ -84,7 +96,7 @@ def test_live_serves_what_the_log_holds(fmu_dir, tmp_path):
     proc = _start(["--set", "stop_time=2", "--out", str(out), "--live", "0", "--realtime", "1"], fmu_dir)
     try:
         url = _live_url(proc)
-        channels, received = asyncio.run(_watch(url, proc, time.monotonic() + 25))
+        channels, received, capabilities, clock = asyncio.run(_watch(url, proc, time.monotonic() + 25))
         stdout, err = proc.communicate(timeout=30)
     finally:
         proc.kill()
@@ -108,12 +120,43 @@ def test_live_serves_what_the_log_holds(fmu_dir, tmp_path):
         assert (c["encoding"], c["schemaName"], c["schemaEncoding"]) == (encoding, schema.name, "jsonschema")
         assert json.loads(c["schema"]) == json.loads(schema.data)
 
-    # every message received is in the log at its log time, byte for byte
-    per_topic = defaultdict(int)
-    for cid, log_time, payload, _ in received:
+    # every message received is in the log at its log time, byte for byte, but /scene: the log writes
+    # it when the run ends, at every second from the start, with the whole desired path; the server
+    # gets instead, every second while the run goes on, the same scene with the path so far, and one
+    # with the whole path at the end
+    scenes = []
+    for cid, log_time, payload, running in received:
         topic = channels[cid]["topic"]
-        assert payload in logged[(topic, log_time)], (topic, log_time)
-        per_topic[topic] += 1
+        if topic == "/scene":
+            scenes.append((log_time, json.loads(payload)["entities"], running))
+        else:
+            assert payload in logged[(topic, log_time)], (topic, log_time)
+    scene_times = sorted(t for (topic, t) in logged if topic == "/scene")
+    final = {t: json.loads(logged[("/scene", t)][0])["entities"] for t in scene_times}
+    times = [t for t, _, _ in scenes]
+    assert times == sorted(set(times)), times            # never one older than the one before
+    for log_time, scene, _ in scenes:
+        whole = final[max(t for t in scene_times if t <= log_time)]
+        assert [_untimed(e) for e in scene if e["id"] != "desired_path"] == \
+            [_untimed(e) for e in whole if e["id"] != "desired_path"]
+        so_far, path = _path(scene), _path(whole)
+        assert 0 < len(so_far) <= len(path) and so_far == path[:len(so_far)], (log_time, len(so_far), len(path))
+    assert any(running and len(_path(scene)) < len(_path(final[scene_times[-1]])) for _, scene, running in scenes)
+    assert _path(scenes[-1][1]) == _path(final[scene_times[-1]])
+
+    # the server's clock is the simulated time: it advertises it, sends it in order, each time the log
+    # time of a message, and each message arrives within 1 s of the clock, beyond which Lichtblick warns
+    # (the Foxglove topics of a time go out when the run has moved on; the clock bypasses queued messages)
+    assert "time" in capabilities
+    ticks = [t for _, t in clock]
+    assert ticks and ticks == sorted(ticks) and set(ticks) <= {t for (_, t) in logged}
+    current, k = [], 0
+    for i in range(len(received)):
+        while k < len(clock) and clock[k][0] <= i:
+            k += 1
+        current.append(clock[k - 1][1] if k else None)
+    off = [(abs(t - c), channels[cid]["topic"], t, c) for (cid, t, _, _), c in zip(received, current) if c is not None]
+    assert max(off)[0] <= 1_000_000_000, max(off)
     # each topic written while the run goes on arrives while it goes on (the /scene carries the
     # whole desired path, so it is written when the run ends; /cosim/status only has the final line)
     during = {channels[cid]["topic"] for cid, _, _, running in received if running}
@@ -123,6 +166,14 @@ def test_live_serves_what_the_log_holds(fmu_dir, tmp_path):
     got = [log_time for cid, log_time, _, _ in received if channels[cid]["topic"] == "/plant"]
     wrote = sorted(t for (topic, t), v in logged.items() if topic == "/plant")
     assert got == wrote[wrote.index(got[0]):]
+
+
+def _untimed(entity: dict) -> dict:
+    return {k: v for k, v in entity.items() if k != "timestamp"}
+
+
+def _path(entities: list[dict]) -> list:
+    return next(e for e in entities if e["id"] == "desired_path")["lines"][0]["points"]
 
 
 def test_without_live_nothing_listens(fmu_dir, tmp_path):
@@ -149,8 +200,7 @@ def test_live_on_a_taken_port_fails_before_the_run(fmu_dir, tmp_path):
         proc = _start(["--set", "stop_time=1", "--out", str(out), "--live", str(port), "--progress-lines"], fmu_dir)
         stdout, err = proc.communicate(timeout=30)
     assert proc.returncode == 2
-    assert err.splitlines() == [f"scara-cosim: error: cannot serve on 127.0.0.1:{port}: Failed to bind port: "
-                                "Address already in use (os error 98)"]
+    assert err.splitlines() == [f"scara-cosim: error: cannot serve on 127.0.0.1:{port}: Address already in use"]
     assert stdout == "" and not out.exists() and not Path(str(out) + ".partial").exists()
 
 

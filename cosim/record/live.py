@@ -6,7 +6,17 @@ view's topics through `McapLog.add_topic`) is advertised on the server under the
 topic, schema name and JSON schema, and every message the log writes is published
 there with the same bytes and the same log time. It uses the official
 `foxglove-sdk` server (optional extra ``live``: ``pip install 'scara-cosim[live]'``),
-with a context of its own, so nothing else in the process logs to it.
+with a context of its own, so nothing else in the process logs to it. The port is
+checked when the server is made (a taken port fails before the run), the server
+listens from the run's first message on, when every channel exists: a client
+connecting earlier is refused and retries, as Foxglove and Lichtblick do.
+
+The server also publishes the log time of the messages as its clock (the
+protocol's Time capability, before a message at least `CLOCK_STEP_NS` later than
+the last time sent: every 10 ms of simulated time, not 1000 more frames a second), so
+a client's time is the simulated time: Foxglove and Lichtblick otherwise take
+their wall clock as the current time, far from the messages' times, and warn
+about it ("Message receiveTime very different from player.currentTime").
 
 No client, no cost beyond one check per message: a channel nobody subscribed to has
 no sink, and the message is not handed to the SDK at all. A slow client does not
@@ -16,10 +26,13 @@ messages.
 
 from __future__ import annotations
 
+import socket
+
 __all__ = ["LiveServer", "LiveError", "DEFAULT_PORT", "DEFAULT_HOST"]
 
 DEFAULT_PORT = 8765
 DEFAULT_HOST = "127.0.0.1"
+CLOCK_STEP_NS = 10_000_000
 
 
 class LiveError(Exception):
@@ -36,13 +49,11 @@ class LiveServer:
             raise LiveError("--live needs the foxglove-sdk package: pip install 'scara-cosim[live]'") from exc
         self._foxglove = foxglove
         self._context = foxglove.Context()
-        try:
-            self._server = foxglove.start_server(name=name, host=host, port=port, context=self._context)
-        except RuntimeError as exc:   # FoxgloveError: Failed to bind port: Address already in use
-            raise LiveError(f"cannot serve on {host}:{port}: {str(exc).removeprefix('FoxgloveError: ')}") from exc
-        self.host = host
-        self.port = self._server.port
+        self.host, self.name = host, name
+        self.port = _free_port(host, port)
+        self._server = None      # started at the first message: see `publish`
         self._channels: list = []
+        self._clock_ns = -CLOCK_STEP_NS      # the last time sent as the server's clock
 
     @property
     def url(self) -> str:
@@ -58,12 +69,42 @@ class LiveServer:
 
     def publish(self, handle: int, log_time_ns: int, payload: bytes) -> None:
         """One message, already JSON-encoded, if anyone listens on its channel."""
+        if self._server is None:
+            self._start()
         channel = self._channels[handle]
         if channel.has_sinks():
+            if log_time_ns >= self._clock_ns + CLOCK_STEP_NS:
+                self._server.broadcast_time(log_time_ns)
+                self._clock_ns = log_time_ns
             channel.log(payload, log_time=log_time_ns)
+
+    def _start(self) -> None:
+        """Serve, once every channel exists: a client then gets them all in its first advertisement.
+        (A channel added while a client connects can be advertised to it before the server knows it,
+        and the client's subscription is refused: "Unknown channel ID", seen with foxglove-sdk 0.30.)"""
+        fx = self._foxglove
+        try:
+            self._server = fx.start_server(name=self.name, host=self.host, port=self.port, context=self._context,
+                                           capabilities=[fx.websocket.Capability.Time])
+        except RuntimeError as exc:   # FoxgloveError: Failed to bind port: Address already in use
+            raise LiveError(f"cannot serve on {self.host}:{self.port}: "
+                            f"{str(exc).removeprefix('FoxgloveError: ')}") from exc
 
     def close(self) -> None:
         """Stop serving (the clients are disconnected); called once, whatever happened."""
         for channel in self._channels:
             channel.close()
-        self._server.stop()
+        if self._server is not None:
+            self._server.stop()
+
+
+def _free_port(host: str, port: int) -> int:
+    """`port` (0: one the system picks) if it can be bound on `host` now, checked before the run so that a
+    taken port is an error before anything runs; the server binds it at the run's first message."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)   # as the server binds: TIME_WAIT is no obstacle
+        try:
+            probe.bind((host, port))
+        except OSError as exc:
+            raise LiveError(f"cannot serve on {host}:{port}: {exc.strerror}") from exc
+        return probe.getsockname()[1]
