@@ -13,10 +13,13 @@ connecting earlier is refused and retries, as Foxglove and Lichtblick do.
 
 The server also publishes the log time of the messages as its clock (the
 protocol's Time capability, before a message at least `CLOCK_STEP_NS` later than
-the last time sent: every 10 ms of simulated time, not 1000 more frames a second), so
-a client's time is the simulated time: Foxglove and Lichtblick otherwise take
-their wall clock as the current time, far from the messages' times, and warn
-about it ("Message receiveTime very different from player.currentTime").
+the last time sent), so a client's time is the simulated time: Foxglove and
+Lichtblick otherwise take their wall clock as the current time, far from the
+messages' times, and warn about it ("Message receiveTime very different from
+player.currentTime"). They also stamp a live message with their current time
+when it arrives, not with its log time, so the clock's step is the resolution
+of their live plots' time axis: 1 ms, the shipped scenarios' step (at 10 ms
+the plots were staircases).
 
 No client, no cost beyond one check per message: a channel nobody subscribed to has
 no sink, and the message is not handed to the SDK at all. A slow client does not
@@ -32,7 +35,7 @@ __all__ = ["LiveServer", "LiveError", "DEFAULT_PORT", "DEFAULT_HOST"]
 
 DEFAULT_PORT = 8765
 DEFAULT_HOST = "127.0.0.1"
-CLOCK_STEP_NS = 10_000_000
+CLOCK_STEP_NS = 1_000_000
 
 
 class LiveError(Exception):
