@@ -1,32 +1,45 @@
-"""A fresh log in a real viewer: the Lichtblick web app (the open fork of Foxglove Studio) in headless Chromium.
+"""The shipped layout in a real viewer: the Lichtblick web app (the open fork of Foxglove Studio) in headless
+Chromium, on a log file and on a live run.
 
-The test unpacks shared/viewer/lichtblick-web.tar.zst (in the clone's parent folder), runs 2 s of
-tracking-compensated (image on, the default), serves both on 127.0.0.1 with HTTP Range and CORS as
-the app's remote-file source needs, and opens the log with the shipped layout by its `layoutUrl`
-deep link, as a user does. It checks that the log loads, that every panel carries its title and draws
-(the 3-D panel the robot's colours, the image panel its marks, each plot its series colours, the status
+The tests unpack shared/viewer/lichtblick-web.tar.zst (in the clone's parent folder) and serve it on
+127.0.0.1 with the shipped layout, which the app imports by its `layoutUrl` deep link, as a user does.
+
+- A file: 2 s of tracking-compensated (image on, the default), served with HTTP Range and CORS as the
+  app's remote-file source needs (``ds=remote-file``), looked at 1 s in and at the end.
+- A live run: ``scara-cosim run tracking-compensated --live 0 --realtime 0.05`` in a subprocess, the app
+  connected to it (``ds=foxglove-websocket&ds.url=ws://...``), looked at while the run goes on.
+
+Each checks that every panel carries its title and draws (the 3-D panel the robot's grey links and
+blue camera body, the image panel its marks, each plot its series colours; on the file, the status
 panel the final message), and that neither the console, nor the panels' own logs, nor the app's
 alerts report a problem after loading, except the known harmless ones in IGNORED.
 
-Screenshots (whole window and every panel, at 1 s and at the end) go to tests/browser-shots/ (git-ignored)
-for a person to look at. Needs the bundle, /usr/bin/chromium (apt-get install chromium) and the
-`playwright` package (no `playwright install`: it drives Debian's chromium); skips without them,
-except in CI ($SCARA_COSIM_CI, set by .ci/run), where it fails.
+Screenshots (whole window and every panel) go to tests/browser-shots/ (git-ignored) for a person to
+look at: *-t1.png and *-end.png of the file, *-live.png of the live run. Needs the bundle,
+/usr/bin/chromium (apt-get install chromium) and the `playwright` package (no `playwright install`:
+it drives Debian's chromium), and foxglove-sdk for the live run; skips without them, except in CI
+($SCARA_COSIM_CI, set by .ci/run), where it fails.
 """
 
 from __future__ import annotations
 
 import functools
 import http.server
+import importlib.util
 import io
 import json
 import os
 import re
 import shutil
+import signal
+import socket
+import subprocess
+import sys
 import tarfile
 import threading
 import time
 import urllib.parse
+from contextlib import contextmanager
 from importlib import resources
 from pathlib import Path
 
@@ -55,7 +68,20 @@ IGNORED = [
     r"Player alert high-frequency",
     r"Transform topics detected",
     r"Activating preloading",
+    # the camera panel shows an image with the annotations of its time (imageMode.synchronize), which the
+    # log writes just after it: for a moment it has the one without the other
+    r"Waiting for annotation message with timestamp matching image",
 ]
+# and on a live connection
+LIVE_IGNORED = [
+    r"/camera/(image|calibration) is not available",   # the image panel, before the first image arrives
+    r"Image and calibration topics do not exist",
+]
+# the live run, in slow motion: the app connects in the first simulated second or two, and looks while the
+# image error is still a few pixels (below one, the measured marks hide under the desired ones); the
+# stream is then light enough for a loaded machine's browser. Long enough to be looked at, panel logs and
+# alerts read too (minutes on a loaded machine: 30 s simulated take 10 minutes); the test stops it.
+LIVE_RUN = ["--realtime", "0.05", "--set", "stop_time=30"]
 
 # RGB of the marks (cosim.record.messages: measured green, desired red), the camera body, and the app's plot
 # palette, series by series
@@ -71,7 +97,7 @@ def _require(ok: bool, why: str) -> None:
         pytest.skip(why)
 
 
-# -- serving the app and the log ---------------------------------------------------------------------
+# -- serving the app, the layout and the log ----------------------------------------------------------
 
 class _Server(http.server.SimpleHTTPRequestHandler):
     """The app's folder at /, the log and the layout at /data/NAME; byte ranges (206) and CORS."""
@@ -115,7 +141,9 @@ class _Server(http.server.SimpleHTTPRequestHandler):
 
 
 @pytest.fixture(scope="module")
-def served(fmu_dir, tmp_path_factory):
+def app(tmp_path_factory):
+    """The app and the shipped layout served on 127.0.0.1: {"base": URL, "layout": its JSON, "files": what
+    /data/ serves, "url": the app's URL for a data source}."""
     try:
         import zstandard
         from playwright.sync_api import sync_playwright  # noqa: F401
@@ -127,24 +155,31 @@ def served(fmu_dir, tmp_path_factory):
     with open(BUNDLE, "rb") as raw, zstandard.ZstdDecompressor().stream_reader(raw) as stream, \
             tarfile.open(fileobj=stream, mode="r|") as tar:
         tar.extractall(tmp / "app", filter="data")
-    app = next(p.parent for p in (tmp / "app").rglob("index.html"))
-
-    log = tmp / "tc.mcap"
-    assert cli.main(["run", "tracking-compensated", "--set", "stop_time=2", "--quiet", "--fmu-dir", str(fmu_dir),
-                     "--out", str(log)]) == 0
+    folder = next(p.parent for p in (tmp / "app").rglob("index.html"))
     layout = tmp / "layout.json"
     layout.write_text((resources.files("cosim.record") / "layout.json").read_text())
 
-    _Server.files = {"tc.mcap": log, "layout.json": layout}
-    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(_Server, directory=str(app)))
+    _Server.files = {"layout.json": layout}
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(_Server, directory=str(folder)))
     httpd.daemon_threads = True
     threading.Thread(target=httpd.serve_forever, daemon=True).start()
     base = f"http://127.0.0.1:{httpd.server_address[1]}"
-    yield {"url": f"{base}/?" + urllib.parse.urlencode({"ds": "remote-file", "ds.url": f"{base}/data/tc.mcap",
-                                                        "layoutUrl": f"{base}/data/layout.json"}),
-           "layout": json.loads(layout.read_text()), "log": log}
+
+    def url(ds: str, ds_url: str) -> str:
+        query = {"ds": ds, "ds.url": ds_url, "layoutUrl": f"{base}/data/layout.json"}
+        return f"{base}/?" + urllib.parse.urlencode(query)
+    yield {"base": base, "layout": json.loads(layout.read_text()), "files": _Server.files, "url": url}
     httpd.shutdown()
     httpd.server_close()
+
+
+@pytest.fixture(scope="module")
+def shots():
+    """tests/browser-shots/, emptied of the last session's screenshots."""
+    SHOTS.mkdir(exist_ok=True)
+    for old in SHOTS.glob("*.png"):
+        old.unlink()
+    return SHOTS
 
 
 # -- pixels ------------------------------------------------------------------------------------------
@@ -172,98 +207,201 @@ def _of_hue(img: np.ndarray, rgb, within: float = 6, chroma: int = 30) -> int:
     return int(((np.ptp(img, axis=2) >= chroma) & (diff <= within)).sum())
 
 
-# -- the test ----------------------------------------------------------------------------------------
+# -- the browser -------------------------------------------------------------------------------------
 
-def test_the_shipped_layout_shows_a_fresh_log_in_a_real_viewer(served):
+@contextmanager
+def _browser(label: str):
+    """A headless Chromium page (1920 x 1200, software WebGL) and the list its console, page errors and
+    failed requests are written to, in order (saved as console-label.log)."""
     from playwright.sync_api import sync_playwright
-
-    SHOTS.mkdir(exist_ok=True)
-    for old in SHOTS.glob("*.png"):
-        old.unlink()
-    config = served["layout"]["configById"]
-    lines: list[str] = []          # console, page errors, failed requests, in order
-    started = time.monotonic()
-
+    lines: list[str] = []
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True,
                                      args=["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
                                            "--ignore-gpu-blocklist"])
         try:
             page = browser.new_page(viewport={"width": 1920, "height": 1200})
+            page.set_default_timeout(90_000)     # a screenshot waits for a frame: slow while a live stream floods it
             page.on("console", lambda m: lines.append(f"console.{m.type}: {m.text}"))
             page.on("pageerror", lambda e: lines.append(f"pageerror: {e}"))
             page.on("requestfailed", lambda r: None if "/data/" in r.url and "ERR_ABORTED" in str(r.failure)
                     else lines.append(f"requestfailed: {r.url} {r.failure}"))
-            page.goto(served["url"], wait_until="domcontentloaded")
-
-            # the log is open when the play button is enabled, and read when the loading bar is gone
-            play = page.get_by_test_id("play-button")
-            play.wait_for(state="visible", timeout=120_000)
-            deadline = time.monotonic() + 120
-            while not play.is_enabled():
-                assert time.monotonic() < deadline, "the log never opened (the play button stayed disabled)"
-                page.wait_for_timeout(250)
-            panels = {pid: page.locator(f'[data-testid="panel-mouseenter-container {pid}"]').first
-                      for pid in config}
-            for pid, panel in panels.items():
-                panel.wait_for(timeout=60_000)
-            page.get_by_test_id("progress-plot").wait_for(state="hidden", timeout=120_000)
-            sidebar = page.get_by_test_id("sidebar-left")
-            if sidebar.count() and sidebar.is_visible():        # the app opens it: give the panels the room
-                page.get_by_test_id("left-sidebar-button").click()
-                page.wait_for_timeout(500)
-            loaded = len(lines)
-
-            shots = {}
-            for label, t in (("t1", 1.0), ("end", 2.0)):
-                _seek(page, t)
-                page.wait_for_timeout(4000)
-                page.screenshot(path=str(SHOTS / f"window-{label}.png"))
-                for pid, panel in panels.items():
-                    png = panel.screenshot(path=str(SHOTS / f"{_file(pid)}-{label}.png"))
-                    shots[pid, label] = _rgb(png)
-
-            texts = {pid: panel.inner_text() for pid, panel in panels.items()}
-            panel_logs = {pid: _panel_log(page, panel) for pid, panel in panels.items()}
-            alerts = _alerts(page)
-            page.screenshot(path=str(SHOTS / "alerts.png"))
+            yield page, lines
         finally:
             browser.close()
-    (SHOTS / "console.log").write_text("\n".join(lines) + "\n")
-    print(f"\nbrowser screenshots in {SHOTS} ({time.monotonic() - started:.0f} s in the browser)")
+            (SHOTS / f"console-{label}.log").write_text("\n".join(lines) + "\n")
 
-    # every panel shows its title (Lichtblick reads lichtblickPanelTitle, Foxglove foxglovePanelTitle)
+
+def _panels(page, config) -> dict:
+    """Every panel of the layout, once it is there; the left sidebar closed (the app opens it)."""
+    panels = {pid: page.locator(f'[data-testid="panel-mouseenter-container {pid}"]').first for pid in config}
+    for panel in panels.values():
+        panel.wait_for(timeout=120_000)
+    sidebar = page.get_by_test_id("sidebar-left")
+    if sidebar.count() and sidebar.is_visible():        # give the panels the room
+        page.get_by_test_id("left-sidebar-button").click()
+        page.wait_for_timeout(500)
+    return panels
+
+
+def _shoot(page, panels, label: str) -> dict:
+    """A screenshot of the window (window-label.png) and every panel cut from it (ID-label.png); the
+    panels' pixels by id. One capture: on a live stream each waits for frames the software renderer
+    draws slowly (half a minute a panel on a loaded machine)."""
+    from PIL import Image
+    window = _rgb(page.screenshot(path=str(SHOTS / f"window-{label}.png")))
+    out = {}
+    for pid, panel in panels.items():
+        box = panel.bounding_box()
+        x, y, w, h = (round(box[k]) for k in ("x", "y", "width", "height"))
+        out[pid] = window[y:y + h, x:x + w]
+        Image.fromarray(out[pid].astype(np.uint8)).save(SHOTS / f"{_file(pid)}-{label}.png")
+    return out
+
+
+def _drawing(config, shots: dict) -> dict[str, str]:
+    """What the panels do not draw (empty: all of it), by what it is: the robot's grey links and blue camera
+    body, the image's red and green marks, every plot series in its colour."""
+    missing = {}
+    robot = shots["3D!robot"]
+    greys = int(((np.ptp(robot, axis=2) < 12) & (robot.max(axis=2) > 50) & (robot.max(axis=2) < 170)).sum())
+    if greys <= 2000:
+        missing["links"] = f"3-D panel: no grey robot links ({greys} px)"
+    if _near(robot, CAMERA) <= 1000:
+        missing["camera"] = f"3-D panel: no blue camera body ({_near(robot, CAMERA)} px)"
+    image = shots["Image!camera"]
+    if _of_hue(image, TARGET) <= 100:
+        missing["desired"] = f"image panel: no red desired marks ({_of_hue(image, TARGET)} px)"
+    if _of_hue(image, TOOL) <= 20:
+        missing["measured"] = f"image panel: no green measured marks ({_of_hue(image, TOOL)} px)"
+    for pid, cfg in config.items():
+        if pid.startswith("Plot!"):
+            data = shots[pid][30:, cfg["sidebarDimension"] + 10:]   # below the title, right of the legend
+            for k, path in enumerate(cfg["paths"]):
+                n = _of_hue(data, PLOT_COLOURS[k])
+                if n <= 100:
+                    missing[f"{pid}/{k}"] = f"{pid}: series {k} ({path['label']}) drew {n} pixels"
+    return missing
+
+
+def _titles_shown(config, texts: dict) -> None:
+    """Every panel shows its title (Lichtblick reads lichtblickPanelTitle, Foxglove foxglovePanelTitle)."""
     for pid, cfg in config.items():
         assert cfg["lichtblickPanelTitle"] == cfg["foxglovePanelTitle"]
         if not pid.startswith("RawMessages!"):      # its bar shows the topic instead
             assert cfg["lichtblickPanelTitle"] in texts[pid], f"{pid} does not show its title"
 
-    for label in ("t1", "end"):
-        robot = shots["3D!robot", label]
-        greys = (np.ptp(robot, axis=2) < 12) & (robot.max(axis=2) > 50) & (robot.max(axis=2) < 170)
-        assert greys.sum() > 2000, f"3-D panel at {label}: no grey robot links"
-        assert _near(robot, CAMERA) > 1000, f"3-D panel at {label}: no blue camera body"
 
-        image = shots["Image!camera", label]
-        assert _of_hue(image, TARGET) > 100, f"image panel at {label}: no red desired marks"
-        assert _of_hue(image, TOOL) > 20, f"image panel at {label}: no green measured marks"
-
-        for pid, cfg in config.items():
-            if pid.startswith("Plot!"):
-                data = shots[pid, label][30:, cfg["sidebarDimension"] + 10:]   # below the title, right of the legend
-                for k, path in enumerate(cfg["paths"]):
-                    n = _of_hue(data, PLOT_COLOURS[k])
-                    assert n > 100, f"{pid} at {label}: series {k} ({path['label']}) drew {n} pixels"
-    assert "run complete" in texts["RawMessages!status"]
-
+def _no_problems(lines: list[str], panel_logs: dict, alerts: list[str], ignored=IGNORED) -> None:
     def problems(found):
-        return [x for x in found if not any(re.search(p, x) for p in IGNORED)]
-
-    after = [x for x in lines[loaded:] if re.match(r"(console\.(warning|error)|pageerror|requestfailed)", x)]
+        return [x for x in found if not any(re.search(p, x) for p in ignored)]
+    after = [x for x in lines if re.match(r"(console\.(warning|error)|pageerror|requestfailed)", x)]
     assert not problems(after), "the console after loading:\n" + "\n".join(problems(after))
     for pid, entries in panel_logs.items():
         assert not problems(entries), f"{pid}'s log: {problems(entries)}"
     assert not problems(alerts), f"alerts: {problems(alerts)}"
+
+
+# -- the tests ---------------------------------------------------------------------------------------
+
+def test_the_shipped_layout_shows_a_fresh_log_in_a_real_viewer(app, shots, fmu_dir, tmp_path):
+    log = tmp_path / "tc.mcap"
+    assert cli.main(["run", "tracking-compensated", "--set", "stop_time=2", "--quiet", "--fmu-dir", str(fmu_dir),
+                     "--out", str(log)]) == 0
+    app["files"]["tc.mcap"] = log
+    config = app["layout"]["configById"]
+    started = time.monotonic()
+    with _browser("file") as (page, lines):
+        page.goto(app["url"]("remote-file", f"{app['base']}/data/tc.mcap"), wait_until="domcontentloaded")
+        # the log is open when the play button is enabled, and read when the loading bar is gone
+        play = page.get_by_test_id("play-button")
+        play.wait_for(state="visible", timeout=120_000)
+        deadline = time.monotonic() + 120
+        while not play.is_enabled():
+            assert time.monotonic() < deadline, "the log never opened (the play button stayed disabled)"
+            page.wait_for_timeout(250)
+        panels = _panels(page, config)
+        page.get_by_test_id("progress-plot").wait_for(state="hidden", timeout=120_000)
+        loaded = len(lines)
+
+        drawn = {}
+        for label, t in (("t1", 1.0), ("end", 2.0)):
+            _seek(page, t)
+            page.wait_for_timeout(4000)
+            drawn[label] = _shoot(page, panels, label)
+        texts = {pid: panel.inner_text() for pid, panel in panels.items()}
+        panel_logs = {pid: _panel_log(page, panel) for pid, panel in panels.items()}
+        alerts = _alerts(page)
+        page.screenshot(path=str(SHOTS / "alerts.png"))
+    print(f"\nbrowser screenshots in {SHOTS} ({time.monotonic() - started:.0f} s in the browser)")
+
+    _titles_shown(config, texts)
+    for label, panel_shots in drawn.items():
+        missing = _drawing(config, panel_shots)
+        assert not missing, f"at {label}: " + "; ".join(missing.values())
+    assert "run complete" in texts["RawMessages!status"]
+    _no_problems(lines[loaded:], panel_logs, alerts)
+
+
+def test_the_shipped_layout_shows_a_live_run(app, shots, fmu_dir, tmp_path):
+    _require(importlib.util.find_spec("foxglove") is not None, "no foxglove-sdk: pip install 'scara-cosim[live]'")
+    config = app["layout"]["configById"]
+    started = time.monotonic()
+    with _browser("live") as (page, lines):
+        proc = subprocess.Popen([sys.executable, "-m", "cosim", "run", "tracking-compensated", "--quiet", "--fmu-dir",
+                                 str(fmu_dir), "--out", str(tmp_path / "live.mcap"), "--live", "0", *LIVE_RUN],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=REPO,
+                                env=dict(os.environ, PYTHONPATH=str(REPO)), preexec_fn=_default_signals)
+        try:    # whatever happens, the run is stopped
+            line = proc.stderr.readline()
+            found = re.match(r"live view on ws://127\.0\.0\.1:(\d+) ", line)
+            assert found, line + proc.stderr.read()
+            port = int(found.group(1))
+            threading.Thread(target=proc.stderr.read, daemon=True).start()    # never a full pipe that stops it
+            _listening(port, proc)      # the server listens from the run's first message on
+            page.goto(app["url"]("foxglove-websocket", f"ws://127.0.0.1:{port}"), wait_until="domcontentloaded")
+            panels = _panels(page, config)
+            loaded = len(lines)
+            # the panels draw as the data comes: look until each thing was drawn once, while the run goes on
+            # (the measured marks can be hidden under the desired ones at one look, joint 3's zero velocity
+            # error under the other two's lines)
+            deadline, missing, looks = time.monotonic() + 120, None, 0
+            while missing is None or missing and time.monotonic() < deadline:
+                assert proc.poll() is None, f"the run ended before the panels drew: {missing}"
+                now = _drawing(config, _shoot(page, panels, "live" if missing is None else "live-last"))
+                missing = now if missing is None else {k: v for k, v in missing.items() if k in now}
+                looks += 1
+            assert not missing, f"live, in {looks} looks: " + "; ".join(missing.values())
+            assert proc.poll() is None, "the run ended while the test looked: what it saw may not have been live"
+            texts = {pid: panel.inner_text() for pid, panel in panels.items()}
+            panel_logs = {pid: _panel_log(page, panel) for pid, panel in panels.items()}
+            alerts = _alerts(page)
+            page.screenshot(path=str(SHOTS / "alerts-live.png"))
+            said = lines[loaded:]       # up to here: stopping the run disconnects the app, which says so
+            assert proc.poll() is None, "the run ended before the test read the alerts (the disconnection's)"
+        finally:
+            proc.kill()
+            proc.wait()
+    print(f"\nlive screenshots in {SHOTS} ({time.monotonic() - started:.0f} s in the browser, {looks} looks)")
+    _titles_shown(config, texts)
+    _no_problems(said, panel_logs, alerts, IGNORED + LIVE_IGNORED)
+
+
+def _default_signals() -> None:
+    """In the run's child: the default SIGINT (a pytest in the background may have it ignored)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def _listening(port: int, proc, timeout: float = 60) -> None:
+    """Wait until something accepts connections on 127.0.0.1:`port`."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1).close()
+            return
+        except OSError:
+            assert proc.poll() is None and time.monotonic() < deadline, "the live server never listened"
+            time.sleep(0.1)
 
 
 def _seek(page, seconds: float) -> None:
