@@ -20,7 +20,7 @@ from .base import (REQUIRED, REQUIRED_TEXT, Skip, camera_truth, check, controlle
                    source, times_s, window)
 
 __all__ = ["check_error_below", "check_rms_error", "check_estimates_settled", "check_estimates_converge",
-           "check_estimates_bounded", "check_velocity_error", "check_lyapunov", "check_compare_rms",
+           "check_estimates_bounded", "check_robot_estimates_converge", "check_velocity_error", "check_lyapunov", "check_compare_rms",
            "settling_metrics", "check_settling"]
 
 
@@ -102,6 +102,35 @@ def check_estimates_bounded(log: Log, p: dict, ctx: dict) -> Result:
     worst = float(errors[worst_name].max())
     return Result([Measurement(worst, "x |truth|", p["max_rel_error"], "<=", name=worst_name)],
                   "; ".join(f"{n} {float(v.max()):.3g}" for n, v in errors.items()))
+
+
+@check("robot_estimates_converge", after_s=REQUIRED, max_rel_error=REQUIRED, parameters=" ".join(ROBOT_PARAMETERS))
+def check_robot_estimates_converge(log: Log, p: dict, ctx: dict) -> Result:
+    """The compensator's X_hat_i / X_i stays within 1 +- max_rel_error from after_s on, for the named parameters.
+
+    `parameters` names them (space-separated, of d12 a2 a3 m3 a1 d3); the detail gives every final ratio.
+    """
+    names = p["parameters"].split()
+    unknown = [n for n in names if n not in ROBOT_PARAMETERS]
+    if unknown or not names:
+        raise RuleError(f"robot_estimates_converge: parameters {p['parameters']!r}: "
+                        f"give names of {' '.join(ROBOT_PARAMETERS)}")
+    comp = log.roles.compensator
+    if comp is None:
+        raise Skip("no Compensator instance")
+    plant, _ = source(log, comp, "q")
+    X = np.array([float(log.parameter(plant, k)) for k in ROBOT_PARAMETERS])
+    t = times_s(log, comp)
+    ratio = require(log, comp).array("X_hat") / X
+    sel = t >= p["after_s"] - 1e-12
+    if not sel.any():
+        raise Skip(f"the log ends before {p['after_s']} s")
+    cols = [ROBOT_PARAMETERS.index(n) for n in names]
+    dev = np.abs(ratio[sel][:, cols] - 1.0).max(axis=0)
+    worst = int(np.argmax(dev))
+    return Result([Measurement(float(dev[worst]), "x truth", p["max_rel_error"], "<=",
+                               name=f"|X_hat/X - 1| of {names[worst]}", condition=f"after {p['after_s']:g} s")],
+                  "final X_hat / X: " + ", ".join(f"{n} {r:.4g}" for n, r in zip(ROBOT_PARAMETERS, ratio[-1])))
 
 
 @check("velocity_error", window_s=REQUIRED, max_rad_s=REQUIRED)
