@@ -139,3 +139,13 @@ def test_the_command_prints_the_windows_and_refuses_a_log_without_compensator(co
     assert ex.main([str(plain)]) == 2
     err = capsys.readouterr().err
     assert "no compensator" in err and len(err.strip().splitlines()) == 1
+
+
+def test_window_change_is_the_measured_step_and_the_averaged_prediction(compensated_log):
+    s = ex.CompensatorSeries.from_log(compensated_log)
+    (window,) = ex.excitation_windows(s, 1.0)
+    measured, predicted = ex.window_change(s, window)
+    np.testing.assert_allclose(measured, (s.X_hat[-1] - s.X_hat[0]) / oracle.X_TRUE, rtol=1e-12)
+    A = ex.adaptation_matrix(s, np.ones(len(s.t), bool))
+    np.testing.assert_allclose(predicted, -(A @ (s.X_hat - oracle.X_TRUE).mean(0)) * (s.t[-1] - s.t[0]) / oracle.X_TRUE,
+                               rtol=1e-12)

@@ -37,7 +37,7 @@ from ..record.reader import Log, read_log
 from ..roles import ROBOT_PARAMETERS
 
 __all__ = ["CompensatorSeries", "Excitation", "regressor", "inertia", "coriolis", "gram",
-           "adaptation_matrix", "excitation_windows", "residual", "residual_ratio", "lyapunov_parts", "main"]
+           "adaptation_matrix", "excitation_windows", "residual", "residual_ratio", "window_change", "lyapunov_parts", "main"]
 
 
 def _rows(x) -> np.ndarray:
@@ -187,6 +187,18 @@ def residual_ratio(series: CompensatorSeries, window: "Excitation") -> float:
     return float(np.sqrt(np.mean(miss[sel] ** 2) / max(np.mean(full[sel] ** 2), 1e-300)))
 
 
+def window_change(series: CompensatorSeries, window: "Excitation") -> tuple[np.ndarray, np.ndarray]:
+    """The change of X_hat / X over the window: as measured, and as the averaged law predicts it
+    (-A times the window's mean X~, times its length), for checking the averaged model against the run."""
+    sel = (series.t >= window.t0 - 1e-12) & (series.t < window.t1 + 1e-12)
+    rows = np.flatnonzero(sel)
+    err = series.X_hat - series.X
+    measured = (err[rows[-1]] - err[rows[0]]) / series.X
+    span = series.t[rows[-1]] - series.t[rows[0]]
+    predicted = -(adaptation_matrix(series, sel) @ err[sel].mean(axis=0)) * span / series.X
+    return measured, predicted
+
+
 def lyapunov_parts(series: CompensatorSeries) -> tuple[np.ndarray, np.ndarray]:
     """The two terms of V = 1/2 q'~^T M q'~ + 1/2 X~^T gamma_dyn X~ per sample (needs every gamma_dyn_inv > 0)."""
     if not (series.gamma_dyn_inv > 0).all():
@@ -209,6 +221,11 @@ def _report(name: str, series: CompensatorSeries, windows: list[Excitation]) -> 
                    + f"  {w.condition:9.3g}  {residual_ratio(series, w):8.3f}")
     out.append("window            averaged adaptation rates (1/s), fastest first")
     out += [f"{w.t0:6.2f}-{w.t1:6.2f} s  " + " ".join(f"{r:9.3g}" for r in w.rates) for w in windows]
+    out.append(f"window            change of X_hat / X, measured | averaged model   ({names.strip()})")
+    for w in windows:
+        measured, predicted = window_change(series, w)
+        out.append(f"{w.t0:6.2f}-{w.t1:6.2f} s  " + " ".join(f"{m:8.3g}" for m in measured) + "  | "
+                   + " ".join(f"{m:8.3g}" for m in predicted))
     last = windows[-1]
     out.append("least excited relative directions of the last window (columns: smallest singular value first):")
     for k, p in enumerate(ROBOT_PARAMETERS):
