@@ -7,6 +7,7 @@ import pytest
 
 import oracle
 from cosim.analysis import excitation as ex
+from cosim.analysis.excitation_report import main as report_main
 from cosim.record.reader import read_log
 from cosim.run import RunOptions, run_scenario
 from cosim.system.scenario import load_scenario
@@ -130,13 +131,18 @@ def test_lyapunov_parts_use_the_true_inertia_and_gamma(compensated_log):
 
 def test_the_command_prints_the_windows_and_refuses_a_log_without_compensator(compensated_log, fmu_dir, tmp_path,
                                                                               capsys):
-    assert ex.main([str(compensated_log.path), "--window", "0.1"]) == 0
+    assert report_main([str(compensated_log.path), "--window", "0.1"]) == 0
     out = capsys.readouterr().out
     assert out.count(" s  ") >= 6 and "final X_hat / X" in out
+    assert report_main([str(compensated_log.path), "--window", "0.1", "--figures", str(tmp_path / "fig")]) == 0
+    pngs = sorted((tmp_path / "fig").glob("*.png"))
+    assert [p.name for p in pngs] == ["claim4_estimates.png", "claim4_excitation.png", "claim4_residual.png"]
+    assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10_000 for p in pngs)
+    capsys.readouterr()
     plain = tmp_path / "pk.mcap"
     run_scenario(load_scenario("positioning-kinematic", ["stop_time=0.01", "log.foxglove=false"], fmu_dir=fmu_dir),
                  RunOptions(output=plain))
-    assert ex.main([str(plain)]) == 2
+    assert report_main([str(plain)]) == 2
     err = capsys.readouterr().err
     assert "no compensator" in err and len(err.strip().splitlines()) == 1
 

@@ -20,24 +20,21 @@ whose eigenvalues (times gamma_dyn^-1) are the rates (1/s) at which the error's 
 Everything is computed from the compensator's own logged channel (its inputs q, q', q'_d, and nu,
 q''_d, q'~, X_hat) and the plant's true X recorded in the log.
 
-Command: python -m cosim.analysis.excitation LOG [LOG ...] [--window S] [--figures DIR]
+Report and figures: python -m cosim.analysis.excitation_report LOG [LOG ...] [--window S] [--figures DIR]
 """
 
 from __future__ import annotations
 
-import argparse
-import sys
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from ..errors import LogError
-from ..record.reader import Log, read_log
+from ..record.reader import Log
 from ..roles import ROBOT_PARAMETERS
 
 __all__ = ["CompensatorSeries", "Excitation", "regressor", "inertia", "coriolis", "gram",
-           "adaptation_matrix", "excitation_windows", "residual", "residual_ratio", "window_change", "lyapunov_parts", "main"]
+           "adaptation_matrix", "excitation_windows", "residual", "residual_ratio", "window_change", "lyapunov_parts"]
 
 
 def _rows(x) -> np.ndarray:
@@ -207,55 +204,3 @@ def lyapunov_parts(series: CompensatorSeries) -> tuple[np.ndarray, np.ndarray]:
     kinetic = 0.5 * np.einsum("ki,kij,kj->k", series.q_dot_err, M, series.q_dot_err)
     err = series.X_hat - series.X
     return kinetic, 0.5 * np.sum(err ** 2 / series.gamma_dyn_inv, axis=1)
-
-
-def _report(name: str, series: CompensatorSeries, windows: list[Excitation]) -> list[str]:
-    ratio = series.X_hat[-1] / series.X
-    names = " ".join(f"{p:>8s}" for p in ROBOT_PARAMETERS)
-    out = [f"log {name}: compensator gamma_dyn^-1 = {series.gamma_dyn_inv.tolist()}, K = {series.K.tolist()}",
-           f"final X_hat / X        {' '.join(f'{r:8.4f}' for r in ratio)}   ({names.strip()})",
-           "window            singular values of the relative path Gram (rad/s s^0.5)    condition  "
-           "rms |Phi X~| / |Phi X|"]
-    for w in windows:
-        out.append(f"{w.t0:6.2f}-{w.t1:6.2f} s  " + " ".join(f"{s:9.3g}" for s in w.singular)
-                   + f"  {w.condition:9.3g}  {residual_ratio(series, w):8.3f}")
-    out.append("window            averaged adaptation rates (1/s), fastest first")
-    out += [f"{w.t0:6.2f}-{w.t1:6.2f} s  " + " ".join(f"{r:9.3g}" for r in w.rates) for w in windows]
-    out.append(f"window            change of X_hat / X, measured | averaged model   ({names.strip()})")
-    for w in windows:
-        measured, predicted = window_change(series, w)
-        out.append(f"{w.t0:6.2f}-{w.t1:6.2f} s  " + " ".join(f"{m:8.3g}" for m in measured) + "  | "
-                   + " ".join(f"{m:8.3g}" for m in predicted))
-    last = windows[-1]
-    out.append("least excited relative directions of the last window (columns: smallest singular value first):")
-    for k, p in enumerate(ROBOT_PARAMETERS):
-        out.append(f"  {p:4s} " + " ".join(f"{last.directions[k, j]:7.3f}" for j in range(5, 2, -1)))
-    return out
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m cosim.analysis.excitation", description=__doc__.splitlines()[0])
-    ap.add_argument("logs", nargs="+", help="MCAP logs of runs with a Compensator")
-    ap.add_argument("--window", type=float, default=2.0, help="window length in s (default 2)")
-    ap.add_argument("--figures", help="folder for the figures (PNG)")
-    args = ap.parse_args(argv)
-    if not args.window > 0:
-        ap.error("--window must be positive")
-    runs = {}
-    try:
-        for path in args.logs:
-            runs[Path(path).stem] = CompensatorSeries.from_log(read_log(path))
-    except LogError as exc:
-        print(f"{ap.prog}: error: {exc}", file=sys.stderr)
-        return 2
-    for name, series in runs.items():
-        print("\n".join(_report(name, series, excitation_windows(series, args.window))) + "\n")
-    if args.figures:
-        from .excitation_plot import excitation_figures
-        for path in excitation_figures(runs, args.window, Path(args.figures)):
-            print(f"figure {path}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
