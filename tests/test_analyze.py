@@ -7,6 +7,7 @@ import pytest
 
 import oracle
 from cosim.analysis.loop import adaptation_drift, analyze_scenario, loop_model, max_stable_gain
+from cosim.analysis.loop_agreement import boundaries, row_calls
 from cosim.analysis.loop_lifted import LoopTiming, max_stable_scale, run_loops
 from cosim.run import RunOptions, run_scenario
 from cosim.system.scenario import load_scenario
@@ -175,3 +176,26 @@ def test_cosimulation_confirms_the_limit_of_a_held_slow_frame(fmu_dir, tmp_path)
                                RunOptions(output=tmp_path / f"zoh-{f}.mcap"))
     assert runs[0.95].outcome == "complete" and runs[0.95].final_error_px < 1e-3, runs[0.95].lines()
     assert runs[1.05].outcome == "failed" or runs[1.05].final_error_px > 100.0, runs[1.05].lines()
+
+
+def _row(index, lam, delay, diverged, final):
+    sets = ["stop_time=0.5", "camera.step=0.005", f"camera.delay_frames={delay}",
+            "visual_controller.gamma=[1e16, 1e16, 1e16]"] + EXACT
+    sets += [f"visual_controller.lambda[{k}]={lam}" for k in (1, 2, 3)]
+    return dict(index=index, overrides=np.array(sets), diverged=diverged, outcome="failed" if diverged else "complete",
+                final_e_px=final)
+
+
+def test_agreement_groups_rows_by_frame_and_delay_and_brackets_the_limit(fmu_dir):
+    import pandas as pd
+    table = pd.DataFrame([_row(0, 184.0, 1, False, 1e-6), _row(1, 216.0, 1, True, math.inf),
+                          _row(2, 150.0, 2, False, 1e-6), _row(3, 170.0, 2, False, 250.0)])
+    calls = row_calls(table, "positioning-kinematic", fmu_dir=fmu_dir)
+    assert [(c.frame_ms, c.delay, c.outcome) for c in calls] == [
+        (5.0, 1, "converged"), (5.0, 1, "diverged"), (5.0, 2, "converged"), (5.0, 2, "diverged")]
+    (d1, d2) = boundaries(calls)
+    assert d1["predicted"] == pytest.approx(200.0, rel=1e-6) and d1["agrees"]
+    assert (d1["converged_up_to"], d1["diverged_from"]) == (184.0, 216.0)
+    # delay 2: limit 123.6 1/s, yet 150 converged: more than 10 % above the prediction, so no agreement
+    assert d2["predicted"] == pytest.approx(closed_form_limit(0.005, 2), rel=1e-6) and not d2["agrees"]
+    assert boundaries(calls, tolerance=0.25)[1]["agrees"]

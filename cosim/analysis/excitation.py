@@ -120,7 +120,7 @@ class CompensatorSeries:
         return np.append(d, d[-1] if len(d) else 0.0)
 
     def phi(self, kind: str = "law") -> np.ndarray:
-        """The regressor per sample: "law" as the adaptation uses it (a = nu), "path" the desired motion's (a = q''_d)."""
+        """The regressor per sample: "law" as the adaptation uses it (a = nu), "path" the desired motion's (q''_d)."""
         a = {"law": self.nu, "path": self.q_ddot_d}[kind]
         return regressor(self.q, self.q_dot, self.q_dot_d, a)
 

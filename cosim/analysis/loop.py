@@ -110,7 +110,8 @@ class LoopAnalysis:
                        + f", plant {t.plant_every * h:g} ms" + (", Jacobi" if t.jacobi else ", Gauss-Seidel"))
         out += [f"estimates         alpha/alpha_hat = {self.kappa:.4g}, theta - theta_hat = {self.rotation_deg:.3g} deg"
                 " (initial values: the loop gain is scaled and, on x1-y1, rotated by them)",
-                "model per axis    e[k+1] = e[k] - g T e[k-d] as sampled (ideal velocity tracking), g = the scaled lambda",
+                "model per axis    e[k+1] = e[k] - g T e[k-d] as sampled (ideal velocity tracking), "
+                "g = the scaled lambda",
                 "",
                 f"{'axis':5s} {'lambda':>9s} {'max lambda':>11s} {'gain margin':>12s} {'phase margin':>13s} "
                 f"{'pole |z|':>9s} {'rate':>9s} {'1% time':>9s}  verdict"]
@@ -309,7 +310,8 @@ def analyze_scenario(scenario: Scenario) -> LoopAnalysis:
         rho = max(radius(g, timing) for g in gains) ** (timing.controller_every / timing.period)
         for k in idx:
             pm = _phase_margin(timing, kappa * lam[k], math.degrees(rotation), jacobi_steps)
-            axes[k] = AxisAnalysis(AXES[k], lam[k], scale * lam[k], scale, pm, rho, -math.log(rho) / T)
+            rate = -math.log(rho) / T if rho > 0 else math.inf     # rho = 0: dead-beat
+            axes[k] = AxisAnalysis(AXES[k], lam[k], scale * lam[k], scale, pm, rho, rate)
     for k, a in enumerate(axes):
         rise = None if drift is None else drift.rise[0 if k < 2 else 1]
         if not a.stable:

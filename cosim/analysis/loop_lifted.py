@@ -8,7 +8,8 @@ One image axis (or one eigen-direction of the planar pair), with ideal velocity 
     compensator u passed on               every n_k base steps (optional; ideal at small signal)
 
 Between its communication points an instance keeps its last outputs (zero-order hold), and a Jacobi
-master reads a direct-feedthrough instance's output as computed from the previous tick's inputs (docs/model.md section 6). g is
+master reads a direct-feedthrough instance's output as computed from the previous tick's inputs
+(docs/model.md section 6). g is
 the loop gain lambda times the estimate scaling, complex when the estimated rotation is off:
 (alpha / alpha_hat) e^(i (theta - theta_hat)) lambda on the planar pair.
 

@@ -20,7 +20,8 @@ from .base import (REQUIRED, REQUIRED_TEXT, Skip, camera_truth, check, controlle
                    source, times_s, window)
 
 __all__ = ["check_error_below", "check_rms_error", "check_estimates_settled", "check_estimates_converge",
-           "check_estimates_bounded", "check_robot_estimates_converge", "check_velocity_error", "check_lyapunov", "check_compare_rms",
+           "check_estimates_bounded", "check_robot_estimates_converge",
+           "check_velocity_error", "check_lyapunov", "check_compare_rms",
            "settling_metrics", "check_settling"]
 
 
