@@ -134,6 +134,11 @@ def test_the_command_prints_the_windows_and_refuses_a_log_without_compensator(co
     assert report_main([str(compensated_log.path), "--window", "0.1"]) == 0
     out = capsys.readouterr().out
     assert out.count(" s  ") >= 6 and "final X_hat / X" in out
+    # the Lyapunov block's first line is V's two parts at t = 0, from the log
+    s = ex.CompensatorSeries.from_log(compensated_log)
+    kinetic, params = ex.lyapunov_parts(s)
+    row = out.split("Lyapunov parts")[1].splitlines()[1].split()
+    assert float(row[1]) == pytest.approx(kinetic[0], rel=1e-3) and float(row[2]) == pytest.approx(params[0], rel=1e-4)
     assert report_main([str(compensated_log.path), "--window", "0.1", "--figures", str(tmp_path / "fig")]) == 0
     pngs = sorted((tmp_path / "fig").glob("*.png"))
     assert [p.name for p in pngs] == ["claim4_estimates.png", "claim4_excitation.png", "claim4_residual.png"]

@@ -13,13 +13,20 @@ import argparse
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import LogError
 from ..record.reader import read_log
 from ..roles import ROBOT_PARAMETERS
-from .excitation import CompensatorSeries, Excitation, excitation_windows, residual_ratio, window_change
+from .excitation import (CompensatorSeries, Excitation, excitation_windows, lyapunov_parts, residual_ratio,
+                         window_change)
 from .excitation_plot import excitation_figures
 
 __all__ = ["report_lines", "main"]
+
+
+def _fmt(v) -> str:
+    return "[" + ", ".join(f"{x:.3g}" for x in v) + "]"
 
 
 def report_lines(name: str, series: CompensatorSeries, windows: list[Excitation]) -> list[str]:
@@ -39,6 +46,17 @@ def report_lines(name: str, series: CompensatorSeries, windows: list[Excitation]
         measured, predicted = window_change(series, w)
         out.append(f"{w.t0:6.2f}-{w.t1:6.2f} s  " + " ".join(f"{m:8.3g}" for m in measured) + "  | "
                    + " ".join(f"{m:8.3g}" for m in predicted))
+    after = series.t >= windows[0].t1
+    if after.any():
+        rms = {k: np.sqrt(np.mean(getattr(series, k)[after] ** 2, axis=0)) for k in ("q_dot_d", "q_ddot_d", "nu")}
+        out.append(f"rms after {windows[0].t1:g} s, joints 1-3: q'_d {_fmt(rms['q_dot_d'])}  "
+                   f"q''_d {_fmt(rms['q_ddot_d'])}  nu {_fmt(rms['nu'])}")
+    if (series.gamma_dyn_inv > 0).all():
+        kinetic, params = lyapunov_parts(series)
+        out.append("Lyapunov parts   t (s)      1/2 q'~^T M q'~   1/2 X~^T gamma_dyn X~")
+        for t in (0.0, 0.002, 0.01, 1.0, series.t[-1]):
+            k = min(int(np.searchsorted(series.t, t - 1e-12)), len(series.t) - 1)
+            out.append(f"                 {series.t[k]:<10.4g} {kinetic[k]:<17.4g} {params[k]:.5g}")
     last = windows[-1]
     out.append("least excited relative directions of the last window (columns: smallest singular value first):")
     for k, p in enumerate(ROBOT_PARAMETERS):
