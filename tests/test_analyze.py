@@ -8,6 +8,7 @@ import pytest
 import oracle
 from cosim.analysis.loop import adaptation_drift, analyze_scenario, loop_model, max_stable_gain
 from cosim.analysis.loop_agreement import boundaries, row_calls
+from cosim.analysis.loop_agreement import main as agreement_main
 from cosim.analysis.loop_lifted import LoopTiming, max_stable_scale, run_loops
 from cosim.run import RunOptions, run_scenario
 from cosim.system.scenario import load_scenario
@@ -199,3 +200,18 @@ def test_agreement_groups_rows_by_frame_and_delay_and_brackets_the_limit(fmu_dir
     # delay 2: limit 123.6 1/s, yet 150 converged: more than 10 % above the prediction, so no agreement
     assert d2["predicted"] == pytest.approx(closed_form_limit(0.005, 2), rel=1e-6) and not d2["agrees"]
     assert boundaries(calls, tolerance=0.25)[1]["agrees"]
+
+
+def test_jacobi_with_a_delayed_camera_counts_no_camera_step(fmu_dir):
+    # delay 1: the camera has no feedthrough; controller and compensator read late: d = 1 frame + 2 steps
+    a = analyze_scenario(load_scenario("tracking-compensated", ["algorithm=jacobi", "camera.delay_frames=1"] + EXACT,
+                                       fmu_dir=fmu_dir))
+    assert a.delay_periods == 3 and "camera" not in a.delay_sources[-1]
+    assert a.axes[0].max_gain == pytest.approx(closed_form_limit(0.001, 3), rel=1e-6)
+    assert math.isfinite(a.axes[0].phase_margin_deg)
+
+
+def test_agreement_command_refuses_a_missing_table(tmp_path, capsys):
+    assert agreement_main([str(tmp_path / "none"), "--scenario", "positioning-kinematic"]) == 2
+    err = capsys.readouterr().err
+    assert "no such table" in err and len(err.strip().splitlines()) == 1

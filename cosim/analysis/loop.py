@@ -281,7 +281,9 @@ def analyze_scenario(scenario: Scenario) -> LoopAnalysis:
         delay_ns += frames * system.instance(camera).step_ns
         sources.append(f"camera {frames} frame(s) of {system.instance(camera).step_ns / 1e6:g} ms")
     if system.algorithm == "jacobi":
-        ft = [n for n in _loop_instances(scenario, vc) if has_feedthrough(scenario.model_descriptions[n])]
+        # a camera with frame delay delivers an earlier frame: no feedthrough then, whatever its description says
+        ft = [n for n in _loop_instances(scenario, vc) if has_feedthrough(scenario.model_descriptions[n])
+              and not (n == camera and frames)]
         if ft:
             jacobi_steps = len(ft)
             delay_ns += len(ft) * system.base_step_ns
