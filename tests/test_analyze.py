@@ -215,3 +215,22 @@ def test_agreement_command_refuses_a_missing_table(tmp_path, capsys):
     assert agreement_main([str(tmp_path / "none"), "--scenario", "positioning-kinematic"]) == 2
     err = capsys.readouterr().err
     assert "no such table" in err and len(err.strip().splitlines()) == 1
+
+
+def test_unequal_planar_gains_couple_the_pair_and_drive_p_hat2(fmu_dir, tmp_path):
+    # positioning-kinematic ships theta_hat0 = 12 deg: with lambda_1 != lambda_2 the planar pair is one loop
+    sets = ["visual_controller.lambda=[10, 20, 10]", "stop_time=2"]
+    a = analyze_scenario(load_scenario("positioning-kinematic", sets, fmu_dir=fmu_dir))
+    assert any("coupled" in n for n in a.notes)
+    # the coupled pair: the eigenvalues of kappa Rz(-2 deg) diag(10, 20) as complex gains, one common scale
+    G = 820.0 / 902.0 * np.array([[math.cos(-math.radians(2)), -math.sin(-math.radians(2))],
+                                  [math.sin(-math.radians(2)), math.cos(-math.radians(2))]]) @ np.diag([10.0, 20.0])
+    scale = min(_limit_with_complex_gain(mu, 0.001, 0) for mu in np.linalg.eigvals(G))
+    assert a.axes[0].gain_margin == pytest.approx(scale, rel=1e-6) and a.axes[1].max_gain == pytest.approx(20 * scale)
+    # linearly stable by a margin of 110, but p_hat2' = -gamma2^-1 (lambda1 - lambda2) e1 e2 no longer vanishes
+    # and gamma2^-1 is 5e-4: the adapted loop diverges within milliseconds, and so does the co-simulation
+    assert all(x.stable for x in a.axes) and [x.verdict for x in a.axes] == ["undecided", "undecided", "stable"]
+    assert any("diverges at about" in n for n in a.notes)
+    run = run_scenario(load_scenario("positioning-kinematic", sets, fmu_dir=fmu_dir),
+                       RunOptions(output=tmp_path / "pk.mcap"))
+    assert run.outcome == "failed" or run.final_error_px > 100.0, run.lines()

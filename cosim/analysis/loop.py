@@ -219,7 +219,8 @@ def adaptation_drift(scenario: Scenario, timing: LoopTiming, axis_gains: list[fl
     With rho = -lambda e, p_hat' = -gamma^-1 phi^T e gives p_hat1' = gamma1^-1 (lambda1 e1^2 + lambda2 e2^2),
     p_hat2' = -gamma2^-1 (lambda1 - lambda2) e1 e2 and p_hat3' = gamma3^-1 lambda3 e3^2 (forward Euler at the
     controller period, on the error the controller sees). The planar gain scales with |p_hat[1:2]|, the
-    d_I gain with p_hat3, so a drift feeds back into the loop it comes from. None where this does not apply.
+    d_I gain with p_hat3, so a drift feeds back into the loop it comes from. Each axis runs as its own loop
+    (a rotation error's coupling of x1 and y1 is left out here). None where this does not apply.
     """
     vc = scenario.system.roles.visual_controller
     params = instance_parameters(scenario, vc)
@@ -294,8 +295,8 @@ def analyze_scenario(scenario: Scenario) -> LoopAnalysis:
     kappa = float(cam["alpha"]) / float(ctl["alpha_hat0"])
     rotation = float(cam["theta"]) - float(ctl["theta_hat0"])
     lam = [float(ctl[f"lambda[{k}]"]) for k in (1, 2, 3)]
-    # the planar pair's loop gain kappa Rz(rotation) diag(lambda1, lambda2): its eigenvalues are the loops
-    notes = _undecided_reasons(scenario, cam, ctl)
+    reasons = _undecided_reasons(scenario, cam, ctl)
+    notes = list(reasons)
     if abs(rotation) > 1e-12:
         # the planar pair's loop gain kappa Rz(rotation) diag(lambda1, lambda2): its eigenvalues are the loops
         planar = np.linalg.eigvals(kappa * geometry.rot_z(rotation)[:2, :2] @ np.diag(lam[:2]))
@@ -305,7 +306,7 @@ def analyze_scenario(scenario: Scenario) -> LoopAnalysis:
     else:
         groups = [([kappa * lam[k]], [k]) for k in range(3)]
     drift = adaptation_drift(scenario, timing, [kappa * lam[0], kappa * lam[1], kappa * lam[2]]) \
-        if not notes else None
+        if not reasons else None
     axes: list[AxisAnalysis | None] = [None, None, None]
     for gains, idx in groups:
         scale = max_stable_scale(gains, timing)
@@ -318,7 +319,7 @@ def analyze_scenario(scenario: Scenario) -> LoopAnalysis:
         rise = None if drift is None else drift.rise[0 if k < 2 else 1]
         if not a.stable:
             a.verdict = "UNSTABLE"
-        elif notes or (rise is not None and 1.0 + rise >= a.gain_margin):
+        elif reasons or (rise is not None and 1.0 + rise >= a.gain_margin):
             a.verdict = "undecided"
         else:
             a.verdict = "stable"
