@@ -12,6 +12,9 @@ __all__ = [
     "spiral",
     "compensator_output", "compensator_step",
     "camera_delay_sequence",
+    "splitmix64_uniforms", "camera_noise_seed", "camera_fault_seed", "fault_draws", "drop_schedule",
+    "dropped_fraction", "second_mark", "marks_in_image", "occluded", "camera_sensor_run",
+    "vc_missing_output",
 ]
 
 # ---------------------------------------------------------------- constants
@@ -272,3 +275,123 @@ def camera_delay_sequence(frames, delay):
     """Frame delivered at each step k (delay in steps): frames[max(k - delay, 0)]."""
     frames = list(frames)
     return [frames[max(k - int(delay), 0)] for k in range(len(frames))]
+
+
+# ---------------------------------------------------------------- camera as a sensor (docs/model.md section 2.1)
+_MASK64 = (1 << 64) - 1
+_GOLDEN = 0x9E3779B97F4A7C15
+
+
+def splitmix64_uniforms(state, n):
+    """The first n draws in (0, 1) of splitmix64 from `state` (an int): draw k hashes state + (k+1) gamma.
+
+    Vectorised over k (the generator is a counter hashed by a fixed mix), with uint64 arithmetic
+    wrapping modulo 2^64; 53 bits per draw, offset by half a step so that 0 and 1 never occur."""
+    k = np.arange(1, n + 1, dtype=np.uint64)
+    with np.errstate(over="ignore"):
+        z = np.uint64(state & _MASK64) + k * np.uint64(_GOLDEN)
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        z = z ^ (z >> np.uint64(31))
+    return ((z >> np.uint64(11)).astype(np.float64) + 0.5) / 2.0 ** 53
+
+
+def camera_noise_seed(seed):
+    """Initial state of the Camera's pixel-noise generator for its `seed` parameter."""
+    return (int(seed) * 0x2545F4914F6CDD1D + 1) & _MASK64
+
+
+def camera_fault_seed(seed):
+    """Initial state of the Camera's drop and outlier generator: the noise state xor a constant (sqrt 2's bits)."""
+    return camera_noise_seed(seed) ^ 0x6A09E667F3BCC909
+
+
+def fault_draws(seed, n_frames):
+    """(n_frames, 3) draws in (0, 1) of frames 0, 1, ...: [drop, outlier, outlier direction / 2 pi]."""
+    return splitmix64_uniforms(camera_fault_seed(seed), 3 * n_frames).reshape(n_frames, 3)
+
+
+def drop_schedule(u_drop, probability, burst):
+    """Which captured frames are lost: a frame outside a burst starts one if its draw is below
+    `probability`; a burst is that frame and the next burst - 1. u_drop: the frames' drop draws."""
+    lost = np.zeros(len(u_drop), dtype=bool)
+    left = 0
+    for j, u in enumerate(u_drop):
+        if left > 0:
+            lost[j], left = True, left - 1
+        elif u < probability:
+            lost[j], left = True, int(burst) - 1
+    return lost
+
+
+def dropped_fraction(probability, burst):
+    """Long-run fraction of lost frames of drop_schedule: a renewal cycle is a burst of `burst`
+    frames plus a geometric run of kept frames of mean (1 - p)/p, so burst p / (1 + (burst - 1) p)."""
+    return burst * probability / (1.0 + (burst - 1) * probability)
+
+
+def second_mark(s, theta=THETA):
+    """Image point (px) of the second mark, d_x further along the robot's x axis, from features s = [x1, y1, d_I]:
+    R_ideal turns world x into the camera's -y, so the offset is d_I Rz(theta) [0, -1]."""
+    s = _vec(s)
+    return np.array([s[0] + s[2] * np.sin(theta), s[1] - s[2] * np.cos(theta)])
+
+
+def marks_in_image(s, theta=THETA, width=640, height=480):
+    """Both marks of features s (px) inside [0, width) x [0, height)."""
+    pts = [_vec(s)[:2], second_mark(s, theta)]
+    return all(0.0 <= x < width and 0.0 <= y < height for x, y in pts)
+
+
+def occluded(t, starts, ends):
+    """A frame captured at t s lies in one of the windows [start, end)."""
+    return any(a <= t < b for a, b in zip(starts, ends))
+
+
+def camera_sensor_run(points, times, seed=0, theta=THETA, alpha=ALPHA, o=O, t_c=T_C, d_x=D_X, delay=0,
+                      width=640, height=480, fov="image", unmeasured="hold", drop_probability=0.0, drop_burst=1,
+                      occlusion=((), ()), outlier_probability=0.0, outlier_px=0.0):
+    """The delivered camera outputs for tool points (m) captured at `times` (s), frame by frame, as
+    docs/model.md section 2.1 describes them (noise-free). Returns a dict of arrays: s (px), s_valid,
+    in_view, frame_dropped, marks_hidden, outlier."""
+    n = len(points)
+    u = fault_draws(seed, n)
+    lost = drop_schedule(u[:, 0], drop_probability, drop_burst)
+    frames = []
+    for j, (p, t) in enumerate(zip(points, times)):
+        p = _vec(p)
+        front = t_c[2] - p[2] > 0
+        s = project(p, theta, alpha, o, t_c, d_x) if front else np.zeros(3)
+        out = not front or not marks_in_image(s, theta, width, height)
+        hidden = occluded(t, *occlusion)
+        measured = not lost[j] and not hidden and (not out or fov == "unbounded")
+        outlier = measured and u[j, 1] < outlier_probability
+        if outlier:
+            s = s + outlier_px * np.array([np.cos(2 * np.pi * u[j, 2]), np.sin(2 * np.pi * u[j, 2]), 0.0])
+        frames.append(dict(s=s, measured=measured, out=out, hidden=hidden, lost=bool(lost[j]), outlier=outlier))
+    rows, held = [], None
+    for k in range(n):
+        due = frames[max(k - delay, 0)]
+        shown = held if not due["measured"] and unmeasured == "hold" and held is not None else due
+        rows.append(dict(s=shown["s"], s_valid=float(due["measured"]), in_view=not (due["out"] or due["hidden"]),
+                         frame_dropped=due["lost"], marks_hidden=due["hidden"], outlier=shown["outlier"]))
+        if due["measured"]:
+            held = due
+    return {key: np.array([r[key] for r in rows]) for key in rows[0]}
+
+
+def vc_missing_output(mode, valid, s, s_dot, last_s, last_s_dot, last_q_dot_d, s_d, s_d_dot, q, p_hat, lam,
+                      law="A", **nominal):
+    """Controller outputs on a step whose features may be missing (docs/model.md section 3): valid
+    features run the law; otherwise it runs on the last valid ones (last_s, last_s_dot), and mode
+    "hold" replaces q'_d by last_q_dot_d, "stop" by zero ("continue" keeps it)."""
+    if valid:
+        return vc_output(s, s_dot, s_d, s_d_dot, q, p_hat, lam, law, **nominal)
+    out = vc_output(last_s, last_s_dot, s_d, s_d_dot, q, p_hat, lam, law, **nominal)
+    if mode == "hold":
+        out["q_dot_d"] = _vec(last_q_dot_d).copy()
+    elif mode == "stop":
+        out["q_dot_d"] = np.zeros(3)
+    elif mode != "continue":
+        raise ValueError("mode must be 'continue', 'hold' or 'stop', got %r" % (mode,))
+    return out

@@ -60,13 +60,18 @@ def test_defaults_are_the_spec_values(fmu_paths):
         np.testing.assert_array_equal(c.get("t_c"), o.T_C)
         assert (c.get("width"), c.get("height"), c.get("delay_frames")) == (640, 480, 0)
         assert c.get("clip") is False and c.get("rate_mode") == 0 and c.get("noise_std") == 0.0
+        # a real sensor that never fails: a real field of view, holding, no drops, occlusions or outliers
+        assert (c.get("field_of_view"), c.get("unmeasured"), c.get("drop_burst")) == (0, 0, 1)
+        assert c.get("drop_probability") == c.get("outlier_probability") == c.get("outlier_px") == 0.0
+        np.testing.assert_array_equal(c.get("occlusion_end"), 0.0)
 
 
 @pytest.mark.parametrize("cam", CAMERAS, ids=range(len(CAMERAS)))
 def test_projection_and_rate(fmu_paths, cam):
     """s = project(p) and s' = project_rate(p, p') with delay 0 (direct feedthrough), at t = 0
-    and after steps."""
-    with camera(fmu_paths, **cam) as c:
+    and after steps; on the unbounded image plane, so that points outside the image are measured too
+    (the field of view is tests/test_sensor_faults.py's)."""
+    with camera(fmu_paths, field_of_view=1, **cam) as c:
         t, h = 0.0, 1e-3
         for k in range(8):
             p, pd = random_point(), RNG.normal(size=3) * 0.5
@@ -148,7 +153,8 @@ def test_maximum_delay(fmu_paths):
 
 
 def test_in_view(fmu_paths):
-    """in_view == the projected tool point lies in [0, width) x [0, height) (oracle projection)."""
+    """in_view == both marks' projections lie in [0, width) x [0, height) (oracle projection); on the
+    unbounded image plane the features are the projection wherever it lies."""
     points = [random_point() for _ in range(10)]
     points += [np.array([0.5, -0.15, 0.4]),          # below the camera: image centre
                np.array([0.71, 0.22, 0.4]),          # s about (150, 100) px: in both images
@@ -157,12 +163,12 @@ def test_in_view(fmu_paths):
                np.array([2.0, -0.15, 0.4]),          # far +x: y1 < 0
                np.array([-1.0, -0.15, 0.4])]         # far -x: y1 > 480
     for width, height in [(640, 480), (320, 200)]:
-        with camera(fmu_paths, width=width, height=height) as c:
+        with camera(fmu_paths, width=width, height=height, field_of_view=1) as c:
             seen = set()
             for p in points:
                 c.set("p", p)
                 s = o.project(p)
-                inside = bool(0 <= s[0] < width and 0 <= s[1] < height)
+                inside = o.marks_in_image(s, width=width, height=height)
                 seen.add(inside)
                 assert c.get("in_view") is inside, (p, s)
                 np.testing.assert_allclose(c.get("s"), s, rtol=0, atol=S_TOL)  # not clipped
@@ -173,11 +179,11 @@ def test_clip(fmu_paths):
     """clip = true clamps x1 to [0, width] and y1 to [0, height]; d_I and in-image points unchanged."""
     points = [np.array([0.5, -0.15, 0.4]), np.array([0.5, 1.5, 0.4]), np.array([0.5, -1.8, 0.4]),
               np.array([2.0, -0.15, 0.4]), np.array([-1.0, -0.15, 0.4]), np.array([2.0, 1.5, 0.3])]
-    with camera(fmu_paths, clip=True) as c:
+    with camera(fmu_paths, clip=True, field_of_view=1) as c:
         for p in points:
             c.set("p", p)
             s, got = o.project(p), c.get("s")
-            assert c.get("in_view") is bool(0 <= s[0] < 640 and 0 <= s[1] < 480)  # of the true point
+            assert c.get("in_view") is o.marks_in_image(s)  # of the true point
             assert 0.0 <= got[0] <= 640.0 and 0.0 <= got[1] <= 480.0
             for i, size in ((0, 640.0), (1, 480.0)):
                 if s[i] < 0:
@@ -236,8 +242,9 @@ def test_noise_with_delay(fmu_paths):
 
 
 # ---------------------------------------------------------------- instances
-CAM_A = dict(theta=0.4, alpha=700.0, delay_frames=2, noise_std=0.5, seed=3)
-CAM_B = dict(theta=-0.2, t_c=(0.3, 0.0, 2.2), delay_frames=0, noise_std=0.5, seed=3)
+# the unbounded image plane: every point in front is measured, one behind is an error
+CAM_A = dict(theta=0.4, alpha=700.0, delay_frames=2, noise_std=0.5, seed=3, field_of_view=1)
+CAM_B = dict(theta=-0.2, t_c=(0.3, 0.0, 2.2), delay_frames=0, noise_std=0.5, seed=3, field_of_view=1)
 
 
 def _interleave(a, b):
@@ -301,8 +308,9 @@ def test_bad_parameter_rejected(any_fmu_paths, name, value, pattern):
 @pytest.mark.parametrize("z", [2.5, 2.0])
 @pytest.mark.parametrize("via", ["get", "step"])
 def test_point_behind_camera(any_fmu_paths, z, via):
-    """p[3] >= t_c[3] (depth Z <= 0) is an error naming the depth, at get or at doStep."""
-    with camera(any_fmu_paths) as c:
+    """On the unbounded image plane p[3] >= t_c[3] (depth Z <= 0) is an error naming the depth, at get or
+    at doStep (with the real field of view it is out of view: tests/test_sensor_faults.py)."""
+    with camera(any_fmu_paths, field_of_view=1) as c:
         c.set("p", [0.5, 0.0, z])
         with pytest.raises(FMICallException) as exc:
             c.get("s") if via == "get" else c.step(0.0, 1e-3)

@@ -14,6 +14,8 @@ from cosim.fmu.spec import COMPONENT_FOLDERS, COMPONENTS_DIR, load_component, pa
 
 ENUMERATED = {("plant", "mode"): ("PLANT_MODE", ["kinematic", "dynamic"]),
               ("camera", "rate_mode"): ("CAMERA_RATE_MODE", ["exact", "difference"]),
+              ("camera", "field_of_view"): ("CAMERA_FIELD_OF_VIEW", ["image", "unbounded"]),
+              ("camera", "unmeasured"): ("CAMERA_UNMEASURED", ["hold", "flag"]),
               ("visual_controller", "law"): ("VISUAL_CONTROLLER_LAW", ["a", "b"]),
               ("target", "shape"): ("TARGET_SHAPE", ["point", "spiral"])}
 

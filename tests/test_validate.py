@@ -178,6 +178,11 @@ BROKEN = {
                           {"poor_tracking"}),
     "Lyapunov function rises": ("positioning-law-b", on("/visual_controller", 1500, add("e", 0, 5.0)), None,
                                 {"lyapunov"}),
+    # realistic-faults: 5 ms frames; its tracking window starts at 8.57 s
+    "marks leave the image": ("realistic-faults", on("/camera", range(1200, 1210), lambda m: m.update(in_view=False)),
+                              None, {"fov_exits"}),
+    "no recovery after faults": ("realistic-faults", on("/visual_controller", range(1000, 1700), add("e", 0, 5.0)),
+                                 None, {"recovery_drops", "recovery_occlusion", "recovery_outliers"}),
 }
 
 

@@ -70,6 +70,7 @@ def test_defaults_are_the_spec_values(fmu_paths):
         np.testing.assert_allclose(v.get("p_hat"), o.true_p(1.2 * o.THETA, 1.1 * o.ALPHA), rtol=1e-15)
         assert (v.get("l1"), v.get("l2"), v.get("h"), v.get("d_x")) == (o.L1, o.L2, o.H, o.D_X)
         np.testing.assert_array_equal(v.get("t_c"), o.T_C)
+        assert v.get("missing") == 0 and v.get("s_valid") == 1.0   # unconnected: every frame valid
 
 
 @pytest.mark.parametrize("law", [0, 1], ids=["A", "B"])
@@ -137,6 +138,77 @@ def test_adaptation_steps(fmu_paths, law):
         assert v.messages == []
 
 
+# ---------------------------------------------------------------- missing features
+MISSING = {0: "continue", 1: "hold", 2: "stop"}
+
+
+@pytest.mark.parametrize("law", [0, 1], ids=["A", "B"])
+@pytest.mark.parametrize("mode", sorted(MISSING), ids=MISSING.values())
+def test_missing_features(fmu_paths, mode, law):
+    """Steps with s_valid = 0 run the law on the last valid features (with the current s_d, s_d', q),
+    then keep that q'_d (continue), the last command from valid features (hold) or zero (stop), against
+    oracle.vc_missing_output; p_hat does not move on them; features_valid and missing_steps say so."""
+    params = dict(random_params(law), missing=mode)
+    pattern = [1, 1, 0, 0, 0, 1, 0, 1, 1]
+    with vc(fmu_paths, **params) as v:
+        p_hat = o.true_p(params["theta_hat0"], params["alpha_hat0"])
+        last, count, t, h = None, 0, 0.0, 1e-3
+        for valid in pattern:
+            inputs = random_inputs()
+            set_inputs(v, inputs)
+            v.set("s_valid", float(valid))
+            kept = last or (inputs["s"], inputs["s_dot"], np.zeros(3))
+            ref = o.vc_missing_output(MISSING[mode], valid, inputs["s"], inputs["s_dot"], *kept, inputs["s_d"],
+                                      inputs["s_d_dot"], inputs["q"], p_hat, params["lambda"], LAWS[law])
+            check_outputs(v, ref)
+            count = 0 if valid else count + 1
+            assert v.get("features_valid") is bool(valid) and v.get("missing_steps") == count
+            before = v.get("p_hat")
+            v.step(t, h)
+            t += h
+            if valid:
+                p_hat = p_hat + h * o.vc_adapt_rate(ref["phi"], ref["e"], params["gamma"])
+                last = (inputs["s"], inputs["s_dot"], ref["q_dot_d"])
+                np.testing.assert_allclose(v.get("p_hat"), p_hat, rtol=0, atol=P_REL * np.abs(p_hat).max())
+            else:
+                np.testing.assert_array_equal(v.get("p_hat"), before)
+        if mode == 2:
+            v.set("s_valid", 0.0)
+            np.testing.assert_array_equal(v.get("q_dot_d"), 0.0)
+
+
+def test_missing_modes_differ_and_valid_features_ignore_the_mode(fmu_paths):
+    """With valid features the three modes give the same q'_d; without, three different ones."""
+    first, second = random_inputs(), random_inputs()
+    out = {}
+    for mode in MISSING:
+        with vc(fmu_paths, missing=mode) as v:
+            set_inputs(v, first)
+            valid = v.get("q_dot_d")
+            v.step(0.0, 1e-3)
+            set_inputs(v, second)
+            v.set("s_valid", 0.0)
+            out[mode] = (valid, v.get("q_dot_d"))
+    np.testing.assert_array_equal(out[0][0], out[1][0])
+    np.testing.assert_array_equal(out[0][0], out[2][0])
+    np.testing.assert_array_equal(out[1][1], out[1][0])            # hold: the command of the valid step
+    assert np.abs(out[0][1] - out[1][1]).min() > 1e-9 and np.abs(out[0][1]).min() > 1e-9
+
+
+def test_missing_before_any_valid_features(fmu_paths):
+    """Nothing valid yet: continue runs on what arrives, hold and stop command zero."""
+    inputs = random_inputs()
+    for mode in MISSING:
+        with vc(fmu_paths, missing=mode) as v:
+            set_inputs(v, inputs)
+            v.set("s_valid", 0.0)
+            if mode == 0:
+                np.testing.assert_array_equal(v.get("e"), inputs["s"] - inputs["s_d"])
+                assert np.abs(v.get("q_dot_d")).max() > 0
+            else:
+                np.testing.assert_array_equal(v.get("q_dot_d"), 0.0)
+
+
 def test_singular_flag_threshold(fmu_paths):
     """singular == |det J| (oracle) < det_min, for det_min just above and just below |det J|."""
     inputs = random_inputs()
@@ -191,7 +263,8 @@ def test_non_finite_input_rejected(any_fmu_paths, name, index, bad):
 
 
 @pytest.mark.parametrize("name,value", [("lambda[1]", 0.0), ("gamma[3]", -1.0), ("alpha_hat0", 0.0),
-                                        ("law", 2), ("damping", 0.0), ("det_min", -1e-6)])
+                                        ("law", 2), ("damping", 0.0), ("det_min", -1e-6), ("missing", 3),
+                                        ("missing", -1)])
 def test_bad_parameter_rejected(any_fmu_paths, name, value):
     with FMUInstance(any_fmu_paths["VisualController"], "vc", initialize=False) as v:
         with pytest.raises(FMICallException) as exc:

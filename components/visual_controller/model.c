@@ -2,7 +2,11 @@
  *   e = s - s_d,   rho = s_d' - lambda e
  *   law A: phi_c = [[rho1, rho2, 0], [rho2, -rho1, 0], [0, 0, rho3]]
  *   law B: phi_c = [[rho1, y1',  0], [rho2, -x1',  0], [0, 0, rho3]]
- *   u_c = phi_c p_hat,   q'_d = (R_ideal J(q, t_c, d_x))^-1 u_c,   p_hat' = -gamma^-1 phi_c^T e */
+ *   u_c = phi_c p_hat,   q'_d = (R_ideal J(q, t_c, d_x))^-1 u_c,   p_hat' = -gamma^-1 phi_c^T e
+ * Without valid features (s_valid < 0.5) the law runs on the last valid ones; `missing` then keeps
+ * that q'_d (continue), the last command from valid features (hold) or zero (stop); p_hat adapts
+ * only on valid features. */
+#include <limits.h>
 #include <math.h>
 #include "fmi_model.h"
 
@@ -65,23 +69,33 @@ static void damped_solve(double a[3][3], const double b[3], double mu, double x[
 
 int model_initialize(ModelInstance *self, ModelData *m, double time)
 {
+    int i;
     (void)self;
     (void)time;
     m->p_hat[0] = cos(m->theta_hat0) / m->alpha_hat0;
     m->p_hat[1] = sin(m->theta_hat0) / m->alpha_hat0;
     m->p_hat[2] = 1.0 / m->alpha_hat0;
     m->was_singular = 0;
+    m->has_last = 0;
+    m->missing_before = 0;
+    for (i = 0; i < 3; i++) m->last_s[i] = m->last_s_dot[i] = m->last_q_dot_d[i] = 0.0;
     return 0;
 }
 
 int model_outputs(ModelInstance *self, ModelData *m, double time)
 {
     double A[3][3], det;
+    const int valid = m->s_valid >= 0.5;
+    /* before any valid features there is nothing better than what arrives */
+    const double *s = valid || !m->has_last ? m->s : m->last_s;
+    const double *s_dot = valid || !m->has_last ? m->s_dot : m->last_s_dot;
     int i, j;
     (void)self;
     (void)time;
+    m->features_valid = valid;
+    m->missing_steps = valid ? 0 : (m->missing_before < INT_MAX ? m->missing_before + 1 : INT_MAX);
     for (i = 0; i < 3; i++) {
-        m->e[i] = m->s[i] - m->s_d[i];
+        m->e[i] = s[i] - m->s_d[i];
         m->rho[i] = m->s_d_dot[i] - m->lambda[i] * m->e[i];
     }
     m->phi[0][0] = m->rho[0];
@@ -90,8 +104,8 @@ int model_outputs(ModelInstance *self, ModelData *m, double time)
         m->phi[0][1] = m->rho[1];
         m->phi[1][1] = -m->rho[0];
     } else {
-        m->phi[0][1] = m->s_dot[1];
-        m->phi[1][1] = -m->s_dot[0];
+        m->phi[0][1] = s_dot[1];
+        m->phi[1][1] = -s_dot[0];
     }
     m->phi[0][2] = m->phi[1][2] = m->phi[2][0] = m->phi[2][1] = 0.0;
     m->phi[2][2] = m->rho[2];
@@ -106,6 +120,8 @@ int model_outputs(ModelInstance *self, ModelData *m, double time)
         damped_solve(A, m->u_c, m->damping, m->q_dot_d);
     else
         solve3(A, m->u_c, m->q_dot_d);
+    if (!valid && m->missing != VISUAL_CONTROLLER_MISSING_CONTINUE)
+        for (i = 0; i < 3; i++) m->q_dot_d[i] = m->missing == VISUAL_CONTROLLER_MISSING_HOLD ? m->last_q_dot_d[i] : 0.0;
     m->theta_hat = atan2(m->p_hat[1], m->p_hat[0]);
     m->alpha_hat = 1.0 / m->p_hat[2];
     return 0;
@@ -118,6 +134,14 @@ int model_step(ModelInstance *self, ModelData *m, double time, double h)
         model_warning(self, "t = %.6g s: |det J| = %g < det_min = %g (q2 = %g rad): damped solve in use",
                       time, m->abs_det_J, m->det_min, m->q[1]);
     m->was_singular = m->singular;
+    m->missing_before = m->missing_steps;
+    if (!m->features_valid) return 0;   /* no new measurement: nothing to learn from */
+    for (i = 0; i < 3; i++) {
+        m->last_s[i] = m->s[i];
+        m->last_s_dot[i] = m->s_dot[i];
+        m->last_q_dot_d[i] = m->q_dot_d[i];
+    }
+    m->has_last = 1;
     /* forward Euler on p_hat' = -gamma^-1 phi_c^T e */
     for (i = 0; i < 3; i++) {
         const double g = m->phi[0][i] * m->e[0] + m->phi[1][i] * m->e[1] + m->phi[2][i] * m->e[2];
@@ -126,12 +150,24 @@ int model_step(ModelInstance *self, ModelData *m, double time, double h)
     return 0;
 }
 
-/* phi is any number; only the singular-entry flag has a fixed range. */
+/* phi and the kept features are any finite numbers; the flags and counters have fixed ranges. */
 int model_check_state(ModelInstance *self, const ModelData *m)
 {
-    if (m->was_singular != 0 && m->was_singular != 1) {
-        model_error(self, "was_singular = %d: must be 0 or 1", m->was_singular);
+    int i;
+    if ((m->was_singular != 0 && m->was_singular != 1) || (m->has_last != 0 && m->has_last != 1)) {
+        model_error(self, "was_singular = %d, has_last = %d: must be 0 or 1", m->was_singular, m->has_last);
         return 1;
     }
+    if (m->missing_before < 0 || m->missing_steps < 0) {
+        model_error(self, "missing_before = %d, missing_steps = %d steps: must be >= 0", m->missing_before,
+                    m->missing_steps);
+        return 1;
+    }
+    for (i = 0; i < 3; i++)
+        if (!isfinite(m->last_s[i]) || !isfinite(m->last_s_dot[i]) || !isfinite(m->last_q_dot_d[i])) {
+            model_error(self, "kept features %g px, %g px/s or command %g (%d): must be finite", m->last_s[i],
+                        m->last_s_dot[i], m->last_q_dot_d[i], i);
+            return 1;
+        }
     return 0;
 }

@@ -10,6 +10,7 @@ from ...record.reader import Log
 from ...roles import captured_frames
 from ..report import Measurement, Result
 from .base import REQUIRED, Skip, camera_truth, check, held, require, source
+from .sensor import measured_frames
 
 __all__ = ["check_forward_kinematics", "check_image_jacobian"]
 
@@ -63,7 +64,8 @@ def check_image_jacobian(log: Log, p: dict, ctx: dict) -> Result:
         expected = np.einsum("ij,njk,nk->ni", D, J, q_dot[captured])
         s_dot = require(log, cam).array("s_dot")
         scale = p["tolerance_px_s"] + p["tolerance_rel"] * np.abs(expected)
-        worst = max(worst, float((np.abs(s_dot - expected) / scale).max()))
+        ratio = (np.abs(s_dot - expected) / scale)[measured_frames(log, cam)]   # a held frame keeps its old s'
+        worst = max(worst, float(ratio.max(initial=0.0)))
         checked += 1
     if not checked:
         raise Skip("no camera with the exact rate watches a Plant" + (f" ({'; '.join(details)})" if details else ""))

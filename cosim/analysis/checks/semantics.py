@@ -10,6 +10,7 @@ from ...roles import captured_frames
 from ...system.system import NS_PER_S
 from ..report import Measurement, Result
 from .base import REQUIRED, Skip, camera_truth, check, held, require, signal, source
+from .sensor import measured_frames
 
 __all__ = ["check_step_rate", "check_camera_delay", "check_held_inputs"]
 
@@ -56,9 +57,9 @@ def check_camera_delay(log: Log, p: dict, ctx: dict) -> Result:
         expected = geometry.project(p_src[captured], truth.theta, truth.alpha, truth.o, truth.t_c,
                                     truth.d_x)
         s = require(log, cam).array("s")
-        resid = np.abs(s - expected)
+        resid = np.abs(s - expected)[measured_frames(log, cam)]   # held, flagged or outlier frames are not
         if bool(log.parameter(cam, "clip")):
-            resid = resid[require(log, cam).array("in_view") > 0.5]
+            resid = resid[require(log, cam).array("in_view")[measured_frames(log, cam)] > 0.5]
         resid = resid[np.isfinite(resid)]
         limit = p["tolerance_px"] + p["noise_sigmas"] * noise
         m = float(resid.max()) if resid.size else 0.0
