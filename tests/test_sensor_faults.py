@@ -294,3 +294,39 @@ def test_bad_sensor_parameter_rejected(any_fmu_paths, name, value):
             c.set(name, value)
         assert exc.value.status == ERROR
         assert any(name in m and "range" in m or name in m for m in c.texts(ERROR)), c.messages
+
+
+# ---------------------------------------------------------------- the shipped runs
+def test_realistic_faults_loses_the_frames_its_seed_schedules(paper_logs):
+    """In the shipped run the camera's lost frames and outliers are the oracle's schedule for the seed
+    the log recorded, one frame late (its delay), about 1 % of the frames lost."""
+    log = paper_logs["realistic-faults"].log
+    params = log.parameters("camera")
+    ch = log.channel("camera")
+    n = len(ch)
+    u = o.fault_draws(params["seed"], n)
+    lost = o.drop_schedule(u[:, 0], params["drop_probability"], params["drop_burst"])
+    delayed = lambda a: a[np.maximum(np.arange(n) - int(params["delay_frames"]), 0)]  # noqa: E731
+    np.testing.assert_array_equal(ch.array("frame_dropped") > 0.5, delayed(lost))
+    assert abs(lost.mean() - o.dropped_fraction(0.005, 2)) < 0.005
+    hidden = ch.array("marks_hidden") > 0.5
+    outliers = ch.array("outlier") > 0.5
+    candidates = delayed((u[:, 1] < params["outlier_probability"]) & ~lost)
+    # an outlier needs a measured frame: not lost (above), not hidden, in view (the run never leaves it)
+    np.testing.assert_array_equal(outliers, candidates & ~hidden)
+    assert outliers.sum() >= 5 and (ch.array("in_view") > 0.5).sum() == n - hidden.sum()
+
+
+def test_fov_exits_are_where_the_oracle_sees_a_mark_outside(paper_logs):
+    """positioning-dynamic: the rule's time out of view = the samples at which the oracle's projection of
+    the logged tool point puts a mark outside the 640 x 480 image (its cameras measure noise-free)."""
+    from cosim.analysis.checks.sensor import check_fov_exits
+    log = paper_logs["positioning-dynamic"].log
+    x = log.channel("plant").array("x")
+    outside = np.array([not o.marks_in_image(o.project(p)) for p in x])
+    result = check_fov_exits(log, {"max_fraction": 1.0}, {})
+    camera = next(m for m in result.measurements if m.name.startswith("camera:"))
+    assert camera.name == "camera: 0.941 s in 2 exits, first at 0.327 s" and camera.unit == "x run"
+    # within two 1 ms samples of the oracle's count, over the 60 s run
+    assert camera.value == pytest.approx(outside.sum() * 1e-3 / 60.0, abs=2e-3 / 60.0)
+    assert camera.holds and "0.327-0.959 s" in result.detail and "2.059-2.368 s" in result.detail

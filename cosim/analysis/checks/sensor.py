@@ -13,8 +13,9 @@ import numpy as np
 
 from ...errors import RuleError
 from ...record.reader import Log
+from ...system.system import NS_PER_S
 from ..report import Measurement, Result
-from .base import REQUIRED, REQUIRED_TEXT, Skip, check, controller, error_norm, held, require, source
+from .base import REQUIRED, REQUIRED_TEXT, Skip, check, controller, error_norm, require, source
 
 __all__ = ["measured_frames", "fault_flags", "episodes", "FAULTS", "check_fov_exits", "check_recovery"]
 
@@ -45,19 +46,15 @@ def measured_frames(log: Log, camera: str) -> np.ndarray:
 
 
 def fault_flags(log: Log, camera: str) -> dict[str, np.ndarray]:
-    """Per kind of fault (FAULTS), a bool per camera message: the delivered frame has it."""
-    n = len(require(log, camera))
-    none = np.zeros(n, dtype=bool)
-    hidden = _flag(log, camera, "marks_hidden")
-    hidden = none if hidden is None else hidden
+    """Per kind of fault (FAULTS), a bool per camera message: the delivered frame has it (never, for a
+    flag the log does not have)."""
+    none = np.zeros(len(require(log, camera)), dtype=bool)
+    flags = {kind: _flag(log, camera, name) for kind, name in
+             (("drop", "frame_dropped"), ("occlusion", "marks_hidden"), ("outlier", "outlier"))}
+    flags = {kind: none if f is None else f for kind, f in flags.items()}
     in_view = _flag(log, camera, "in_view")
-    return {"drop": _or(_flag(log, camera, "frame_dropped"), none), "occlusion": hidden,
-            "outlier": _or(_flag(log, camera, "outlier"), none),
-            "fov": none if in_view is None else ~in_view & ~hidden}
-
-
-def _or(flags, default):
-    return default if flags is None else flags
+    flags["fov"] = none if in_view is None else ~in_view & ~flags["occlusion"]
+    return {kind: flags[kind] for kind in FAULTS}
 
 
 def episodes(flags: np.ndarray) -> list[tuple[int, int]]:
@@ -71,25 +68,28 @@ def _intervals(t: np.ndarray, flags: np.ndarray) -> list[tuple[float, float]]:
     return [(float(t[a]), float(t[b]) if b < len(t) else float(t[-1])) for a, b in episodes(flags)]
 
 
-@check("fov_exits", max_out_of_view_s=None)
+# The default limit is the whole run: the generic rule reports exits and passes (docs/validation.md).
+@check("fov_exits", max_fraction=1.0)
 def check_fov_exits(log: Log, p: dict, ctx: dict) -> Result:
-    """Every camera's exits from the field of view (a mark outside the image, none hidden): total time out of view.
+    """Every camera's exits from the field of view (a mark outside the image, none hidden): the share of the run out of view.
 
-    One measurement per camera, the time it was out of view (s), named with the number of exits and
-    the first; the detail lists every exit. Without max_out_of_view_s the rule reports and passes
-    (an exit is a fact of the task, docs/validation.md); with it, more time out of view fails.
+    One measurement per camera, the time it was out of view as a fraction of the run, at most
+    max_fraction (1 by default: reported, never failed); its name gives the time in s, the number of
+    exits and the first one's start, and the detail lists every exit.
     """
     cams = log.instances_of("Camera")
     if not cams:
         raise Skip("no Camera instance")
     measurements, details = [], []
     for cam in cams:
-        t = require(log, cam).times_ns / 1e9
+        t = require(log, cam).times_ns / NS_PER_S
         spans = _intervals(t, fault_flags(log, cam)["fov"])
         total = sum(b - a for a, b in spans)
-        name = f"{cam}: {len(spans)} exit{'s' if len(spans) != 1 else ''}" + (
+        name = f"{cam}: {total:.4g} s in {len(spans)} exit{'s' if len(spans) != 1 else ''}" + (
             f", first at {spans[0][0]:.4g} s" if spans else "")
-        measurements.append(Measurement(total, "s", p["max_out_of_view_s"], "<=", name=name))
+        run = float(t[-1] - t[0])
+        measurements.append(Measurement(total / run if run > 0 else 0.0, "x run", p["max_fraction"], "<=",
+                                        name=name))
         if spans:
             details.append(f"{cam} out of view " + ", ".join(f"{a:.4g}-{b:.4g} s ({b - a:.4g} s)" for a, b in spans))
     return Result(measurements, "; ".join(details))
@@ -111,7 +111,8 @@ def check_recovery(log: Log, p: dict, ctx: dict) -> Result:
     flags = fault_flags(log, cam)[p["fault"]]
     t, e = error_norm(log, vc)
     below = e <= p["limit_px"]
-    ends = [t_cam[b] / 1e9 for a, b in episodes(flags) if b < len(t_cam) and t_cam[b] / 1e9 >= p["after_s"]]
+    ends = [t_cam[b] / NS_PER_S for a, b in episodes(flags)
+            if b < len(t_cam) and t_cam[b] / NS_PER_S >= p["after_s"]]
     if not ends:
         raise Skip(f"no {p['fault']} fault ends after {p['after_s']:g} s (and before the log's end)")
     times = []
@@ -125,8 +126,3 @@ def check_recovery(log: Log, p: dict, ctx: dict) -> Result:
                   f"slowest: the {p['fault']} episode ending at {ends[worst]:.4g} s; "
                   f"median {float(np.median(times)):.3g} s")
 
-
-def fault_mask_at(log: Log, camera: str, at_ns: np.ndarray) -> dict[str, np.ndarray]:
-    """fault_flags of `camera` held to the times `at_ns` (ns), e.g. a controller's samples."""
-    t_cam = require(log, camera).times_ns
-    return {k: held(t_cam, v, at_ns) for k, v in fault_flags(log, camera).items()}
