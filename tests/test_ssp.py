@@ -91,7 +91,7 @@ def test_ssd_structure_matches_the_scenario_and_the_fmus(tmp_path, fmu_dir):
     wanted = [t for text in raw["connections"] for t in expand(text, mds)]
     got = [(c.get("startElement"), c.get("startConnector"), c.get("endElement"), c.get("endConnector"))
            for c in doc.find("ssd:System/ssd:Connections", NS)]
-    assert got == wanted and len(got) == 13 * 3
+    assert got == wanted and len(got) == 13 * 3 + 1   # 13 three-element connections and camera.s_valid
 
 
 def _parameters(comp) -> dict:
