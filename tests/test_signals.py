@@ -16,17 +16,16 @@ import signal
 import threading
 import time
 
-import mcap.writer
 import pytest
 
 from cosim.record.mcap_log import McapLog
+from cosim.record.mcap_writer import ChunkWriter
 from cosim.run import STOP_SIGNALS, RunOptions, StopSignals, run_scenario
 from cosim.system.scenario import load_scenario
 from logread import counted_messages, outcome_record, streamed_counts
 
 DELIVERIES = int(os.environ.get("SCARA_COSIM_SIGNAL_DELIVERIES", "24"))
 SEED = int(os.environ.get("SCARA_COSIM_SIGNAL_SEED", "15"))
-FINALIZE = "_Writer__finalize_chunk"     # mcap's Writer.__finalize_chunk: compresses and writes a chunk
 
 
 def check_log(path) -> tuple[dict, dict]:
@@ -65,7 +64,7 @@ def stray_signals():
 
 class Trigger:
     """Sends `signum` to this process from inside the code it wraps, at the `at`-th call (1-based),
-    and optionally once more from inside Writer.finish (a second signal while the log is finished)."""
+    and optionally once more from inside ChunkWriter.finish (a second signal while the log is finished)."""
 
     def __init__(self, signum, at, where, again_in_finish):
         self.signum, self.at, self.where, self.again = signum, at, where, again_in_finish
@@ -83,40 +82,29 @@ class Trigger:
 
 
 def install(monkeypatch, trigger: Trigger):
-    finalize = getattr(mcap.writer.Writer, FINALIZE)
+    write_chunk = ChunkWriter.write_chunk
+    compress = ChunkWriter.compress
+    write = ChunkWriter._write
     add = McapLog._add
-    finish = mcap.writer.Writer.finish
-    real_compress = mcap.writer.zstandard.compress
+    finish = ChunkWriter.finish
 
     if trigger.where == "chunk-start":
-        def wrapped(self):
+        def wrapped(self, *a):
             trigger.maybe_fire()
-            return finalize(self)
-        monkeypatch.setattr(mcap.writer.Writer, FINALIZE, wrapped)
+            return write_chunk(self, *a)
+        monkeypatch.setattr(ChunkWriter, "write_chunk", wrapped)
     elif trigger.where == "chunk-compress":   # the chunk's records are taken, not yet written
-        class Zstd:
-            @staticmethod
-            def compress(data, *a, **kw):
-                trigger.maybe_fire()
-                return real_compress(data, *a, **kw)
-        monkeypatch.setattr(mcap.writer, "zstandard", Zstd)
+        def wrapped(self, records):
+            trigger.maybe_fire()
+            return compress(self, records)
+        monkeypatch.setattr(ChunkWriter, "compress", wrapped)
     elif trigger.where == "chunk-written":   # the chunk is written, its message indexes not yet
-        def wrapped(self):
-            stream = self._Writer__stream
-            write = stream.write
-
-            def write_then_fire(data):
-                n = write(data)
-                if data[:1] == b"\x06":   # a Chunk record
-                    trigger.maybe_fire()
-                return n
-            self._Writer__stream = type("S", (), {"write": staticmethod(write_then_fire),
-                                                  "tell": stream.tell, "flush": stream.flush})()
-            try:
-                return finalize(self)
-            finally:
-                self._Writer__stream = stream
-        monkeypatch.setattr(mcap.writer.Writer, FINALIZE, wrapped)
+        def wrapped(self, data):
+            n = write(self, data)
+            if data[:1] == b"\x06":   # a Chunk record
+                trigger.maybe_fire()
+            return n
+        monkeypatch.setattr(ChunkWriter, "_write", wrapped)
     elif trigger.where == "message":   # inside the log observer, any topic
         def wrapped(self, *a):
             trigger.maybe_fire()
@@ -126,7 +114,7 @@ def install(monkeypatch, trigger: Trigger):
         def finish_with_signal(self):
             trigger.fire()
             return finish(self)
-        monkeypatch.setattr(mcap.writer.Writer, "finish", finish_with_signal)
+        monkeypatch.setattr(ChunkWriter, "finish", finish_with_signal)
 
 
 def test_signals_at_random_moments_never_lose_a_logged_message(fmu_dir, tmp_path, monkeypatch, stray_signals):

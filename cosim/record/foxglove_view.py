@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 
-from ..geometry import CameraModel, Transform
+from ..geometry import CameraModel
 from ..roles import Roles
 from ..system.scenario import DEFAULT_IMAGE_STEP_NS, LogSettings
 from ..system.system import System
@@ -50,7 +50,11 @@ def _picker(names, key: str, size: int) -> np.ndarray:
 
 
 class FoxgloveView:
-    """Observer writing the Foxglove topics of one run into `log`."""
+    """Observer writing the Foxglove topics of one run into `log`.
+
+    Per tick it only keeps the raw values of the instances it watches; /tf and /cosim/image_error,
+    written every tick, are queued in the log as those values and encoded a batch at a time
+    (`messages.FrameTransformsBatch`, `messages.image_errors`) when the log flushes."""
 
     def __init__(self, log: McapLog, system: System, components, roles: Roles,
                  parameters: dict[str, dict], options: LogSettings = LogSettings()):
@@ -64,44 +68,51 @@ class FoxgloveView:
         frame = step[roles.camera] if roles.camera else None
         self.image_step = options.image_step_ns or (-(-DEFAULT_IMAGE_STEP_NS // frame) * frame if frame else None)
         self.scene_step = options.scene_step_ns
-        # per watched instance: (role, positions of the values it contributes)
+        # per watched instance: its role, and per role the positions of the values it contributes
         wanted = {roles.plant: ("plant", "q", 3), roles.camera: ("camera", "s", 3),
                   roles.target: ("target", "x_d", 3), roles.target_camera: ("target_camera", "s", 3),
                   roles.visual_controller: ("visual_controller", "e", 3)}
-        self._pick = {index[name]: (role, _picker(components[index[name]].logged_names, key, n))
+        self._role = {index[name]: role for name, (role, _, _) in wanted.items() if name is not None}
+        self._pick = {role: _picker(components[index[name]].logged_names, key, n)
                       for name, (role, key, n) in wanted.items() if name is not None}
-        self.instances = set(self._pick)
-        self._latest: dict[str, list[float]] = {}
-        self._updated: dict[str, int] = {}
+        self._width = {role: len(components[index[name]].logged_names)
+                       for name, (role, _, _) in wanted.items() if name is not None}
+        self.instances = set(self._role)
+        # per role: (t_ns, raw float64 values) of its last communication point and of the one before;
+        # the last may hold a non-finite value (the log refuses it and the run ends): see `_settle`
+        self._latest: dict[str, tuple[int, bytes]] = {}
+        self._previous: dict[str, tuple[int, bytes] | None] = {}
         self._tick: int | None = None
-        self._path: list[tuple[float, float, float]] = []
+        self._start = system.start_ns
         self._path_every = max(1, ((system.stop_ns - system.start_ns) // step[roles.target] + 1) // _MAX_PATH_POINTS
                                ) if roles.target else 1
         self._path_seen = 0
+        self._path_rows: list[bytes] = []     # every `_path_every`-th target value
         self._static = [self.camera.transform()] if self.camera else []     # the camera does not move
+        self._transforms = fx.FrameTransformsBatch(self.plant, self._static)
         self._encoder = ImageEncoder(self.camera.width, self.camera.height) if self.image else None
         self._topics = self._register()
 
     def _register(self) -> dict[str, int]:
         """Register the topics and record them in the ``foxglove`` metadata record."""
         step = {i.name: i.step_ns for i in self.system.instances}
-        plan = {"/tf": ("foxglove.FrameTransforms", self.tf_step, self.roles.plant),
-                "/scene": ("foxglove.SceneUpdate", self.scene_step, None)}
+        plan = {"/tf": ("foxglove.FrameTransforms", self.tf_step, self.roles.plant, self._encode_tf),
+                "/scene": ("foxglove.SceneUpdate", self.scene_step, None, None)}
         if self.image:
             for topic, schema in (("/camera/image", "foxglove.RawImage"),
                                   ("/camera/annotations", "foxglove.ImageAnnotations")):
-                plan[topic] = (schema, self.image_step, self.roles.camera)
+                plan[topic] = (schema, self.image_step, self.roles.camera, None)
         if self.camera is not None:
-            plan["/camera/calibration"] = ("foxglove.CameraCalibration", self.scene_step, self.roles.camera)
+            plan["/camera/calibration"] = ("foxglove.CameraCalibration", self.scene_step, self.roles.camera, None)
         if self.roles.visual_controller:
             plan["/cosim/image_error"] = ("scara_cosim.ImageError", step[self.roles.visual_controller],
-                                          self.roles.visual_controller)
+                                          self.roles.visual_controller, self._encode_image_error)
         topics, record = {}, {}
         span = self.system.stop_ns - self.system.start_ns
-        for topic, (schema, step_ns, source) in plan.items():
+        for topic, (schema, step_ns, source, encoder) in plan.items():
             data = (json.dumps(fx.IMAGE_ERROR_SCHEMA).encode() if schema == "scara_cosim.ImageError"
                     else fx.schema_bytes(schema))
-            topics[topic] = self.log.add_topic(topic, schema, data)
+            topics[topic] = self.log.add_topic(topic, schema, data, encoder)
             record[topic] = json.dumps({"schema": schema, "step_ns": step_ns, "first_ns": self.system.start_ns,
                                         "expected_count": span // step_ns + 1, "source": source or ""})
         record["image_source"] = (f"{self.roles.camera}.s (as delivered: delay and noise included) and "
@@ -112,60 +123,106 @@ class FoxgloveView:
     # -- observer -----------------------------------------------------------------------------
 
     def on_values(self, instance: int, t_ns: int, values: np.ndarray) -> None:
-        if self._tick is not None and t_ns > self._tick:
-            self._emit(self._tick)
-        self._tick = t_ns
-        role, pick = self._pick[instance]
-        v = values.take(pick).tolist()
-        if not all(map(math.isfinite, v)):
-            return      # the log refuses this step; keep the last finite values
-        self._latest[role] = v
-        self._updated[role] = t_ns
+        if t_ns != self._tick:
+            if self._tick is not None:
+                self._emit(self._tick)
+            self._tick = t_ns
+        role = self._role[instance]
+        latest = self._latest
+        self._previous[role] = latest.get(role)
+        latest[role] = (t_ns, values.tobytes())
         if role == "target":
-            # every n-th position (at most about 2000 points), and a fixed target only once
-            if self._path_seen % self._path_every == 0 and (not self._path or self._path[-1] != tuple(v)):
-                self._path.append(tuple(v))
+            # every n-th position (at most about 2000 points); repeats are dropped in `_desired_path`
+            if self._path_seen % self._path_every == 0:
+                self._path_rows.append(latest[role][1])
             self._path_seen += 1
 
     def on_status(self, t_ns: int, level: str, message: str) -> None:
         pass
 
     def on_finish(self, result) -> None:
+        self._settle()
         if self._tick is not None:
             self._emit(self._tick)
         self._write_scene(result.end_ns)
 
+    # -- values -------------------------------------------------------------------------------
+
+    def _picked(self, raw: bytes, role: str) -> list[float]:
+        return np.frombuffer(raw, dtype=np.float64).take(self._pick[role]).tolist()
+
+    def _settle(self) -> None:
+        """Forget a last value that is not finite where this view reads it: the log refused it and the
+        run ended there, and the view shows the last finite one (the role was not updated then)."""
+        for role, (_, raw) in list(self._latest.items()):
+            if not all(map(math.isfinite, self._picked(raw, role))):
+                previous = self._previous.get(role)
+                if previous is None:
+                    del self._latest[role]
+                else:
+                    self._latest[role] = previous
+                if role == "target" and self._path_rows and self._path_rows[-1] is raw:
+                    self._path_rows.pop()
+
+    def _block(self, rows, role: str) -> np.ndarray:
+        """The values this view reads from raw rows of `role`'s instance: n x 3."""
+        values = np.frombuffer(b"".join(rows), dtype=np.float64).reshape(len(rows), self._width[role])
+        return values[:, self._pick[role]]
+
+    def _desired_path(self) -> list[tuple[float, float, float]]:
+        """The sampled target positions, each differing from the one before (a fixed target only once)."""
+        if not self._path_rows:
+            return []
+        points = self._block(self._path_rows, "target")
+        keep = np.concatenate(([True], (points[1:] != points[:-1]).any(axis=1)))
+        return [tuple(p) for p in points[keep].tolist()]
+
     # -- messages -----------------------------------------------------------------------------
 
     def _due(self, role: str, t_ns: int) -> bool:
-        return self._updated.get(role) == t_ns
+        latest = self._latest.get(role)
+        return latest is not None and latest[0] == t_ns
 
     def _emit(self, t_ns: int) -> None:
-        """Write every topic due at the completed tick `t_ns`."""
-        start = self.system.start_ns
-        if self._due("plant", t_ns) and (t_ns - start) % self.tf_step == 0:
-            self._write("/tf", t_ns, dumps(fx.frame_transforms(t_ns, self._transforms())))
-        if self.camera is not None and (t_ns - start) % self.scene_step == 0:
+        """Write (or queue) every topic due at the completed tick `t_ns`."""
+        since = t_ns - self._start
+        latest = self._latest
+        if self._due("plant", t_ns) and since % self.tf_step == 0:
+            target = latest.get("target")
+            self.log.write(self._topics["/tf"], t_ns, (latest["plant"][1], target[1] if target else None))
+        if self.camera is not None and since % self.scene_step == 0:
             self._write("/camera/calibration", t_ns, dumps(fx.camera_calibration(t_ns, self.camera)))
-        if self.image and self._due("camera", t_ns) and (t_ns - start) % self.image_step == 0:
+        if self.image and self._due("camera", t_ns) and since % self.image_step == 0:
             self._write_camera(t_ns)
         if self.roles.visual_controller and self._due("visual_controller", t_ns):
-            self._write("/cosim/image_error", t_ns, dumps(fx.image_error(t_ns, self._latest["visual_controller"])))
+            self.log.write(self._topics["/cosim/image_error"], t_ns, latest["visual_controller"][1])
+
+    def _encode_tf(self, times_ns: list[int], items: list[tuple[bytes, bytes | None]]) -> list[bytes]:
+        """/tf payloads from queued (plant values, target values or None)."""
+        plant, target = zip(*items)
+        q = self._block(plant, "plant")
+        with_target = [x is not None for x in target]
+        if all(with_target):
+            return self._transforms(times_ns, q, self._block(target, "target"))
+        if not any(with_target):
+            return self._transforms(times_ns, q)
+        return [self._encode_tf([t], [item])[0] for t, item in zip(times_ns, items)]   # the target's first tick
+
+    def _encode_image_error(self, times_ns: list[int], items: list[bytes]) -> list[bytes]:
+        return fx.image_errors(times_ns, self._block(items, "visual_controller"))
 
     def _write(self, topic: str, t_ns: int, payload: bytes) -> None:
         self.log.write(self._topics[topic], t_ns, payload)
 
-    def _transforms(self):
-        tfs = fx.robot_transforms(self._latest["plant"], self.plant) + self._static
-        if "target" in self._latest:
-            tfs.append(Transform("world", "target", tuple(self._latest["target"]), (0.0, 0.0, 0.0, 1.0)))
-        return tfs
+    def _values(self, role: str) -> list[float] | None:
+        latest = self._latest.get(role)
+        return None if latest is None else self._picked(latest[1], role)
 
     def _marks(self, role: str) -> list[tuple[float, float]]:
         """Both marks' image points (px) from a camera's delivered features."""
-        if role not in self._latest:
+        s = self._values(role)
+        if s is None:
             return []
-        s = self._latest[role]
         return [(float(s[0]), float(s[1])), self.camera.second_mark(s)]
 
     def _write_camera(self, t_ns: int) -> None:
@@ -173,14 +230,15 @@ class FoxgloveView:
         enc = self._encoder
         self._write("/camera/image", t_ns, fx.raw_image(t_ns, enc.width, enc.height, enc.encoding, enc.step,
                                                           enc.encode(measured, desired)))
-        error = (math.dist(self._latest["camera"], self._latest["target_camera"])
-                 if "target_camera" in self._latest else None)
+        target_camera = self._values("target_camera")
+        error = math.dist(self._values("camera"), target_camera) if target_camera is not None else None
         self._write("/camera/annotations", t_ns, dumps(fx.image_annotations(t_ns, measured, desired, error)))
 
     def _write_scene(self, end_ns: int) -> None:
         """The /scene messages from the start to `end_ns`, each with the whole scene (so any seek shows it)."""
         start = self.system.start_ns
+        path = self._desired_path()
         for t_ns in range(start, end_ns + 1, self.scene_step):
-            entities = fx.scene_entities(t_ns, self.plant, self.camera, self._path,
+            entities = fx.scene_entities(t_ns, self.plant, self.camera, path,
                                          with_target=self.roles.target is not None)
             self._write("/scene", t_ns, dumps(fx.scene_update(entities)))

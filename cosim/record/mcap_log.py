@@ -7,9 +7,18 @@ Foxglove plots ``/plant.q[0]``), a jsonschema per channel, and a
 publish_time = simulation time in integer ns (plus `epoch_ns`, recorded in the
 metadata).
 
+Cost: a message is queued as it comes (an instance's values as raw bytes, or
+whatever its channel's encoder takes) and encoded with the others of its
+channel when the log flushes (`batch_json`: one template per channel, the
+numbers of the whole batch turned into text at once, byte for byte what
+encoding each message's dict gives); the batch becomes one chunk
+(`mcap_writer.ChunkWriter`), its messages in the order they came.
+
 Live view: given a `live.LiveServer` (``run --live``), the log tees into it every
 channel it registers (same topic, schema name and JSON schema) and every message
-it writes (same bytes, same log time), so a client sees what the file gets.
+it writes (same bytes, same log time), so a client sees what the file gets. With
+a live server the queue is encoded (and published) at every new tick rather than
+at every flush, so a client lags one tick behind, not a flush.
 
 Crash safety: the writer flushes a chunk (to the operating system, not just
 Python's buffer) every `flush_every` messages and whenever the log's time has
@@ -27,34 +36,41 @@ whose metadata record ``outcome`` and last status message say what happened.
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
+import warnings
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
-from mcap.writer import CompressionType, Writer
+import orjson
 
 from .. import __version__
+from .batch_json import Template, numbers, rows
 from .files import check_free, create_exclusive, publish
+from .mcap_writer import ChunkWriter
 
-__all__ = ["McapLog", "field_layout", "dumps", "STATUS_TOPIC", "PROFILE", "FLUSH_EVERY_NS"]
+__all__ = ["McapLog", "InstanceEncoder", "field_layout", "dumps", "STATUS_TOPIC", "PROFILE", "FLUSH_EVERY_NS",
+           "CHUNK_BYTES"]
 
 STATUS_TOPIC = "/cosim/status"
 PROFILE = "scara-cosim"
 FLUSH_EVERY_NS = 100_000_000   # a killed run loses less than this much simulated time
+CHUNK_BYTES = 4 << 20          # a batch holding this many bytes of ready payloads (images) is flushed early
 _INDEXED = re.compile(r"^(.*)\[(\d+)\]$")
 _JSON_TYPES = {"Real": "number", "Integer": "integer", "Boolean": "boolean"}
 
-try:  # orjson is 2-3x faster; plain json is the fallback
-    import orjson
+# the finiteness check below multiplies by zero: an inf there is reported as a ValueError, not a warning
+warnings.filterwarnings("ignore", "invalid value encountered in dot", RuntimeWarning, __name__)
 
-    def dumps(obj) -> bytes:
-        """One message as compact JSON (UTF-8 bytes)."""
-        return orjson.dumps(obj)
-except ImportError:  # pragma: no cover
-    def dumps(obj) -> bytes:
-        return json.dumps(obj, allow_nan=False, separators=(",", ":")).encode()
+# an encoder takes the times (ns) and the queued items of one channel's batch, returns their payloads
+Encoder = Callable[[list, list], list]
+
+
+def dumps(obj) -> bytes:
+    """One message as compact JSON (UTF-8 bytes)."""
+    return orjson.dumps(obj)
 
 
 def field_layout(names: Sequence[str]) -> list[tuple[str, list[int], bool]]:
@@ -73,16 +89,42 @@ def field_layout(names: Sequence[str]) -> list[tuple[str, list[int], bool]]:
     return [(key, [p for _, p in sorted(items)], key in arrays) for key, items in fields.items()]
 
 
-def _encoder(pos: list[int], is_array: bool, vtype: str):
-    """A function taking the list of logged values to this field's JSON value."""
-    cast = {"Real": None, "Integer": int, "Boolean": bool}[vtype]
-    if not is_array:
-        p = pos[0]
-        return (lambda v: v[p]) if cast is None else (lambda v: cast(v[p]))
-    if cast is None and pos == list(range(pos[0], pos[0] + len(pos))):
-        a, b = pos[0], pos[0] + len(pos)
-        return lambda v: v[a:b]
-    return lambda v: [v[p] if cast is None else cast(v[p]) for p in pos]
+class InstanceEncoder:
+    """An instance's messages ``{"t": s, field: value or [values], ...}`` from rows of its logged values.
+
+    `layout` is `field_layout` of its names, `types` their FMI types: a field takes the type of its
+    first variable, Real as a number, Integer truncated to an integer, Boolean as true/false."""
+
+    def __init__(self, layout, types: Sequence[str]):
+        self.width = len(types)
+        self._fields = [(f"f{k}", np.array(pos, dtype=np.intp), is_array, types[pos[0]])
+                        for k, (_, pos, is_array) in enumerate(layout)]
+        keys = [key for key, _, _ in layout]
+
+        def prototype(hole):
+            msg = {"t": hole("t")}
+            for key, (name, _, is_array, _) in zip(keys, self._fields):
+                msg[key] = [hole(name)] if is_array else hole(name)
+            return msg
+        self._template = Template(prototype)
+
+    def __call__(self, times_ns: list[int], items: list[bytes]) -> list[bytes]:
+        n = len(items)
+        values = np.frombuffer(b"".join(items), dtype=np.float64).reshape(n, self.width)
+        columns = {"t": numbers(np.array(times_ns, dtype=np.int64) / 1e9)}
+        for name, pos, is_array, vtype in self._fields:
+            block = values[:, pos]
+            if vtype == "Integer":
+                block = block.astype(np.int64)
+            elif vtype == "Boolean":
+                block = block != 0.0
+            columns[name] = rows(block) if is_array else numbers(block[:, 0])
+        return self._template.fill(n, columns)
+
+
+def _ready(times_ns: list[int], items: list[bytes]) -> list[bytes]:
+    """The encoder of a channel whose messages arrive encoded."""
+    return items
 
 
 def _schema(name: str, names, types, units, layout) -> dict:
@@ -123,98 +165,142 @@ class McapLog:
             self._file.close()
             os.unlink(self.partial)
             raise
-        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
-        self._writer.start(profile=PROFILE, library=f"scara-cosim {__version__}")
+        self._writer = ChunkWriter(self._file, profile=PROFILE, library=f"scara-cosim {__version__}")
+        # per channel id (index 0 unused): topic, encoder, messages written, and the queue (times, items)
+        self._topic: list[str | None] = [None]
+        self._encoder: list[Encoder | None] = [None]
+        self._written: list[int] = [0]
+        self._times: list[list[int]] = [[]]
+        self._items: list[list] = [[]]
+        self._order: list[int] = []          # the channel of every queued message, in the order they came
+        self._encoded: list[tuple] = []      # batches encoded, not yet in a chunk: (channels, sequences, stamps, payloads)
+        self._ready_bytes = 0
+        self._flush_at_ns = flush_every_ns
+        self._live_tick: int | None = None
         self._channels = []
-        self._topics = []
         self._layouts = []
-        self._converters = []
-        self.counts: dict[str, int] = {}
+        self._zeros = []
         for comp in components:
             layout = field_layout(comp.logged_names)
-            schema = _schema(comp.name, comp.logged_names, comp.logged_types, comp.logged_units, layout)
-            sid = self._writer.register_schema(name=f"scara_cosim.{comp.name}", encoding="jsonschema",
-                                               data=json.dumps(schema).encode())
-            topic = f"/{comp.name}"
-            self._channels.append(self._register(topic, f"scara_cosim.{comp.name}", json.dumps(schema).encode(),
-                                                 sid))
-            self.counts[topic] = 0
+            schema = json.dumps(_schema(comp.name, comp.logged_names, comp.logged_types, comp.logged_units,
+                                        layout)).encode()
+            self._channels.append(self._register(f"/{comp.name}", f"scara_cosim.{comp.name}", schema,
+                                                 InstanceEncoder(layout, comp.logged_types)))
             self._layouts.append(layout)
-            self._converters.append([_encoder(pos, is_array, comp.logged_types[pos[0]])
-                                     for _, pos, is_array in layout])
-            self._topics.append(topic)
+            self._zeros.append(np.zeros(len(comp.logged_names)))
         status_schema = {"title": "status", "type": "object",
                          "properties": {"t": {"type": "number"}, "level": {"type": "string"},
                                         "message": {"type": "string"}},
                          "required": ["t", "level", "message"], "additionalProperties": False}
-        status_bytes = json.dumps(status_schema).encode()
-        sid = self._writer.register_schema(name="scara_cosim.Status", encoding="jsonschema", data=status_bytes)
-        self._status = self._register(STATUS_TOPIC, "scara_cosim.Status", status_bytes, sid)
-        self.counts[STATUS_TOPIC] = 0
-        self._since_flush = 0
-        self._flushed_ns = 0
+        self._status = self._register(STATUS_TOPIC, "scara_cosim.Status", json.dumps(status_schema).encode(), _ready)
         self._last_status_ns = 0
-        self._extra_topics: dict[int, str] = {}
         for name, record in metadata.items():
-            self._writer.add_metadata(name, {k: str(v) for k, v in record.items()})
+            self.add_metadata(name, record)
 
-    def add_topic(self, topic: str, schema_name: str, schema: bytes) -> int:
+    @property
+    def counts(self) -> dict[str, int]:
+        """Messages per topic given to the log so far (written or queued)."""
+        return {topic: self._written[c] + len(self._items[c]) for c, topic in enumerate(self._topic) if topic}
+
+    def add_topic(self, topic: str, schema_name: str, schema: bytes, encoder: Encoder | None = None) -> int:
         """Register one more JSON channel (e.g. a Foxglove topic) with its jsonschema; returns its handle
-        for `write`. Its messages are counted in ``outcome.message_counts`` like every other topic."""
-        if topic in self.counts:
+        for `write`. Its messages are counted in ``outcome.message_counts`` like every other topic.
+        Without `encoder` a message is written as its payload; with one, `write` queues any item and
+        ``encoder(times_ns, items)`` turns a batch of them into payloads when the log flushes."""
+        if topic in self._topic:
             raise ValueError(f"topic {topic} is already registered")
-        sid = self._writer.register_schema(name=schema_name, encoding="jsonschema", data=schema)
-        channel = self._register(topic, schema_name, schema, sid)
-        self.counts[topic] = 0
-        self._extra_topics[channel] = topic
-        return channel
+        return self._register(topic, schema_name, schema, encoder or _ready)
 
-    def _register(self, topic: str, schema_name: str, schema: bytes, schema_id: int) -> int:
+    def _register(self, topic: str, schema_name: str, schema: bytes, encoder: Encoder) -> int:
         """A JSON channel in the file and, with a live server, the same topic and schema there."""
-        channel = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=schema_id)
+        sid = self._writer.register_schema(name=schema_name, encoding="jsonschema", data=schema)
+        channel = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        assert channel == len(self._topic)
+        for table, value in ((self._topic, topic), (self._encoder, encoder), (self._written, 0),
+                             (self._times, []), (self._items, [])):
+            table.append(value)
         if self._live is not None:
             self._live_handles[channel] = self._live.add_channel(topic, schema_name, schema)
         return channel
 
-    def write(self, channel: int, t_ns: int, payload: bytes) -> None:
-        """Add one JSON-encoded message (`payload`) at simulation time `t_ns` to a channel from `add_topic`."""
-        self._add(channel, self._extra_topics[channel], t_ns, payload)
+    def write(self, channel: int, t_ns: int, item) -> None:
+        """Add one message at simulation time `t_ns` to a channel from `add_topic`: its JSON payload, or
+        the item its encoder takes."""
+        if self._encoder[channel] is _ready:
+            self._ready_bytes += len(item)
+        self._add(channel, t_ns, item)
+        if self._ready_bytes >= CHUNK_BYTES:
+            self._flush(t_ns)
 
     def add_metadata(self, name: str, record: dict[str, str]) -> None:
         """One more metadata record (string values), e.g. describing topics added by another observer."""
         self._writer.add_metadata(name, {k: str(v) for k, v in record.items()})
 
-    def _add(self, channel: int, topic: str, t_ns: int, payload: bytes) -> None:
-        stamp = self.epoch_ns + t_ns
-        self._writer.add_message(channel, log_time=stamp, publish_time=stamp, data=payload,
-                                 sequence=self.counts[topic])
+    def _add(self, channel: int, t_ns: int, item) -> None:
+        self._order.append(channel)
+        self._times[channel].append(t_ns)
+        self._items[channel].append(item)
+        if len(self._order) >= self.flush_every or t_ns >= self._flush_at_ns:
+            self._flush(t_ns)
+
+    def _encode(self) -> None:
+        """Encode the queued messages, in the order they came, and publish them to the live server."""
+        order = self._order
+        if not order:
+            return
+        self._order = []
+        channels = np.array(order, dtype=np.uint16)
+        stamps = np.empty(len(order), dtype=np.int64)
+        sequences = np.empty(len(order), dtype=np.int64)
+        payloads: list = [None] * len(self._topic)
+        for c, items in enumerate(self._items):
+            if not items:
+                continue
+            times = self._times[c]
+            self._items[c], self._times[c] = [], []
+            first = self._written[c]
+            self._written[c] = first + len(items)
+            mask = channels == c
+            stamps[mask] = times
+            sequences[mask] = np.arange(first, first + len(items))
+            payloads[c] = iter(self._encoder[c](times, items))
+        stamps += self.epoch_ns
+        merged = list(map(next, map(payloads.__getitem__, order)))
+        self._encoded.append((channels, sequences, stamps, merged))
         if self._live is not None:
-            self._live.publish(self._live_handles[channel], stamp, payload)
-        self.counts[topic] += 1
-        self._since_flush += 1
-        if self._since_flush >= self.flush_every or t_ns - self._flushed_ns >= self.flush_every_ns:
-            self._writer.flush()
-            self._file.flush()   # to the OS: what a SIGKILL cannot take back
-            self._since_flush = 0
-            self._flushed_ns = t_ns
+            handles = self._live_handles
+            for c, stamp, payload in zip(order, stamps.tolist(), merged):
+                self._live.publish(handles[c], stamp, payload)
+
+    def _flush(self, t_ns: int) -> None:
+        """Encode what is queued, write it as one chunk and flush the file to the operating system."""
+        self._encode()
+        batches, self._encoded = self._encoded, []
+        self._ready_bytes = 0
+        self._flush_at_ns = t_ns + self.flush_every_ns
+        if batches:
+            channels, sequences, stamps, payloads = (batches[0] if len(batches) == 1 else
+                                                     [np.concatenate(a) for a in list(zip(*batches))[:3]]
+                                                     + [[p for b in batches for p in b[3]]])
+            self._writer.write_chunk(channels, sequences, stamps, payloads)
+        self._file.flush()   # to the OS: what a SIGKILL cannot take back
 
     def on_values(self, instance: int, t_ns: int, values: np.ndarray) -> None:
-        if not np.isfinite(values).all():
+        # one dot product: 0 * x is 0 for every finite x and NaN for NaN and inf
+        if not math.isfinite(values.dot(self._zeros[instance])):
             bad = [k for k, p, _ in self._layouts[instance] if not np.isfinite(values[p]).all()]
-            raise ValueError(f"{self._topics[instance]}: {', '.join(bad)} not finite at t = {t_ns} ns "
-                             "(NaN is not JSON)")
-        vals = values.tolist()
-        msg = {"t": t_ns / 1e9}
-        for (key, _, _), encode in zip(self._layouts[instance], self._converters[instance]):
-            msg[key] = encode(vals)
-        self._add(self._channels[instance], self._topics[instance], t_ns, dumps(msg))
+            raise ValueError(f"{self._topic[self._channels[instance]]}: {', '.join(bad)} not finite at t = "
+                             f"{t_ns} ns (NaN is not JSON)")
+        if self._live is not None and t_ns != self._live_tick:
+            self._live_tick = t_ns
+            self._encode()     # the completed ticks go out now, not at the next flush
+        self._add(self._channels[instance], t_ns, values.tobytes())
 
     def on_status(self, t_ns: int, level: str, message: str) -> None:
         # status times must not run backwards on their channel
         t_ns = max(t_ns, self._last_status_ns)
         self._last_status_ns = t_ns
-        self._add(self._status, STATUS_TOPIC, t_ns,
-                  dumps({"t": t_ns / 1e9, "level": level, "message": message}))
+        self._add(self._status, t_ns, dumps({"t": t_ns / 1e9, "level": level, "message": message}))
 
     def on_finish(self, result) -> None:
         """Write the outcome, finish the file, and rename it if the run completed."""
@@ -222,6 +308,7 @@ class McapLog:
             self.on_status(result.end_ns, "info" if result.outcome == "complete" else "error",
                            f"run {result.outcome} at t = {result.end_ns / 1e9:.9g} s"
                            + (f": {result.error}" if result.error else ""))
+            self._flush(result.end_ns)
             outcome = {"outcome": result.outcome, "end_ns": str(result.end_ns),
                        "error": result.error or "", "failed_instance": result.failed_instance or "",
                        "fmu_messages": json.dumps(result.messages),

@@ -11,18 +11,23 @@ Lengths in m, image coordinates in px, times in integer ns of simulation time.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from dataclasses import dataclass
 from importlib import resources
 from typing import Sequence
 
+import numpy as np
+import orjson
+
 from ..geometry import CameraModel, Transform, link_transforms
+from .batch_json import Template, numbers
 
 __all__ = ["SCHEMA_NAMES", "schema_bytes", "timestamp", "PlantGeometry", "frame_transforms",
            "robot_transforms", "scene_update", "scene_entities", "camera_calibration", "raw_image",
            "image_annotations",
-           "image_error", "IMAGE_ERROR_SCHEMA"]
+           "image_error", "IMAGE_ERROR_SCHEMA", "timestamps", "FrameTransformsBatch", "image_errors"]
 
 SCHEMA_NAMES = ("foxglove.FrameTransforms", "foxglove.SceneUpdate", "foxglove.RawImage",
                 "foxglove.ImageAnnotations", "foxglove.CameraCalibration")
@@ -53,8 +58,13 @@ def timestamp(t_ns: int) -> dict:
     return {"sec": sec, "nsec": nsec}
 
 
+def _real(v):
+    """A float, or a `batch_json.Template` hole left as it is."""
+    return v if isinstance(v, orjson.Fragment) else float(v)
+
+
 def _vec(v) -> dict:
-    return {"x": float(v[0]), "y": float(v[1]), "z": float(v[2])}
+    return {"x": _real(v[0]), "y": _real(v[1]), "z": _real(v[2])}
 
 
 def _quat(q) -> dict:
@@ -95,6 +105,62 @@ def frame_transforms(t_ns: int, transforms: Sequence[Transform]) -> dict:
     return {"transforms": [{"timestamp": stamp, "parent_frame_id": tf.parent, "child_frame_id": tf.child,
                             "translation": _vec(tf.translation), "rotation": _quat(tf.rotation)}
                            for tf in transforms]}
+
+
+_STAMP = Template(lambda hole: {"sec": hole("sec"), "nsec": hole("nsec")})
+
+
+def timestamps(times_ns) -> list[bytes]:
+    """The JSON text of `timestamp` for each of many times (integer ns)."""
+    t = np.asarray(times_ns, dtype=np.int64)
+    sec, nsec = np.divmod(t, 1_000_000_000)
+    return _STAMP.fill(len(t), {"sec": numbers(sec), "nsec": numbers(nsec)})
+
+
+class FrameTransformsBatch:
+    """Many /tf messages at once: ``frame_transforms(t, robot_transforms(q, plant) + static [+ target])``
+    encoded, byte for byte, for each time, joint position q and (if given) target position (m) in a batch.
+
+    The robot's chain turns about z only (`geometry.link_transforms`): link1 by q1, link2 by q2, the
+    tool by -(q1 + q2), and the tool hangs at q3; everything else in the message is constant."""
+
+    _ANGLES = ("link1", "link2", "tool")
+
+    def __init__(self, plant: PlantGeometry, static: Sequence[Transform]):
+        chain = robot_transforms((0.0, 0.0, 0.0), plant)
+        assert [tf.child for tf in chain[1:]] == list(self._ANGLES)
+
+        def prototype(with_target: bool):
+            def build(hole):
+                tfs = [chain[0]]
+                for k, tf in enumerate(chain[1:]):
+                    rotation = (0.0, 0.0, hole(f"z{k}"), hole(f"w{k}"))
+                    translation = (tf.translation[0], tf.translation[1], hole("q3")) if tf.child == "tool" \
+                        else tf.translation
+                    tfs.append(dataclasses.replace(tf, translation=translation, rotation=rotation))
+                tfs += list(static)
+                if with_target:
+                    tfs.append(Transform("world", "target", (hole("x"), hole("y"), hole("z")), (0.0, 0.0, 0.0, 1.0)))
+                msg = frame_transforms(0, tfs)
+                for tf in msg["transforms"]:
+                    tf["timestamp"] = hole("stamp")
+                return msg
+            return build
+        self._templates = {False: Template(prototype(False)), True: Template(prototype(True))}
+
+    def __call__(self, times_ns, q: np.ndarray, target: np.ndarray | None = None) -> list[bytes]:
+        """`q`: n x 3 joint positions (rad, rad, m); `target`: n x 3 target positions (m) or None."""
+        q = np.asarray(q, dtype=np.float64)
+        columns = {"stamp": timestamps(times_ns), "q3": numbers(q[:, 2])}
+        for k, angle in enumerate((q[:, 0], q[:, 1], -(q[:, 0] + q[:, 1]))):
+            half = (angle / 2).tolist()
+            columns[f"z{k}"] = numbers(np.array(list(map(math.sin, half))))
+            columns[f"w{k}"] = numbers(np.array(list(map(math.cos, half))))
+        if target is not None:
+            target = np.asarray(target, dtype=np.float64)
+            for k, axis in enumerate("xyz"):
+                columns[axis] = numbers(target[:, k])
+        return self._templates[target is not None].fill(len(q), columns)
 
 
 # -- /scene ------------------------------------------------------------------------------------
@@ -215,3 +281,13 @@ def image_annotations(t_ns: int, measured: Sequence[tuple[float, float]],
 def image_error(t_ns: int, e) -> dict:
     """The norm of the visual controller's image error e = s - s_d (px), for plotting."""
     return {"t": t_ns / 1e9, "norm": math.hypot(*e)}
+
+
+_IMAGE_ERROR = Template(lambda hole: {"t": hole("t"), "norm": hole("norm")})
+
+
+def image_errors(times_ns, e: np.ndarray) -> list[bytes]:
+    """`image_error` encoded for each time (ns) and row of `e` (n x 3, px), byte for byte."""
+    norms = np.array(list(map(math.hypot, *np.asarray(e, dtype=np.float64).T.tolist())))
+    return _IMAGE_ERROR.fill(len(norms), {"t": numbers(np.asarray(times_ns, dtype=np.int64) / 1e9),
+                                          "norm": numbers(norms)})

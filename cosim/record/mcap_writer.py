@@ -1,0 +1,182 @@
+"""A small MCAP writer for messages that arrive in batches: one zstd chunk per batch, with its indexes.
+
+mcap's own `Writer` builds every message record field by field in Python (about 10 us a message);
+here a batch of already encoded messages becomes a chunk with a few NumPy operations: the 31-byte
+message headers are one structured array, the chunk's records one `bytes.join`, its message index
+one array per channel. Everything else (header, schemas, channels, metadata, statistics, the
+summary with its offsets and CRC, the footer) is written with mcap's record classes, as its writer
+does. The file is a standard indexed MCAP (https://mcap.dev/spec): schemas and channels stand in the
+data section before the first chunk and again in the summary; metadata records are indexed.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from typing import BinaryIO
+
+import numpy as np
+import zstandard
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (Channel, ChunkIndex, DataEnd, Footer, Header, Metadata, MetadataIndex, Schema, Statistics,
+                          SummaryOffset)
+
+__all__ = ["ChunkWriter", "MAGIC"]
+
+MAGIC = b"\x89MCAP0\r\n"
+COMPRESSION = "zstd"
+_MESSAGE_HEAD = np.dtype([("opcode", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
+                          ("log_time", "<u8"), ("publish_time", "<u8")])     # packed: 31 bytes
+_HEAD_BYTES = _MESSAGE_HEAD.itemsize
+_INDEX_ENTRY = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
+_CHUNK_HEAD = struct.Struct("<BQQQQI")   # opcode, length, start and end time, uncompressed size, CRC
+_INDEX_HEAD = struct.Struct("<BQHI")     # opcode, length, channel, length of the entries
+
+
+class ChunkWriter:
+    """Writes an MCAP file to `stream` (binary, writable); `level` is the zstd level of the chunks."""
+
+    def __init__(self, stream: BinaryIO, profile: str, library: str, level: int = 3):
+        self._stream = stream
+        self._offset = 0
+        self._compressor = zstandard.ZstdCompressor(level=level)
+        self._schemas: list[Schema] = []
+        self._channels: list[Channel] = []
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._counts: dict[int, int] = {}
+        self._message_count = 0
+        self._start_time: int | None = None
+        self._end_time = 0
+        self._write(MAGIC)
+        self._write_records(Header(profile=profile, library=library))
+
+    # -- records outside chunks ---------------------------------------------------------------
+
+    def _write(self, data) -> None:
+        self._stream.write(data)
+        self._offset += len(data)
+
+    def _write_records(self, *records) -> int:
+        builder = RecordBuilder()
+        for r in records:
+            r.write(builder)
+        data = builder.end()
+        self._write(data)
+        return len(data)
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        """A schema record; returns its id (1, 2, ...)."""
+        schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
+        self._schemas.append(schema)
+        self._write_records(schema)
+        return schema.id
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int) -> int:
+        """A channel record; returns its id (1, 2, ...)."""
+        channel = Channel(id=len(self._channels) + 1, topic=topic, message_encoding=message_encoding,
+                          schema_id=schema_id, metadata={})
+        self._channels.append(channel)
+        self._write_records(channel)
+        return channel.id
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """A metadata record (string map), indexed in the summary."""
+        offset = self._offset
+        length = self._write_records(Metadata(name=name, metadata=data))
+        self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
+
+    # -- chunks -------------------------------------------------------------------------------
+
+    def compress(self, records: bytes) -> bytes:
+        return self._compressor.compress(records)
+
+    def write_chunk(self, channels: np.ndarray, sequences: np.ndarray, log_times: np.ndarray,
+                    payloads: list[bytes]) -> None:
+        """One chunk holding these messages in this order (message k: channel id, sequence number,
+        log time = publish time in ns, payload), followed by its message indexes."""
+        n = len(payloads)
+        if n == 0:
+            return
+        lengths = np.fromiter(map(len, payloads), dtype=np.uint64, count=n)
+        head = np.empty(n, dtype=_MESSAGE_HEAD)
+        head["opcode"] = Opcode.MESSAGE
+        head["length"] = lengths + (_HEAD_BYTES - 9)
+        head["channel"] = channels
+        head["sequence"] = sequences
+        head["log_time"] = log_times
+        head["publish_time"] = log_times
+        pieces = [b""] * (2 * n)
+        pieces[0::2] = head.view(f"V{_HEAD_BYTES}").tolist()
+        pieces[1::2] = payloads
+        records = b"".join(pieces)
+        sizes = lengths + _HEAD_BYTES
+        offsets = np.cumsum(sizes) - sizes
+        crc = zlib.crc32(records)
+        data = self.compress(records)
+        start, end = int(log_times.min()), int(log_times.max())
+
+        name = COMPRESSION.encode()
+        body = 8 + 8 + 8 + 4 + 4 + len(name) + 8 + len(data)
+        chunk_offset = self._offset
+        self._write(b"".join((_CHUNK_HEAD.pack(Opcode.CHUNK, body, start, end, len(records), crc),
+                              struct.pack("<I", len(name)), name, struct.pack("<Q", len(data)), data)))
+
+        index_offset = self._offset
+        index_offsets: dict[int, int] = {}
+        indexes = []
+        position = index_offset
+        for channel in np.unique(channels).tolist():
+            mask = channels == channel
+            entries = np.empty(int(mask.sum()), dtype=_INDEX_ENTRY)
+            entries["log_time"] = log_times[mask]
+            entries["offset"] = offsets[mask]
+            raw = entries.tobytes()
+            record = _INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 2 + 4 + len(raw), channel, len(raw)) + raw
+            index_offsets[channel] = position
+            position += len(record)
+            indexes.append(record)
+            self._counts[channel] = self._counts.get(channel, 0) + len(entries)
+        self._write(b"".join(indexes))
+
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=start, message_end_time=end, chunk_start_offset=chunk_offset,
+            chunk_length=9 + body, message_index_offsets=index_offsets, message_index_length=position - index_offset,
+            compression=COMPRESSION, compressed_size=len(data), uncompressed_size=len(records)))
+        self._message_count += n
+        self._start_time = start if self._start_time is None else min(self._start_time, start)
+        self._end_time = max(self._end_time, end)
+
+    # -- the end ------------------------------------------------------------------------------
+
+    def finish(self) -> None:
+        """The data end, the summary (schemas, channels, statistics, chunk and metadata indexes, their
+        offsets), the footer and the closing magic. Does not close the stream."""
+        self._write_records(DataEnd(data_section_crc=0))
+        summary_start = self._offset
+        builder = RecordBuilder()
+        offsets = []
+        statistics = Statistics(
+            message_count=self._message_count, schema_count=len(self._schemas), channel_count=len(self._channels),
+            attachment_count=0, metadata_count=len(self._metadata_indexes), chunk_count=len(self._chunk_indexes),
+            message_start_time=self._start_time or 0, message_end_time=self._end_time,
+            channel_message_counts=dict(self._counts))
+        for opcode, group in ((Opcode.SCHEMA, self._schemas), (Opcode.CHANNEL, self._channels),
+                              (Opcode.STATISTICS, [statistics]), (Opcode.CHUNK_INDEX, self._chunk_indexes),
+                              (Opcode.METADATA_INDEX, self._metadata_indexes)):
+            if not group:
+                continue
+            start = builder.count
+            for record in group:
+                record.write(builder)
+            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + start,
+                                         group_length=builder.count - start))
+        offset_start = summary_start + builder.count
+        for record in offsets:
+            record.write(builder)
+        summary = builder.end()
+        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, offset_start), zlib.crc32(summary))
+        self._write(summary)
+        self._write_records(Footer(summary_start=summary_start, summary_offset_start=offset_start, summary_crc=crc))
+        self._write(MAGIC)

@@ -1,0 +1,214 @@
+"""The log's batch encoding gives, byte for byte, what encoding each message's dict gives, and its
+MCAP writer makes files that mcap's readers (indexed and streaming, CRCs checked) read back whole.
+
+The references here build one dict per message and hand it to orjson, as the log did before it
+encoded in batches (tests/data/log_digests.json holds digests of logs written that way)."""
+
+from __future__ import annotations
+
+import io
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import orjson
+import pytest
+from mcap.reader import NonSeekingReader, make_reader
+from mcap.stream_reader import StreamReader
+from mcap.records import Message
+
+from cosim.geometry import CameraModel, Transform
+from cosim.record import messages as fx
+from cosim.record.batch_json import Template, numbers, rows
+from cosim.record.mcap_log import InstanceEncoder, McapLog, field_layout
+from cosim.record.mcap_writer import ChunkWriter
+
+RNG = np.random.default_rng(11)
+SPECIAL = [0.0, -0.0, 1e-7, 1.5e-5, 1e-4, 0.1, 1.0, 100.0, 1e15, 1e16, 1.2345678901234567e17, 1e22, 5e-324,
+           1.7976931348623157e308, -2.5, 3.0, 1.0 / 3.0]
+
+
+def _floats(n: int) -> np.ndarray:
+    """Doubles of every size and sign, the awkward ones included."""
+    out = RNG.standard_normal(n) * 10.0 ** RNG.integers(-12, 18, n)
+    out[: len(SPECIAL)] = SPECIAL[:n]
+    return out
+
+
+def test_numbers_and_rows_are_orjson_of_each_python_value():
+    v = _floats(5000)
+    assert numbers(v) == [orjson.dumps(x) for x in v.tolist()]
+    block = v[:4998].reshape(-1, 3)
+    assert rows(block) == [orjson.dumps(r)[1:-1] for r in block.tolist()]
+    assert numbers(np.array([3, -7, 0], dtype=np.int64)) == [b"3", b"-7", b"0"]
+    assert rows(np.array([[True, False]])) == [b"true,false"]
+    assert numbers(np.zeros(0)) == [] and rows(np.zeros((2, 0))) == [b"", b""]
+
+
+def test_template_fills_named_holes_and_keeps_percent_signs():
+    t = Template(lambda hole: {"a%s": hole("x"), "b": [hole("y"), "100%", hole("x")], "c": {"d": 1.5}})
+    assert t.names == ["x", "y", "x"]
+    got = t.fill(2, {"x": [b"1", b"2"], "y": [b"[3]", b'"z"']})
+    assert got == [orjson.dumps({"a%s": 1, "b": [[3], "100%", 1], "c": {"d": 1.5}}),
+                   orjson.dumps({"a%s": 2, "b": ["z", "100%", 2], "c": {"d": 1.5}})]
+    assert Template(lambda hole: {"k": "50%"}).fill(2, {}) == [b'{"k":"50%"}'] * 2
+
+
+def _reference_instance_message(t_ns: int, values: np.ndarray, layout, types) -> bytes:
+    """One message as the log built it before: a dict per message, fields cast by their first type."""
+    v = values.tolist()
+    msg = {"t": t_ns / 1e9}
+    for key, pos, is_array in layout:
+        cast = {"Real": float, "Integer": int, "Boolean": bool}[types[pos[0]]]
+        msg[key] = [cast(v[p]) for p in pos] if is_array else cast(v[pos[0]])
+    return orjson.dumps(msg)
+
+
+def test_instance_messages_equal_a_dict_per_message():
+    # indices out of order, a one-element array, scalars of every type, an array of booleans
+    names = ["q[3]", "q[1]", "q[2]", "mode", "flag", "x[1]", "gain", "in[2]", "in[1]"]
+    types = ["Real", "Real", "Real", "Integer", "Boolean", "Real", "Real", "Boolean", "Boolean"]
+    layout = field_layout(names)
+    n = 300
+    values = _floats(n * len(names)).reshape(n, len(names))
+    values[:, 3] = RNG.integers(-5, 6, n) + RNG.choice([0.0, 0.25, -0.75], n)   # truncated towards zero
+    values[:, 4] = RNG.choice([0.0, 1.0, -0.0, 2.0], n)
+    values[:, 7:] = RNG.choice([0.0, 1.0], (n, 2))
+    times = sorted(RNG.integers(0, 10**12, n).tolist())
+    encoder = InstanceEncoder(layout, types)
+    got = encoder(times, [row.tobytes() for row in values])
+    assert got == [_reference_instance_message(t, row, layout, types) for t, row in zip(times, values)]
+    assert InstanceEncoder(field_layout([]), [])([5], [b""]) == [b'{"t":5e-9}']
+
+
+def _plant():
+    return fx.PlantGeometry(0.45, 0.35, 0.55)
+
+
+def _camera():
+    return CameraModel(theta=0.3, alpha=820.0, o=(320.0, 240.0), t_c=(0.5, 0.1, 1.6), d_x=0.1, width=640, height=480)
+
+
+@pytest.mark.parametrize("with_target", [True, False])
+def test_transform_batches_equal_encoding_each_frame_transforms(with_target):
+    plant, static = _plant(), [_camera().transform()]
+    n = 200
+    q = np.column_stack([RNG.uniform(-4, 4, n), RNG.uniform(-4, 4, n), RNG.uniform(-0.3, 0.3, n)])
+    q[0] = (0.0, -0.0, 0.0)
+    x = RNG.uniform(-1, 1, (n, 3))
+    times = [0, 999_999_999, 1_000_000_000] + sorted(RNG.integers(0, 10**11, n - 3).tolist())
+    got = fx.FrameTransformsBatch(plant, static)(times, q, x if with_target else None)
+    want = []
+    for t, qk, xk in zip(times, q.tolist(), x.tolist()):
+        extra = [Transform("world", "target", tuple(xk), (0.0, 0.0, 0.0, 1.0))] if with_target else []
+        want.append(orjson.dumps(fx.frame_transforms(t, fx.robot_transforms(qk, plant) + static + extra)))
+    assert got == want
+
+
+def test_image_errors_and_timestamps_equal_their_single_message_builders():
+    e = _floats(600).reshape(200, 3)
+    times = sorted(RNG.integers(0, 10**11, 200).tolist())
+    assert fx.image_errors(times, e) == [orjson.dumps(fx.image_error(t, ek)) for t, ek in zip(times, e.tolist())]
+    assert fx.timestamps(times) == [orjson.dumps(fx.timestamp(t)) for t in times]
+
+
+# -- the writer -------------------------------------------------------------------------------------
+
+def _written(batches, metadata=()):
+    """An in-memory MCAP with channels 1..3 and the given chunks; its bytes."""
+    out = io.BytesIO()
+    w = ChunkWriter(out, "test-profile", "test-library")
+    sid = w.register_schema("s", "jsonschema", b"{}")
+    for topic in ("/a", "/b", "/c"):
+        w.register_channel(topic, "json", sid)
+    for name, record in metadata:
+        w.add_metadata(name, record)
+    for channels, payloads, times in batches:
+        seq = {}
+        sequences = [seq.setdefault(c, 0) + 0 for c in channels]
+        for k, c in enumerate(channels):
+            sequences[k] = seq[c]
+            seq[c] += 1
+        w.write_chunk(np.array(channels, dtype=np.uint16), np.array(sequences), np.array(times), payloads)
+    w.finish()
+    return out.getvalue()
+
+
+def test_chunks_read_back_in_order_through_the_index_and_the_stream():
+    batches = [([1, 2, 1, 3, 1], [b'{"k":1}', b"[]", b"x" * 5000, b'"\x00"', b""], [5, 5, 6, 6, 7]),
+               ([3, 3, 2], [b"1", b"2", b"3"], [9, 8, 10])]
+    data = _written(batches, [("run", {"a": "b"})])
+    want = [(c, t, p) for channels, payloads, times in batches for c, p, t in zip(channels, payloads, times)]
+
+    reader = make_reader(io.BytesIO(data), validate_crcs=True)
+    got = [(ch.id, m.log_time, m.data) for _, ch, m in reader.iter_messages(log_time_order=False)]
+    assert got == want
+    assert [m.publish_time for _, _, m in reader.iter_messages(log_time_order=False)] == [t for _, t, _ in want]
+    assert [m.sequence for _, ch, m in reader.iter_messages(log_time_order=False) if ch.id == 3] == [0, 0, 1]
+    # log-time order goes through the message indexes
+    assert [m.log_time for _, _, m in reader.iter_messages()] == sorted(t for _, t, _ in want)
+    summary = reader.get_summary()
+    assert summary.statistics.channel_message_counts == {1: 3, 2: 2, 3: 3}
+    assert (summary.statistics.message_start_time, summary.statistics.message_end_time) == (5, 10)
+    assert [(md.name, md.metadata) for md in reader.iter_metadata()] == [("run", {"a": "b"})]
+    assert reader.get_header().profile == "test-profile"
+
+    streamed = [(ch.id, m.log_time, m.data) for _, ch, m in
+                NonSeekingReader(io.BytesIO(data), validate_crcs=True).iter_messages(log_time_order=False)]
+    assert streamed == want
+
+
+def test_a_damaged_chunk_fails_its_crc():
+    data = bytearray(_written([([1] * 400, [b"%d" % k for k in range(400)], list(range(400)))]))
+    chunk = data.index(b"zstd")
+    data[chunk + 40] ^= 0xFF
+    with pytest.raises(Exception):
+        list(NonSeekingReader(io.BytesIO(bytes(data)), validate_crcs=True).iter_messages())
+
+
+def test_a_file_without_messages_is_valid():
+    reader = make_reader(io.BytesIO(_written([])))
+    assert list(reader.iter_messages()) == [] and reader.get_summary().statistics.message_count == 0
+
+
+# -- the log: batches, flushes, order ---------------------------------------------------------------
+
+def _component(name, names, types=None):
+    return SimpleNamespace(name=name, logged_names=names, logged_types=types or ["Real"] * len(names),
+                           logged_units=[""] * len(names))
+
+
+def _on_disk(path) -> list[Message]:
+    """The messages a reader finds in what the file holds now (the run still going on)."""
+    out = []
+    try:
+        for record in StreamReader(open(path, "rb"), skip_magic=False).records:
+            if isinstance(record, Message):
+                out.append(record)
+    except Exception:
+        pass   # the end that is not written yet
+    return out
+
+
+def test_the_log_flushes_every_n_messages_and_every_0_1_s_in_the_order_they_came(tmp_path):
+    comps = [_component("a", ["u", "y[1]", "y[2]"]), _component("b", ["z"], ["Boolean"])]
+    log = McapLog(tmp_path / "x.mcap", comps, {"run": {"k": "v"}}, flush_every=5)
+    extra = log.add_topic("/extra", "E", b"{}")
+    log.on_values(0, 0, np.array([1.0, 2.0, 3.0]))
+    log.write(extra, 0, b'{"ready":1}')
+    log.on_values(1, 0, np.array([1.0]))
+    log.on_status(0, "warning", "w")
+    assert _on_disk(log.partial) == []                 # 4 messages: queued
+    log.on_values(0, 1_000_000, np.array([4.0, 5.0, 6.0]))
+    on_disk = _on_disk(log.partial)                    # the 5th: one chunk, in the order they came
+    assert [m.data for m in on_disk] == [b'{"t":0.0,"u":1.0,"y":[2.0,3.0]}', b'{"ready":1}', b'{"t":0.0,"z":true}',
+                                         b'{"t":0.0,"level":"warning","message":"w"}',
+                                         b'{"t":0.001,"u":4.0,"y":[5.0,6.0]}']
+    assert [m.sequence for m in on_disk] == [0, 0, 0, 0, 1]
+    log.on_values(1, 50_000_000, np.array([0.0]))
+    assert len(_on_disk(log.partial)) == 5
+    log.on_values(1, 101_000_000, np.array([0.0]))   # 0.1 s after the last flush
+    assert len(_on_disk(log.partial)) == 7
+    assert log.counts == {"/a": 2, "/b": 3, "/cosim/status": 1, "/extra": 1}
+    with pytest.raises(ValueError, match=r"/a: y not finite at t = 2000000 ns"):
+        log.on_values(0, 2_000_000, np.array([1.0, math.inf, 0.0]))
