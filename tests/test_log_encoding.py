@@ -19,7 +19,7 @@ from mcap.records import Message
 
 from cosim.geometry import CameraModel, Transform
 from cosim.record import messages as fx
-from cosim.record.batch_json import Template, numbers, rows
+from cosim.record.batch_json import Pieces, Template, numbers, rows
 from cosim.record.mcap_log import InstanceEncoder, McapLog, field_layout
 from cosim.record.mcap_writer import ChunkWriter
 
@@ -135,10 +135,12 @@ def _written(batches, metadata=()):
 
 
 def test_chunks_read_back_in_order_through_the_index_and_the_stream():
-    batches = [([1, 2, 1, 3, 1], [b'{"k":1}', b"[]", b"x" * 5000, b'"\x00"', b""], [5, 5, 6, 6, 7]),
-               ([3, 3, 2], [b"1", b"2", b"3"], [9, 8, 10])]
+    pieces = Pieces([b"ab", memoryview(b"cdef")[1:3], b"", bytearray(b"g")])
+    batches = [([1, 2, 1, 3, 1], [b'{"k":1}', b"[]", b"x" * 5000, pieces, b""], [5, 5, 6, 6, 7]),
+               ([3, 3, 2], [b"1", pieces, b"3"], [9, 8, 10])]
     data = _written(batches, [("run", {"a": "b"})])
-    want = [(c, t, p) for channels, payloads, times in batches for c, p, t in zip(channels, payloads, times)]
+    want = [(c, t, bytes(p)) for channels, payloads, times in batches for c, p, t in zip(channels, payloads, times)]
+    assert len(pieces) == 5 and bytes(pieces) == b"abdeg"
 
     reader = make_reader(io.BytesIO(data), validate_crcs=True)
     got = [(ch.id, m.log_time, m.data) for _, ch, m in reader.iter_messages(log_time_order=False)]
@@ -158,12 +160,18 @@ def test_chunks_read_back_in_order_through_the_index_and_the_stream():
     assert streamed == want
 
 
-def test_a_damaged_chunk_fails_its_crc():
-    data = bytearray(_written([([1] * 400, [b"%d" % k for k in range(400)], list(range(400)))]))
-    chunk = data.index(b"zstd")
-    data[chunk + 40] ^= 0xFF
-    with pytest.raises(Exception):
-        list(NonSeekingReader(io.BytesIO(bytes(data)), validate_crcs=True).iter_messages())
+@pytest.mark.parametrize("where", [20, 200, -1])
+def test_a_damaged_chunk_does_not_read(where):
+    """Anywhere in the compressed records (its last byte is zstd's checksum of them)."""
+    payloads = [b"%d" % k for k in range(400)]
+    data = bytearray(_written([([1] * 400, payloads, list(range(400)))]))
+    reader = make_reader(io.BytesIO(bytes(data)))
+    chunk = reader.get_summary().chunk_indexes[0]
+    start = chunk.chunk_start_offset + chunk.chunk_length - chunk.compressed_size
+    data[start + where if where >= 0 else start + chunk.compressed_size + where] ^= 0x5A
+    for read in (lambda f: make_reader(f).iter_messages(), lambda f: NonSeekingReader(f).iter_messages()):
+        with pytest.raises(Exception):
+            list(read(io.BytesIO(bytes(data))))
 
 
 def test_a_file_without_messages_is_valid():
@@ -212,3 +220,13 @@ def test_the_log_flushes_every_n_messages_and_every_0_1_s_in_the_order_they_came
     assert log.counts == {"/a": 2, "/b": 3, "/cosim/status": 1, "/extra": 1}
     with pytest.raises(ValueError, match=r"/a: y not finite at t = 2000000 ns"):
         log.on_values(0, 2_000_000, np.array([1.0, math.inf, 0.0]))
+
+
+@pytest.mark.parametrize("camera", [True, False])
+def test_scene_updates_equal_encoding_each_scene(camera):
+    path = RNG.uniform(-1, 1, (50, 3)).tolist()
+    times = [0, 1_000_000_000, 12_500_000_000]
+    cam = _camera() if camera else None
+    got = fx.scene_updates(times, _plant(), cam, path, with_target=camera)
+    assert got == [orjson.dumps(fx.scene_update(fx.scene_entities(t, _plant(), cam, path, with_target=camera)))
+                   for t in times]

@@ -229,16 +229,15 @@ class FoxgloveView:
         measured, desired = self._marks("camera"), self._marks("target_camera")
         enc = self._encoder
         self._write("/camera/image", t_ns, fx.raw_image(t_ns, enc.width, enc.height, enc.encoding, enc.step,
-                                                          enc.encode(measured, desired)))
+                                                          enc.pieces(measured, desired)))
         target_camera = self._values("target_camera")
         error = math.dist(self._values("camera"), target_camera) if target_camera is not None else None
         self._write("/camera/annotations", t_ns, dumps(fx.image_annotations(t_ns, measured, desired, error)))
 
     def _write_scene(self, end_ns: int) -> None:
         """The /scene messages from the start to `end_ns`, each with the whole scene (so any seek shows it)."""
-        start = self.system.start_ns
-        path = self._desired_path()
-        for t_ns in range(start, end_ns + 1, self.scene_step):
-            entities = fx.scene_entities(t_ns, self.plant, self.camera, path,
-                                         with_target=self.roles.target is not None)
-            self._write("/scene", t_ns, dumps(fx.scene_update(entities)))
+        times = range(self.system.start_ns, end_ns + 1, self.scene_step)
+        scenes = fx.scene_updates(times, self.plant, self.camera, self._desired_path(),
+                                  with_target=self.roles.target is not None)
+        for t_ns, payload in zip(times, scenes):
+            self._write("/scene", t_ns, payload)

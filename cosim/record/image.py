@@ -95,16 +95,31 @@ class ImageEncoder:
         self._restore(boxes)
         return img
 
-    def encode(self, tool_marks, target_marks) -> bytearray:
-        """The base64 text (ASCII) of the frame `render` draws, re-encoding only what the marks changed."""
+    def pieces(self, tool_marks, target_marks) -> list:
+        """The base64 text (ASCII) of the frame `render` draws, in pieces to be joined: the stored text of
+        the background where the marks changed nothing, re-encoded text where they did."""
         boxes = self._draw(tool_marks, target_marks)
         flat = self._work.reshape(-1)
-        out = bytearray(self._encoded_background)
-        for y0, y1, x0, x1 in boxes:
-            # the bytes from the box's first to its last pixel (whole rows between: one call is cheaper
-            # than one per row), widened to whole 3-byte groups of 4 base64 characters each
-            first = (y0 * self.width + x0) // 3 * 3
-            last = min(-(-((y1 - 1) * self.width + x1) // 3) * 3, flat.size)
-            out[first // 3 * 4:-(-last // 3) * 4] = base64.b64encode(flat[first:last].tobytes())
+        # the bytes from each box's first to its last pixel (whole rows between: one call is cheaper
+        # than one per row), widened to whole 3-byte groups of 4 base64 characters each; overlapping
+        # boxes (marks close together) are merged
+        spans = sorted(((y0 * self.width + x0) // 3 * 3, min(-(-((y1 - 1) * self.width + x1) // 3) * 3, flat.size))
+                       for y0, y1, x0, x1 in boxes)
+        merged: list[list[int]] = []
+        for first, last in spans:
+            if merged and first <= merged[-1][1]:
+                merged[-1][1] = max(merged[-1][1], last)
+            else:
+                merged.append([first, last])
+        background = memoryview(self._encoded_background)
+        out, done = [], 0
+        for first, last in merged:
+            out += [background[done:first // 3 * 4], base64.b64encode(flat[first:last].tobytes())]
+            done = -(-last // 3) * 4
+        out.append(background[done:])
         self._restore(boxes)
         return out
+
+    def encode(self, tool_marks, target_marks) -> bytes:
+        """The base64 text (ASCII) of the frame `render` draws, re-encoding only what the marks changed."""
+        return b"".join(self.pieces(tool_marks, target_marks))

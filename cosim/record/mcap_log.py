@@ -270,7 +270,7 @@ class McapLog:
         if self._live is not None:
             handles = self._live_handles
             for c, stamp, payload in zip(order, stamps.tolist(), merged):
-                self._live.publish(handles[c], stamp, payload)
+                self._live.publish(handles[c], stamp, payload if type(payload) is bytes else bytes(payload))
 
     def _flush(self, t_ns: int) -> None:
         """Encode what is queued, write it as one chunk and flush the file to the operating system."""

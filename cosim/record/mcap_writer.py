@@ -7,10 +7,16 @@ one array per channel. Everything else (header, schemas, channels, metadata, sta
 summary with its offsets and CRC, the footer) is written with mcap's record classes, as its writer
 does. The file is a standard indexed MCAP (https://mcap.dev/spec): schemas and channels stand in the
 data section before the first chunk and again in the summary; metadata records are indexed.
+
+Integrity: each chunk's zstd frame carries zstd's content checksum (XXH64 of the records), which every
+reader verifies when it decompresses the chunk, so a damaged chunk fails to read; the chunk record's
+own CRC-32 field is 0 ("not computed", as the spec allows): computing it too would read every chunk
+once more, and the camera images (0.4 MB a frame) make that about as costly as compressing them.
 """
 
 from __future__ import annotations
 
+import io
 import struct
 import zlib
 from typing import BinaryIO
@@ -21,6 +27,8 @@ from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (Channel, ChunkIndex, DataEnd, Footer, Header, Metadata, MetadataIndex, Schema, Statistics,
                           SummaryOffset)
+
+from .batch_json import Pieces
 
 __all__ = ["ChunkWriter", "MAGIC"]
 
@@ -34,13 +42,29 @@ _CHUNK_HEAD = struct.Struct("<BQQQQI")   # opcode, length, start and end time, u
 _INDEX_HEAD = struct.Struct("<BQHI")     # opcode, length, channel, length of the entries
 
 
-class ChunkWriter:
-    """Writes an MCAP file to `stream` (binary, writable); `level` is the zstd level of the chunks."""
+def _positions(items: list, value) -> list[int]:
+    """Where `value` stands in `items` (list.index finds each, in C: the hits are few)."""
+    out = []
+    try:
+        while True:
+            out.append(items.index(value, out[-1] + 1 if out else 0))
+    except ValueError:
+        return out
 
-    def __init__(self, stream: BinaryIO, profile: str, library: str, level: int = 3):
+
+class ChunkWriter:
+    """Writes an MCAP file to `stream` (binary, writable); `level` is the zstd level of the chunks.
+
+    Level 1 rather than zstd's default 3: on these logs' JSON it is about 2.5 times as fast and
+    compresses no worse (2 s of tracking-compensated: 2.44 MB against 2.50 MB)."""
+
+    def __init__(self, stream: BinaryIO, profile: str, library: str, level: int = 1):
         self._stream = stream
         self._offset = 0
-        self._compressor = zstandard.ZstdCompressor(level=level)
+        self._compressor = zstandard.ZstdCompressor(level=level, write_checksum=True)
+        # a chunk's records are assembled here, in memory that stays the process's: a fresh 2 MB buffer
+        # per chunk costs more in page faults than copying into it
+        self._records = io.BytesIO()
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
         self._chunk_indexes: list[ChunkIndex] = []
@@ -89,13 +113,14 @@ class ChunkWriter:
 
     # -- chunks -------------------------------------------------------------------------------
 
-    def compress(self, records: bytes) -> bytes:
+    def compress(self, records) -> bytes:
         return self._compressor.compress(records)
 
     def write_chunk(self, channels: np.ndarray, sequences: np.ndarray, log_times: np.ndarray,
-                    payloads: list[bytes]) -> None:
+                    payloads: list) -> None:
         """One chunk holding these messages in this order (message k: channel id, sequence number,
-        log time = publish time in ns, payload), followed by its message indexes."""
+        log time = publish time in ns, payload: bytes or `batch_json.Pieces`), followed by its
+        message indexes."""
         n = len(payloads)
         if n == 0:
             return
@@ -110,17 +135,22 @@ class ChunkWriter:
         pieces = [b""] * (2 * n)
         pieces[0::2] = head.view(f"V{_HEAD_BYTES}").tolist()
         pieces[1::2] = payloads
-        records = b"".join(pieces)
+        for k in reversed(_positions(list(map(type, payloads)), Pieces)):
+            pieces[2 * k + 1:2 * k + 2] = payloads[k].parts
+        buffer = self._records
+        buffer.seek(0)
+        buffer.writelines(pieces)
+        size = buffer.tell()
+        with buffer.getbuffer() as whole, whole[:size] as records:
+            data = self.compress(records)
         sizes = lengths + _HEAD_BYTES
         offsets = np.cumsum(sizes) - sizes
-        crc = zlib.crc32(records)
-        data = self.compress(records)
         start, end = int(log_times.min()), int(log_times.max())
 
         name = COMPRESSION.encode()
         body = 8 + 8 + 8 + 4 + 4 + len(name) + 8 + len(data)
         chunk_offset = self._offset
-        self._write(b"".join((_CHUNK_HEAD.pack(Opcode.CHUNK, body, start, end, len(records), crc),
+        self._write(b"".join((_CHUNK_HEAD.pack(Opcode.CHUNK, body, start, end, size, 0),
                               struct.pack("<I", len(name)), name, struct.pack("<Q", len(data)), data)))
 
         index_offset = self._offset
@@ -143,7 +173,7 @@ class ChunkWriter:
         self._chunk_indexes.append(ChunkIndex(
             message_start_time=start, message_end_time=end, chunk_start_offset=chunk_offset,
             chunk_length=9 + body, message_index_offsets=index_offsets, message_index_length=position - index_offset,
-            compression=COMPRESSION, compressed_size=len(data), uncompressed_size=len(records)))
+            compression=COMPRESSION, compressed_size=len(data), uncompressed_size=size))
         self._message_count += n
         self._start_time = start if self._start_time is None else min(self._start_time, start)
         self._end_time = max(self._end_time, end)

@@ -22,12 +22,12 @@ import numpy as np
 import orjson
 
 from ..geometry import CameraModel, Transform, link_transforms
-from .batch_json import Template, numbers
+from .batch_json import Pieces, Template, numbers
 
 __all__ = ["SCHEMA_NAMES", "schema_bytes", "timestamp", "PlantGeometry", "frame_transforms",
            "robot_transforms", "scene_update", "scene_entities", "camera_calibration", "raw_image",
            "image_annotations",
-           "image_error", "IMAGE_ERROR_SCHEMA", "timestamps", "FrameTransformsBatch", "image_errors"]
+           "image_error", "IMAGE_ERROR_SCHEMA", "timestamps", "FrameTransformsBatch", "image_errors", "scene_updates"]
 
 SCHEMA_NAMES = ("foxglove.FrameTransforms", "foxglove.SceneUpdate", "foxglove.RawImage",
                 "foxglove.ImageAnnotations", "foxglove.CameraCalibration")
@@ -230,6 +230,19 @@ def scene_update(entities: Sequence[dict]) -> dict:
     return {"deletions": [], "entities": list(entities)}
 
 
+def scene_updates(times_ns, plant: PlantGeometry, camera: CameraModel | None,
+                  desired_path: Sequence[Sequence[float]] = (), with_target: bool = False) -> list[bytes]:
+    """``scene_update(scene_entities(t, ...))`` encoded for each of `times_ns`, byte for byte: the scene
+    is encoded once, only its timestamps differ (each carries the whole desired path)."""
+    def prototype(hole):
+        entities = scene_entities(0, plant, camera, desired_path, with_target)
+        for entity in entities:
+            entity["timestamp"] = hole("stamp")
+        return scene_update(entities)
+    times = list(times_ns)
+    return Template(prototype).fill(len(times), {"stamp": timestamps(times)})
+
+
 # -- /camera/image and /camera/annotations -----------------------------------------------------
 
 def camera_calibration(t_ns: int, camera: CameraModel) -> dict:
@@ -241,14 +254,16 @@ def camera_calibration(t_ns: int, camera: CameraModel) -> dict:
             "R": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], "P": [a, 0.0, ox, 0.0, 0.0, a, oy, 0.0, 0.0, 0.0, 1.0, 0.0]}
 
 
-def raw_image(t_ns: int, width: int, height: int, encoding: str, step: int, data_base64) -> bytes:
-    """A ``foxglove.RawImage`` message, JSON-encoded; `data_base64` is the image's base64 text.
+def raw_image(t_ns: int, width: int, height: int, encoding: str, step: int, data_base64) -> Pieces:
+    """A ``foxglove.RawImage`` message, JSON-encoded, as `batch_json.Pieces`; `data_base64` is the
+    image's base64 text, whole or as a sequence of pieces (`image.ImageEncoder.pieces`).
 
-    Built as bytes: the image text is spliced in rather than passed through a
-    JSON encoder (base64 text needs no escaping, and it is 1.2 MB a frame)."""
+    The image text is spliced in rather than passed through a JSON encoder (base64 text needs no
+    escaping, and it is 0.4 MB a frame), and not even copied: the log writes the pieces."""
     head = json.dumps({"timestamp": timestamp(t_ns), "frame_id": "camera", "width": width, "height": height,
                        "encoding": encoding, "step": step}, separators=(",", ":"))
-    return b"".join((head[:-1].encode(), b',"data":"', data_base64, b'"}'))
+    data = [data_base64] if isinstance(data_base64, (bytes, bytearray, memoryview)) else list(data_base64)
+    return Pieces([head[:-1].encode(), b',"data":"', *data, b'"}'])
 
 
 def _points(t_ns: int, kind: int, points, color, thickness: float) -> dict:
