@@ -12,8 +12,9 @@ per-repetition ratios and the median times.
            (tests/test_yardstick.py checks they agree). Target: NumPy / co-simulation >= 50.
   engines  our master without log against ecos per tick, on the same SSP export
            (positioning-kinematic, Jacobi); libcosim reported too. Target: master / ecos <= 1.
-  log      tracking-compensated with the default log / without log (target <= 1.5), and the
-           default log / --no-image (the image's share; no target).
+  log      tracking-compensated with the default log (Foxglove topics and the 50 fps image) / without
+           log (target <= 1.5); the same without the image / without log, and the default log /
+           --no-image (the image's share): reported.
   tools    `scara-cosim validate` and `plot` of the 60 s positioning-dynamic log, each in a child
            process: wall time and peak memory (ru_maxrss of that child). Targets <= 3 s, <= 150 MB.
   startup  `scara-cosim run positioning-kinematic --no-log` in a child: time from before its
@@ -173,9 +174,12 @@ def bench_log(args, table, tmp):
     table.add("default log / no log", f"{r:.2f}x", "<= 1.5x", r <= 1.5,
               f"tracking-compensated {stop} s: log {1e6 * med['log'] / ticks:.0f}, "
               f"no log {1e6 * med['nolog'] / ticks:.0f} us/tick")
+    r = _ratio(t["noimage"], t["nolog"])
+    table.add("log --no-image / no log", f"{r:.2f}x", "(reported)", None,
+              f"the Foxglove topics without the camera image: {1e6 * med['noimage'] / ticks:.0f} us/tick")
     r = _ratio(t["log"], t["noimage"])
     table.add("default log / --no-image", f"{r:.2f}x", "(reported)", None,
-              f"no image {1e6 * med['noimage'] / ticks:.0f} us/tick; "
+              f"the 50 fps image's share; "
               f"log {(tmp / 'log0.mcap').stat().st_size / 1e6:.1f} MB vs {(tmp / 'noimage0.mcap').stat().st_size / 1e6:.1f} MB")
 
 

@@ -194,6 +194,8 @@ class McapLog:
                          "required": ["t", "level", "message"], "additionalProperties": False}
         self._status = self._register(STATUS_TOPIC, "scara_cosim.Status", json.dumps(status_schema).encode(), _ready)
         self._last_status_ns = 0
+        if live is not None:
+            self.on_values = self._on_values_live
         for name, record in metadata.items():
             self.add_metadata(name, record)
 
@@ -288,13 +290,20 @@ class McapLog:
     def on_values(self, instance: int, t_ns: int, values: np.ndarray) -> None:
         # one dot product: 0 * x is 0 for every finite x and NaN for NaN and inf
         if not math.isfinite(values.dot(self._zeros[instance])):
-            bad = [k for k, p, _ in self._layouts[instance] if not np.isfinite(values[p]).all()]
-            raise ValueError(f"{self._topic[self._channels[instance]]}: {', '.join(bad)} not finite at t = "
-                             f"{t_ns} ns (NaN is not JSON)")
-        if self._live is not None and t_ns != self._live_tick:
-            self._live_tick = t_ns
-            self._encode()     # the completed ticks go out now, not at the next flush
+            self._refuse(instance, t_ns, values)
         self._add(self._channels[instance], t_ns, values.tobytes())
+
+    def _on_values_live(self, instance: int, t_ns: int, values: np.ndarray) -> None:
+        """`on_values` with a live server: the completed ticks go out at a new tick, not at the next flush."""
+        if t_ns != self._live_tick:
+            self._live_tick = t_ns
+            self._encode()
+        McapLog.on_values(self, instance, t_ns, values)
+
+    def _refuse(self, instance: int, t_ns: int, values: np.ndarray) -> None:
+        bad = [k for k, p, _ in self._layouts[instance] if not np.isfinite(values[p]).all()]
+        raise ValueError(f"{self._topic[self._channels[instance]]}: {', '.join(bad)} not finite at t = "
+                         f"{t_ns} ns (NaN is not JSON)")
 
     def on_status(self, t_ns: int, level: str, message: str) -> None:
         # status times must not run backwards on their channel

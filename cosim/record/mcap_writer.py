@@ -53,15 +53,18 @@ def _positions(items: list, value) -> list[int]:
 
 
 class ChunkWriter:
-    """Writes an MCAP file to `stream` (binary, writable); `level` is the zstd level of the chunks.
+    """Writes an MCAP file to `stream` (binary, writable), its chunks compressed with zstd.
 
-    Level 1 rather than zstd's default 3: on these logs' JSON it is about 2.5 times as fast and
-    compresses no worse (2 s of tracking-compensated: 2.44 MB against 2.50 MB)."""
+    zstd level 1 with a 128 kB window and a 4096-entry match table rather than zstd's default
+    level 3: measured on 2 s of tracking-compensated, the JSON compresses 3 times as fast to the
+    same size (5.1x) and the camera frames 1.2 times as fast and smaller (a frame's background
+    repeats within the frame; a small table stays in the processor's cache)."""
 
-    def __init__(self, stream: BinaryIO, profile: str, library: str, level: int = 1):
+    def __init__(self, stream: BinaryIO, profile: str, library: str):
         self._stream = stream
         self._offset = 0
-        self._compressor = zstandard.ZstdCompressor(level=level, write_checksum=True)
+        self._compressor = zstandard.ZstdCompressor(compression_params=zstandard.ZstdCompressionParameters.from_level(
+            1, window_log=17, hash_log=12, write_checksum=True, write_content_size=True))
         # a chunk's records are assembled here, in memory that stays the process's: a fresh 2 MB buffer
         # per chunk costs more in page faults than copying into it
         self._records = io.BytesIO()
