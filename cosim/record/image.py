@@ -20,6 +20,7 @@ and re-encodes only the byte runs under the marks.
 from __future__ import annotations
 
 import base64
+import math
 from typing import Iterable
 
 import numpy as np
@@ -53,16 +54,19 @@ class ImageEncoder:
         self._background = _background(self.width, self.height)
         self._work = self._background.copy()             # the background plus this frame's marks
         self._encoded_background = base64.b64encode(self._background.tobytes())
+        self._cols = np.arange(self.width, dtype=np.float64)    # pixel indices, for the distances
+        self._rows = np.arange(self.height, dtype=np.float64)
 
     def _patch(self, cx: float, cy: float, reach: float):
-        """The pixel box (rows, cols) that a mark centred at (cx, cy) px of radius `reach` can touch."""
-        x0, x1 = max(int(np.floor(cx - reach)) - 1, 0), min(int(np.ceil(cx + reach)) + 1, self.width)
-        y0, y1 = max(int(np.floor(cy - reach)) - 1, 0), min(int(np.ceil(cy + reach)) + 1, self.height)
+        """The pixel box (rows, cols) that a mark centred at (cx, cy) px of radius `reach` can touch,
+        and each of its pixels' distance (px) from the centre to the pixel's centre."""
+        x0, x1 = max(math.floor(cx - reach) - 1, 0), min(math.ceil(cx + reach) + 1, self.width)
+        y0, y1 = max(math.floor(cy - reach) - 1, 0), min(math.ceil(cy + reach) + 1, self.height)
         if x0 >= x1 or y0 >= y1:
             return None
-        dx = np.arange(x0, x1) + (0.5 - cx)
-        dy = np.arange(y0, y1) + (0.5 - cy)
-        return (y0, y1, x0, x1), np.sqrt(dy[:, None] ** 2 + dx[None, :] ** 2)
+        dx = self._cols[x0:x1] + (0.5 - cx)
+        dy = self._rows[y0:y1] + (0.5 - cy)
+        return (y0, y1, x0, x1), np.sqrt(np.add.outer(dy * dy, dx * dx))
 
     def _draw(self, tool_marks, target_marks) -> list[tuple[int, int, int, int]]:
         """Draw the marks into the working frame; return the pixel boxes they changed."""
@@ -76,9 +80,12 @@ class ImageEncoder:
                 if patch is None:
                     continue
                 (y0, y1, x0, x1), d = patch
-                level = (np.clip(coverage(d), 0.0, 1.0) * peak).round().astype(np.uint8)
+                level = coverage(d)     # the share of the pixel the mark covers, clipped to [0, 1]
+                np.maximum(level, 0.0, out=level)
+                np.minimum(level, 1.0, out=level)
+                level *= peak
                 view = self._work[y0:y1, x0:x1]
-                np.maximum(view, level, out=view)
+                np.maximum(view, np.rint(level, out=level).astype(np.uint8), out=view)
                 boxes.append((y0, y1, x0, x1))
         return boxes
 
