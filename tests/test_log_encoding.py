@@ -230,3 +230,35 @@ def test_scene_updates_equal_encoding_each_scene(camera):
     got = fx.scene_updates(times, _plant(), cam, path, with_target=camera)
     assert got == [orjson.dumps(fx.scene_update(fx.scene_entities(t, _plant(), cam, path, with_target=camera)))
                    for t in times]
+
+
+class _Live:
+    """A stand-in for `live.LiveServer`: records what it is given."""
+
+    def __init__(self):
+        self.channels, self.published = [], []
+
+    def add_channel(self, topic, schema_name, schema):
+        self.channels.append(topic)
+        return len(self.channels) - 1
+
+    def publish(self, handle, log_time_ns, payload):
+        self.published.append((self.channels[handle], log_time_ns, payload))
+
+
+def test_with_a_live_server_each_tick_goes_out_at_the_next_and_the_flush_rule_holds(tmp_path):
+    live = _Live()
+    log = McapLog(tmp_path / "x.mcap", [_component("a", ["u"]), _component("b", ["v"])], {}, flush_every=5,
+                  live=live)
+    image = log.add_topic("/image", "I", b"{}")
+    for tick in range(3):
+        t = tick * 1_000_000
+        log.on_values(0, t, np.array([float(tick)]))
+        log.on_values(1, t, np.array([-1.0]))
+        log.write(image, t, Pieces([b'"img', b'%d"' % tick]))
+    # ticks 0 and 1 went out when tick 1 and 2 began; the 5th message flushed a chunk anyway
+    assert [(topic, t) for topic, t, _ in live.published] == [("/a", 0), ("/b", 0), ("/image", 0),
+                                                               ("/a", 1_000_000), ("/b", 1_000_000),
+                                                               ("/image", 1_000_000)]
+    assert live.published[2][2] == b'"img0"' and type(live.published[2][2]) is bytes
+    assert [m.data for m in _on_disk(log.partial)] == [p for _, _, p in live.published[:5]]

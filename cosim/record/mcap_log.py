@@ -174,6 +174,7 @@ class McapLog:
         self._items: list[list] = [[]]
         self._order: list[int] = []          # the channel of every queued message, in the order they came
         self._encoded: list[tuple] = []      # batches encoded, not yet in a chunk: (channels, sequences, stamps, payloads)
+        self._encoded_count = 0              # their messages (with a live server only: see `_on_values_live`)
         self._ready_bytes = 0
         self._flush_at_ns = flush_every_ns
         self._live_tick: int | None = None
@@ -242,7 +243,7 @@ class McapLog:
         self._order.append(channel)
         self._times[channel].append(t_ns)
         self._items[channel].append(item)
-        if len(self._order) >= self.flush_every or t_ns >= self._flush_at_ns:
+        if len(self._order) + self._encoded_count >= self.flush_every or t_ns >= self._flush_at_ns:
             self._flush(t_ns)
 
     def _encode(self) -> None:
@@ -269,6 +270,7 @@ class McapLog:
         stamps += self.epoch_ns
         merged = list(map(next, map(payloads.__getitem__, order)))
         self._encoded.append((channels, sequences, stamps, merged))
+        self._encoded_count += len(merged)
         if self._live is not None:
             handles = self._live_handles
             for c, stamp, payload in zip(order, stamps.tolist(), merged):
@@ -277,14 +279,15 @@ class McapLog:
     def _flush(self, t_ns: int) -> None:
         """Encode what is queued, write it as one chunk and flush the file to the operating system."""
         self._encode()
-        batches, self._encoded = self._encoded, []
+        batches, self._encoded, self._encoded_count = self._encoded, [], 0
         self._ready_bytes = 0
         self._flush_at_ns = t_ns + self.flush_every_ns
-        if batches:
-            channels, sequences, stamps, payloads = (batches[0] if len(batches) == 1 else
-                                                     [np.concatenate(a) for a in list(zip(*batches))[:3]]
-                                                     + [[p for b in batches for p in b[3]]])
-            self._writer.write_chunk(channels, sequences, stamps, payloads)
+        if len(batches) == 1:
+            self._writer.write_chunk(*batches[0])
+        elif batches:   # with a live server: one batch per tick since the last flush
+            channels, sequences, stamps, payloads = zip(*batches)
+            self._writer.write_chunk(np.concatenate(channels), np.concatenate(sequences), np.concatenate(stamps),
+                                     [p for batch in payloads for p in batch])
         self._file.flush()   # to the OS: what a SIGKILL cannot take back
 
     def on_values(self, instance: int, t_ns: int, values: np.ndarray) -> None:
