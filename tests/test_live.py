@@ -108,11 +108,13 @@ def test_live_serves_what_the_log_holds(fmu_dir, tmp_path):
         assert (c["encoding"], c["schemaName"], c["schemaEncoding"]) == (encoding, schema.name, "jsonschema")
         assert json.loads(c["schema"]) == json.loads(schema.data)
 
-    # every message received is in the log at its log time, byte for byte
+    # every message received is in the log at its log time, byte for byte, but /scene: the log writes it
+    # when the run ends, with the whole desired path; the server gets previews with the path so far
     per_topic = defaultdict(int)
     for cid, log_time, payload, _ in received:
         topic = channels[cid]["topic"]
-        assert payload in logged[(topic, log_time)], (topic, log_time)
+        if topic != "/scene":
+            assert payload in logged[(topic, log_time)], (topic, log_time)
         per_topic[topic] += 1
     # each topic written while the run goes on arrives while it goes on (the /scene carries the
     # whole desired path, so it is written when the run ends; /cosim/status only has the final line)

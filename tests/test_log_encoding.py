@@ -262,3 +262,23 @@ def test_with_a_live_server_each_tick_goes_out_at_the_next_and_the_flush_rule_ho
                                                                ("/image", 1_000_000)]
     assert live.published[2][2] == b'"img0"' and type(live.published[2][2]) is bytes
     assert [m.data for m in _on_disk(log.partial)] == [p for _, _, p in live.published[:5]]
+
+
+def test_a_preview_goes_to_the_live_server_only_and_a_quiet_message_to_the_file_only(tmp_path):
+    live = _Live()
+    log = McapLog(tmp_path / "x.mcap", [_component("a", ["u"])], {}, live=live)
+    scene = log.add_topic("/scene", "S", b"{}")
+    assert log.live and not McapLog(tmp_path / "y.mcap", [], {}).live
+    log.on_values(0, 0, np.array([1.0]))
+    log.preview(scene, 0, b'"so far"')
+    log.write(scene, 0, b'"whole"', live=False)
+    log.on_values(0, 1_000_000, np.array([2.0]))
+    class Result:
+        outcome, end_ns, error, failed_instance, messages, steps = "complete", 1_000_000, None, None, [], {}
+    log.on_finish(Result)
+    assert [(topic, p) for topic, _, p in live.published] == [
+        ("/scene", b'"so far"'), ("/a", b'{"t":0.0,"u":1.0}'), ("/a", b'{"t":0.001,"u":2.0}'),
+        ("/cosim/status", b'{"t":0.001,"level":"info","message":"run complete at t = 0.001 s"}')]
+    with open(log.final_path, "rb") as f:
+        assert [m.data for _, _, m in make_reader(f).iter_messages(log_time_order=False)] == [
+            b'{"t":0.0,"u":1.0}', b'"whole"', b'{"t":0.001,"u":2.0}', live.published[-1][2]]

@@ -18,6 +18,10 @@ marks); the robot and camera geometry come from `cosim.geometry` with the
 parameter values the run metadata records. The /scene messages carry the whole
 desired path as the target produced it, so they are written when the run ends
 (at their own simulation times, from the run's start): a killed run has none.
+With a live server (``run --live``) the server instead gets, every `scene_step`
+while the run goes on, a /scene with the desired path so far, and one with the
+whole path at the end (`McapLog.preview`): the clients are past the times of the
+file's /scene messages when they are written.
 
 It writes through the `McapLog` it is given and must be listed before it among
 the observers, so that its last messages precede the log's end.
@@ -190,8 +194,11 @@ class FoxgloveView:
         if self._due("plant", t_ns) and since % self.tf_step == 0:
             target = latest.get("target")
             self.log.write(self._topics["/tf"], t_ns, (latest["plant"][1], target[1] if target else None))
-        if self.camera is not None and since % self.scene_step == 0:
-            self._write("/camera/calibration", t_ns, dumps(fx.camera_calibration(t_ns, self.camera)))
+        if since % self.scene_step == 0:
+            if self.camera is not None:
+                self._write("/camera/calibration", t_ns, dumps(fx.camera_calibration(t_ns, self.camera)))
+            if self.log.live:
+                self.log.preview(self._topics["/scene"], t_ns, self._scenes([t_ns], self._desired_path())[0])
         if self.image and self._due("camera", t_ns) and since % self.image_step == 0:
             self._write_camera(t_ns)
         if self.roles.visual_controller and self._due("visual_controller", t_ns):
@@ -236,8 +243,13 @@ class FoxgloveView:
 
     def _write_scene(self, end_ns: int) -> None:
         """The /scene messages from the start to `end_ns`, each with the whole scene (so any seek shows it)."""
-        times = range(self.system.start_ns, end_ns + 1, self.scene_step)
-        scenes = fx.scene_updates(times, self.plant, self.camera, self._desired_path(),
-                                  with_target=self.roles.target is not None)
-        for t_ns, payload in zip(times, scenes):
-            self._write("/scene", t_ns, payload)
+        start = self.system.start_ns
+        path = self._desired_path()
+        if self.log.live and (end_ns - start) % self.scene_step:    # else `_emit` just sent it, path whole
+            self.log.preview(self._topics["/scene"], end_ns, self._scenes([end_ns], path)[0])
+        times = range(start, end_ns + 1, self.scene_step)
+        for t_ns, payload in zip(times, self._scenes(times, path)):
+            self.log.write(self._topics["/scene"], t_ns, payload, live=False)
+
+    def _scenes(self, times, path) -> list[bytes]:
+        return fx.scene_updates(times, self.plant, self.camera, path, with_target=self.roles.target is not None)

@@ -16,9 +16,11 @@ encoding each message's dict gives); the batch becomes one chunk
 
 Live view: given a `live.LiveServer` (``run --live``), the log tees into it every
 channel it registers (same topic, schema name and JSON schema) and every message
-it writes (same bytes, same log time), so a client sees what the file gets. With
-a live server the queue is encoded (and published) at every new tick rather than
-at every flush, so a client lags one tick behind, not a flush.
+it writes (same bytes, same log time), so a client sees what the file gets; an
+observer can `preview` a message the file gets only later, at a time the clients
+are past (the /scene), and write that one to the file alone. With a live server
+the queue is encoded (and published) at every new tick rather than at every
+flush, so a client lags one tick behind, not a flush.
 
 Crash safety: the writer flushes a chunk (to the operating system, not just
 Python's buffer) every `flush_every` messages and whenever the log's time has
@@ -175,6 +177,7 @@ class McapLog:
         self._order: list[int] = []          # the channel of every queued message, in the order they came
         self._encoded: list[tuple] = []      # batches encoded, not yet in a chunk: (channels, sequences, stamps, payloads)
         self._encoded_count = 0              # their messages (with a live server only: see `_on_values_live`)
+        self._quiet: set[int] = set()        # with a live server: the queued messages (by place) it does not get
         self._ready_bytes = 0
         self._flush_at_ns = flush_every_ns
         self._live_tick: int | None = None
@@ -226,14 +229,28 @@ class McapLog:
             self._live_handles[channel] = self._live.add_channel(topic, schema_name, schema)
         return channel
 
-    def write(self, channel: int, t_ns: int, item) -> None:
+    def write(self, channel: int, t_ns: int, item, live: bool = True) -> None:
         """Add one message at simulation time `t_ns` to a channel from `add_topic`: its JSON payload, or
-        the item its encoder takes."""
+        the item its encoder takes; not `live`: into the file only (a message written late, at a time
+        the live clients are past)."""
+        if not live and self._live is not None:
+            self._quiet.add(len(self._order))
         if self._encoder[channel] is _ready:
             self._ready_bytes += len(item)
         self._add(channel, t_ns, item)
         if self._ready_bytes >= CHUNK_BYTES:
             self._flush(t_ns)
+
+    @property
+    def live(self) -> bool:
+        """Whether a live server gets the log's messages (``run --live``)."""
+        return self._live is not None
+
+    def preview(self, channel: int, t_ns: int, payload: bytes) -> None:
+        """Send one message on a channel from `add_topic` to the live server only, not into the file: what
+        the log can write only later (the /scene with the whole desired path), as far as it is known now."""
+        if self._live is not None:
+            self._live.publish(self._live_handles[channel], self.epoch_ns + t_ns, payload)
 
     def add_metadata(self, name: str, record: dict[str, str]) -> None:
         """One more metadata record (string values), e.g. describing topics added by another observer."""
@@ -272,9 +289,11 @@ class McapLog:
         self._encoded.append((channels, sequences, stamps, merged))
         self._encoded_count += len(merged)
         if self._live is not None:
-            handles = self._live_handles
-            for c, stamp, payload in zip(order, stamps.tolist(), merged):
-                self._live.publish(handles[c], stamp, payload if type(payload) is bytes else bytes(payload))
+            handles, quiet = self._live_handles, self._quiet
+            for k, (c, stamp, payload) in enumerate(zip(order, stamps.tolist(), merged)):
+                if k not in quiet:
+                    self._live.publish(handles[c], stamp, payload if type(payload) is bytes else bytes(payload))
+            quiet.clear()
 
     def _flush(self, t_ns: int) -> None:
         """Encode what is queued, write it as one chunk and flush the file to the operating system."""
