@@ -11,18 +11,23 @@ Lengths in m, image coordinates in px, times in integer ns of simulation time.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from dataclasses import dataclass
 from importlib import resources
 from typing import Sequence
 
+import numpy as np
+import orjson
+
 from ..geometry import CameraModel, Transform, link_transforms
+from .batch_json import Pieces, Template, numbers
 
 __all__ = ["SCHEMA_NAMES", "schema_bytes", "timestamp", "PlantGeometry", "frame_transforms",
            "robot_transforms", "scene_update", "scene_entities", "camera_calibration", "raw_image",
            "image_annotations",
-           "image_error", "IMAGE_ERROR_SCHEMA"]
+           "image_error", "IMAGE_ERROR_SCHEMA", "timestamps", "FrameTransformsBatch", "image_errors", "scene_updates"]
 
 SCHEMA_NAMES = ("foxglove.FrameTransforms", "foxglove.SceneUpdate", "foxglove.RawImage",
                 "foxglove.ImageAnnotations", "foxglove.CameraCalibration")
@@ -53,8 +58,13 @@ def timestamp(t_ns: int) -> dict:
     return {"sec": sec, "nsec": nsec}
 
 
+def _real(v):
+    """A float, or a `batch_json.Template` hole left as it is."""
+    return v if isinstance(v, orjson.Fragment) else float(v)
+
+
 def _vec(v) -> dict:
-    return {"x": float(v[0]), "y": float(v[1]), "z": float(v[2])}
+    return {"x": _real(v[0]), "y": _real(v[1]), "z": _real(v[2])}
 
 
 def _quat(q) -> dict:
@@ -95,6 +105,62 @@ def frame_transforms(t_ns: int, transforms: Sequence[Transform]) -> dict:
     return {"transforms": [{"timestamp": stamp, "parent_frame_id": tf.parent, "child_frame_id": tf.child,
                             "translation": _vec(tf.translation), "rotation": _quat(tf.rotation)}
                            for tf in transforms]}
+
+
+_STAMP = Template(lambda hole: {"sec": hole("sec"), "nsec": hole("nsec")})
+
+
+def timestamps(times_ns) -> list[bytes]:
+    """The JSON text of `timestamp` for each of many times (integer ns)."""
+    t = np.asarray(times_ns, dtype=np.int64)
+    sec, nsec = np.divmod(t, 1_000_000_000)
+    return _STAMP.fill(len(t), {"sec": numbers(sec), "nsec": numbers(nsec)})
+
+
+class FrameTransformsBatch:
+    """Many /tf messages at once: ``frame_transforms(t, robot_transforms(q, plant) + static [+ target])``
+    encoded, byte for byte, for each time, joint position q and (if given) target position (m) in a batch.
+
+    The robot's chain turns about z only (`geometry.link_transforms`): link1 by q1, link2 by q2, the
+    tool by -(q1 + q2), and the tool hangs at q3; everything else in the message is constant."""
+
+    _ANGLES = ("link1", "link2", "tool")
+
+    def __init__(self, plant: PlantGeometry, static: Sequence[Transform]):
+        chain = robot_transforms((0.0, 0.0, 0.0), plant)
+        assert [tf.child for tf in chain[1:]] == list(self._ANGLES)
+
+        def prototype(with_target: bool):
+            def build(hole):
+                tfs = [chain[0]]
+                for k, tf in enumerate(chain[1:]):
+                    rotation = (0.0, 0.0, hole(f"z{k}"), hole(f"w{k}"))
+                    translation = (tf.translation[0], tf.translation[1], hole("q3")) if tf.child == "tool" \
+                        else tf.translation
+                    tfs.append(dataclasses.replace(tf, translation=translation, rotation=rotation))
+                tfs += list(static)
+                if with_target:
+                    tfs.append(Transform("world", "target", (hole("x"), hole("y"), hole("z")), (0.0, 0.0, 0.0, 1.0)))
+                msg = frame_transforms(0, tfs)
+                for tf in msg["transforms"]:
+                    tf["timestamp"] = hole("stamp")
+                return msg
+            return build
+        self._templates = {False: Template(prototype(False)), True: Template(prototype(True))}
+
+    def __call__(self, times_ns, q: np.ndarray, target: np.ndarray | None = None) -> list[bytes]:
+        """`q`: n x 3 joint positions (rad, rad, m); `target`: n x 3 target positions (m) or None."""
+        q = np.asarray(q, dtype=np.float64)
+        columns = {"stamp": timestamps(times_ns), "q3": numbers(q[:, 2])}
+        for k, angle in enumerate((q[:, 0], q[:, 1], -(q[:, 0] + q[:, 1]))):
+            half = (angle / 2).tolist()
+            columns[f"z{k}"] = numbers(np.array(list(map(math.sin, half))))
+            columns[f"w{k}"] = numbers(np.array(list(map(math.cos, half))))
+        if target is not None:
+            target = np.asarray(target, dtype=np.float64)
+            for k, axis in enumerate("xyz"):
+                columns[axis] = numbers(target[:, k])
+        return self._templates[target is not None].fill(len(q), columns)
 
 
 # -- /scene ------------------------------------------------------------------------------------
@@ -164,6 +230,19 @@ def scene_update(entities: Sequence[dict]) -> dict:
     return {"deletions": [], "entities": list(entities)}
 
 
+def scene_updates(times_ns, plant: PlantGeometry, camera: CameraModel | None,
+                  desired_path: Sequence[Sequence[float]] = (), with_target: bool = False) -> list[bytes]:
+    """``scene_update(scene_entities(t, ...))`` encoded for each of `times_ns`, byte for byte: the scene
+    is encoded once, only its timestamps differ (each carries the whole desired path)."""
+    def prototype(hole):
+        entities = scene_entities(0, plant, camera, desired_path, with_target)
+        for entity in entities:
+            entity["timestamp"] = hole("stamp")
+        return scene_update(entities)
+    times = list(times_ns)
+    return Template(prototype).fill(len(times), {"stamp": timestamps(times)})
+
+
 # -- /camera/image and /camera/annotations -----------------------------------------------------
 
 def camera_calibration(t_ns: int, camera: CameraModel) -> dict:
@@ -175,14 +254,16 @@ def camera_calibration(t_ns: int, camera: CameraModel) -> dict:
             "R": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], "P": [a, 0.0, ox, 0.0, 0.0, a, oy, 0.0, 0.0, 0.0, 1.0, 0.0]}
 
 
-def raw_image(t_ns: int, width: int, height: int, encoding: str, step: int, data_base64) -> bytes:
-    """A ``foxglove.RawImage`` message, JSON-encoded; `data_base64` is the image's base64 text.
+def raw_image(t_ns: int, width: int, height: int, encoding: str, step: int, data_base64) -> Pieces:
+    """A ``foxglove.RawImage`` message, JSON-encoded, as `batch_json.Pieces`; `data_base64` is the
+    image's base64 text, whole or as a sequence of pieces (`image.ImageEncoder.pieces`).
 
-    Built as bytes: the image text is spliced in rather than passed through a
-    JSON encoder (base64 text needs no escaping, and it is 1.2 MB a frame)."""
+    The image text is spliced in rather than passed through a JSON encoder (base64 text needs no
+    escaping, and it is 0.4 MB a frame), and not even copied: the log writes the pieces."""
     head = json.dumps({"timestamp": timestamp(t_ns), "frame_id": "camera", "width": width, "height": height,
                        "encoding": encoding, "step": step}, separators=(",", ":"))
-    return b"".join((head[:-1].encode(), b',"data":"', data_base64, b'"}'))
+    data = [data_base64] if isinstance(data_base64, (bytes, bytearray, memoryview)) else list(data_base64)
+    return Pieces([head[:-1].encode(), b',"data":"', *data, b'"}'])
 
 
 def _points(t_ns: int, kind: int, points, color, thickness: float) -> dict:
@@ -215,3 +296,13 @@ def image_annotations(t_ns: int, measured: Sequence[tuple[float, float]],
 def image_error(t_ns: int, e) -> dict:
     """The norm of the visual controller's image error e = s - s_d (px), for plotting."""
     return {"t": t_ns / 1e9, "norm": math.hypot(*e)}
+
+
+_IMAGE_ERROR = Template(lambda hole: {"t": hole("t"), "norm": hole("norm")})
+
+
+def image_errors(times_ns, e: np.ndarray) -> list[bytes]:
+    """`image_error` encoded for each time (ns) and row of `e` (n x 3, px), byte for byte."""
+    norms = np.array(list(map(math.hypot, *np.asarray(e, dtype=np.float64).T.tolist())))
+    return _IMAGE_ERROR.fill(len(norms), {"t": numbers(np.asarray(times_ns, dtype=np.int64) / 1e9),
+                                          "norm": numbers(norms)})
