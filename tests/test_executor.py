@@ -61,7 +61,8 @@ def same_log(fmu_dir, tmp_path, name, *args) -> tuple[str, int]:
 # -- 1. the same log -------------------------------------------------------------------------------
 
 SHORT = {"positioning-kinematic": 0.4, "positioning-dynamic": 0.5, "positioning-law-b": 0.4,
-         "tracking-kinematic": 0.3, "tracking-dynamic": 0.3, "tracking-compensated": 0.3, "realistic-200fps": 0.4}
+         "tracking-kinematic": 0.3, "tracking-dynamic": 0.3, "tracking-compensated": 0.3, "realistic-200fps": 0.4,
+         "realistic-faults": 0.4, "tracking-compensated-converging": 0.3}
 
 
 def test_every_shipped_scenario_is_compared():
@@ -82,7 +83,11 @@ def test_a_shortened_shipped_scenario_gives_the_python_masters_log(fmu_dir, tmp_
     ("positioning-kinematic", ["--set", "camera.t_c=[0.5, -0.15, 0.42]"]),                    # depth error at 0.245 s
     # the camera clamps from 0.33 s, and debug logging relays its events and everyone's initialization
     ("positioning-dynamic", ["--set", "camera.clip=true", "--debug-logging", "--set", "stop_time=0.5"]),
-], ids=["noise-delay", "image", "jacobi-nan", "depth-error", "debug-messages"])
+    # every sensor fault within 0.4 s: lost frames, an occlusion, outliers (the controller holds meanwhile)
+    ("realistic-faults", ["--set", "stop_time=0.4", "--set", "camera.drop_probability=0.05",
+                          "--set", "camera.occlusion_start=[0.2, 0, 0, 0]", "--set", "camera.occlusion_end=[0.25, 0, 0, 0]",
+                          "--set", "camera.outlier_probability=0.05"]),
+], ids=["noise-delay", "image", "jacobi-nan", "depth-error", "debug-messages", "sensor-faults"])
 def test_variants_give_the_python_masters_log(fmu_dir, tmp_path, short_chunks, name, args):
     same_log(fmu_dir, tmp_path, name, *args)
 
@@ -93,10 +98,14 @@ def test_fmi3_builds_give_the_python_masters_log(fmu_dir, fmi3_fmu_paths, tmp_pa
     same_log(fmu_dir, tmp_path, name, "--fmi", "3", "--set", f"algorithm={algorithm}", "--set", "stop_time=0.3")
 
 
+# Every shipped scenario at full length under its own algorithm and FMI 2.0, and three crossings of
+# algorithm and version (each case runs a scenario twice: all 36 crossings would cost CI ~6 minutes).
+FULL_LENGTH = [(name, "gauss-seidel", "2") for name in sorted(SHORT)] + [
+    ("realistic-200fps", "jacobi", "3"), ("tracking-kinematic", "jacobi", "2"), ("positioning-kinematic", "gauss-seidel", "3")]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("fmi", ["2", "3"])
-@pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
-@pytest.mark.parametrize("name", sorted(SHORT))
+@pytest.mark.parametrize("name,algorithm,fmi", FULL_LENGTH)
 def test_a_full_length_shipped_scenario_gives_the_python_masters_log(fmu_dir, fmi3_fmu_paths, tmp_path, name,
                                                                      algorithm, fmi):
     same_log(fmu_dir, tmp_path, name, "--fmi", fmi, "--set", f"algorithm={algorithm}")
