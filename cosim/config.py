@@ -19,7 +19,11 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-__all__ = ["read_toml", "merge", "parse_override", "parse_toml_value"]
+__all__ = ["read_toml", "merge", "parse_override", "parse_toml_value", "MAX_DEPTH"]
+
+MAX_DEPTH = 32
+"""Tables and arrays nested deeper than this are refused: no scenario needs more than four, and the
+TOML parser, `merge` and the JSON of a log's metadata all recurse once per level."""
 
 Resolver = Callable[[str, Path], Path]
 """(reference, folder of the file that names it) -> the file it names; raises ScenarioError if none."""
@@ -30,6 +34,25 @@ def _next_to(ref: str, folder: Path) -> Path:
         if c.is_file():
             return c.resolve()
     raise ScenarioError(ref, "extends", "no such file")
+
+
+def _too_deep(value) -> str | None:
+    """The key path (``a.b[0].c``) of the first value nested deeper than MAX_DEPTH, else None.
+    Iterative: it must not itself run out of stack on what it is there to refuse."""
+    stack = [(value, "", 0)]
+    while stack:
+        v, where, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            return where
+        if isinstance(v, dict):
+            stack.extend((x, f"{where}.{k}" if where else str(k), depth + 1) for k, x in v.items())
+        elif isinstance(v, list):
+            stack.extend((x, f"{where}[{i}]", depth + 1) for i, x in enumerate(v))
+    return None
+
+
+def _short(text: str, n: int = 60) -> str:
+    return text if len(text) <= n else text[:n] + "..."
 
 
 def merge(base: dict, over: dict) -> dict:
@@ -47,10 +70,15 @@ def _read(path: Path, resolve: Resolver, chain: tuple = ()) -> dict:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(path, "toml", str(exc)) from exc
+    except RecursionError:   # the parser recurses once per level of nested arrays and inline tables
+        raise ScenarioError(path, "toml", f"arrays or tables nested too deeply (at most {MAX_DEPTH} levels)") from None
     except OSError as exc:
         raise ScenarioError(path, "file", exc.strerror or str(exc)) from exc
     except UnicodeDecodeError as exc:
         raise ScenarioError(path, "file", f"not UTF-8 text (byte {exc.start}: {exc.reason})") from None
+    deep = _too_deep(data)
+    if deep is not None:
+        raise ScenarioError(path, _short(deep), f"nested more than {MAX_DEPTH} levels deep")
     if "extends" in data:
         if not isinstance(data["extends"], str):
             raise ScenarioError(path, "extends", "must be a scenario name or file")
@@ -66,11 +94,18 @@ def read_toml(path: str | Path, resolve: Resolver = _next_to) -> dict:
 
 
 def parse_toml_value(raw: str):
-    """``2`` -> 2, ``[1, 2]`` -> [1, 2], ``true`` -> True; anything that is not TOML stays a string."""
+    """``2`` -> 2, ``[1, 2]`` -> [1, 2], ``true`` -> True; anything that is not TOML stays a string.
+    ValueError for arrays or tables nested more than MAX_DEPTH levels deep."""
+    deep = ValueError(f"{_short(raw)!r}: arrays or tables nested more than {MAX_DEPTH} levels deep")
     try:
-        return tomllib.loads(f"v = {raw}")["v"]
+        value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
         return raw
+    except RecursionError:
+        raise deep from None
+    if _too_deep(value) is not None:
+        raise deep
+    return value
 
 
 def parse_override(text: str) -> tuple[list[str], object]:

@@ -141,8 +141,16 @@ def _apply_override(data: dict, text: str, path: Path) -> None:
     except ValueError as exc:
         raise ScenarioError(path, "--set", str(exc)) from None
     instances = data.get("instances", {})
+    if not isinstance(instances, dict):
+        if len(keys) == 1 or keys[0] in ("log", "validation"):
+            instances = {}
+        else:
+            raise ScenarioError(path, "instances", f"expected a table of instances, got {instances!r:.60} "
+                                f"(for --set {text})")
     if len(keys) == 2 and keys[0] == "log" and "log" not in instances:
-        data.setdefault("log", {})[keys[1]] = value
+        if not isinstance(data.setdefault("log", {}), dict):
+            raise ScenarioError(path, f"--set {text}", "log is not a table here")
+        data["log"][keys[1]] = value
     elif len(keys) == 1:
         if keys[0] not in TOP_KEYS or keys[0] in ("instances", "connections", "extends"):
             raise ScenarioError(path, f"--set {text}", f"{keys[0]!r} is not a top-level scenario key")
@@ -154,10 +162,15 @@ def _apply_override(data: dict, text: str, path: Path) -> None:
         rules[keys[1]][keys[2]] = value
     elif len(keys) == 2 and keys[0] in instances:
         inst = instances[keys[0]]
+        if not isinstance(inst, dict):
+            raise ScenarioError(path, f"instances.{keys[0]}", f"expected a table, got {inst!r:.60} (for --set {text})")
         if keys[1] in INSTANCE_KEYS and keys[1] != "parameters":
             inst[keys[1]] = value
+        elif not isinstance(inst.setdefault("parameters", {}), dict):
+            raise ScenarioError(path, f"instances.{keys[0]}.parameters",
+                                f"expected a table, got {inst['parameters']!r:.60} (for --set {text})")
         else:
-            inst.setdefault("parameters", {})[keys[1]] = value
+            inst["parameters"][keys[1]] = value
     else:
         known = ", ".join(instances)
         raise ScenarioError(path, f"--set {text}",
