@@ -117,7 +117,10 @@ def _cmd_validate(args) -> int:
 
     log = read_log(args.log)
     compare = [read_log(p) for p in args.compare or []]
-    report = validate_log(log, rules_for(log, args.rules or [], args.set or []), compare)
+    try:
+        report = validate_log(log, rules_for(log, args.rules or [], args.set or []), compare)
+    except RecursionError:   # json's decoder recurses once per level of a metadata value
+        return _error(_too_deep(args), EXIT_CONFIG)
     print(report.table())
     if args.json:
         from .record.files import write_new
@@ -145,9 +148,17 @@ def _cmd_plot(args) -> int:
     except (KeyError, ValueError, IndexError, TypeError, ZeroDivisionError, OverflowError, AttributeError) as exc:
         # a log whose metadata is damaged (bad JSON, a step of 0 ns, ...)
         return _error(f"cannot plot {args.log}: {type(exc).__name__}: {exc}", EXIT_CONFIG)
+    except RecursionError:
+        return _error(_too_deep(args), EXIT_CONFIG)
     for p in paths:
         print(p)
     return EXIT_OK
+
+
+def _too_deep(args) -> str:
+    logs = [args.log, *(args.compare or [])]
+    return (f"{' or '.join(map(str, logs))}: a metadata value is JSON nested too deeply to decode "
+            "(damaged metadata)")
 
 
 def _cmd_analyze(args) -> int:

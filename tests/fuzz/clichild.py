@@ -51,12 +51,17 @@ class Outcome:
         return "escaped exception" if self.code == ESCAPED else f"exit {self.code}"
 
 
-def preload(*modules: str) -> None:
-    """Import the CLI and `modules` (e.g. "cosim.run") here, once, so no forked child pays for them."""
-    import importlib
+def preload(*commands: list[str]) -> None:
+    """Run each of `commands` (CLI argv lists, on valid input) here, once, output discarded, so that
+    what they import and cache lazily (python-control, Matplotlib's fonts) no forked child pays for."""
+    import contextlib
 
-    for name in ("cosim.cli", *modules):
-        importlib.import_module(name)
+    from cosim.cli import main
+
+    with open(os.devnull, "w") as null, contextlib.redirect_stdout(null), contextlib.redirect_stderr(null):
+        for argv in commands:
+            if main(argv) != 0:
+                raise RuntimeError(f"preloading: scara-cosim {' '.join(argv)} failed")
 
 
 def _child(argv: list[str], cwd: Path, tmpdir: Path, out: Path, err: Path, timeout: int, max_vm: int) -> None:

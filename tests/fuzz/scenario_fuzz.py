@@ -386,7 +386,11 @@ def fuzz(cases: int, seed: int = DEFAULT_SEED, fmu_dir: Path | None = None, only
     """Run `cases` cases (or only case `only`); every case in a fresh folder, removed after."""
     build.build_all(fmu_dir)   # both FMI versions before any case: fmi_version=3 must not build in a case
     names = parameter_names(fmu_dir)
-    clichild.preload("cosim.run", "cosim.analysis.loop", "cosim.export.ssp", "cosim.record.reader")
+    with tempfile.TemporaryDirectory() as warm:
+        fmus = ["--fmu-dir", str(fmu_dir)] if fmu_dir else []
+        clichild.preload(["run", "positioning-kinematic", "--set", f"stop_time={STOP_TIME}", "--quiet", "--out",
+                          f"{warm}/warm.mcap", *fmus], ["analyze", "positioning-kinematic", *fmus],
+                         ["export", "positioning-kinematic", "--ssp", f"{warm}/warm.ssp", *fmus])
     result = ScenarioFuzzResult(seed, 0)
     start = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="scenario-fuzz-") as top:
