@@ -18,6 +18,10 @@ from cosim.run import RunOptions, run_scenario
 from cosim.system.scenario import load_scenario
 from logedit import rewrite
 
+sys.path.insert(0, str(Path(__file__).parent / "fuzz"))
+import clichild  # noqa: E402
+import log_fuzz  # noqa: E402
+
 REPO = Path(__file__).resolve().parents[1]
 NOWHERE = Path("/nonexistent")   # errors before any FMU is built
 
@@ -98,8 +102,9 @@ def _step_zero(records):
     _set("run", "instances", "3"),                   # TypeError
     _set("parameters", "plant", "[1, 2]"),
     _set("scenario", "as_run", '{"validation": 3}'),
+    _set("parameters", "camera", "[" * 3000 + "]" * 3000),   # RecursionError in json (log fuzzer)
 ], ids=["as_run-json", "instances-json", "step-0", "stop-overflow", "instances-int", "parameters-list",
-        "validation-int"])
+        "validation-int", "parameters-nested-3000-deep"])
 @pytest.mark.parametrize("command", ["validate", pytest.param("plot", marks=pytest.mark.slow)])
 def test_damaged_metadata_never_gives_a_traceback(fmu_dir, short_log, tmp_path, change, command):
     path = _damaged(short_log, tmp_path, change)
@@ -134,3 +139,96 @@ def test_an_os_error_without_a_file_name_names_the_output(capsys, monkeypatch, t
     assert cli.main(["recover", str(tmp_path / "x.partial"), "--out", str(tmp_path / "y.mcap")]) == 1
     err = capsys.readouterr().err
     assert f"error: {tmp_path / 'y.mcap'}" in err and "No space left on device" in err and ": : " not in err
+
+
+# ---- found by the scenario fuzzer (tests/fuzz/scenario_fuzz.py) ----
+
+def _main(capsys, *argv):
+    """cli.main in-process: (exit code, stderr); the errors below come before any FMU is built."""
+    code = cli.main([*argv, "--fmu-dir", str(NOWHERE)])
+    return code, capsys.readouterr().err
+
+
+def _refused(capsys, *argv, naming):
+    code, err = _main(capsys, *argv)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err, (code, err)
+    assert naming in err, err
+    return err
+
+
+@pytest.mark.parametrize("text", ["x = " + "[" * 3000 + "]" * 3000, "x = " + "{a = " * 3000 + "1" + "}" * 3000],
+                         ids=["arrays", "inline-tables"])
+def test_a_scenario_nested_too_deeply_for_the_toml_parser(capsys, tmp_path, text):
+    path = tmp_path / "deep.toml"
+    path.write_text('extends = "positioning-kinematic"\n' + text + "\n")
+    _refused(capsys, "run", str(path), naming=f"{path}: toml: arrays or tables nested too deeply")
+
+
+def test_a_table_nested_deeper_than_any_scenario_needs(capsys, tmp_path):
+    # the parser reads a 1000-key header flat; merging extends and copying it recursed once per level
+    path = tmp_path / "deep.toml"
+    path.write_text('extends = "positioning-kinematic"\n[' + ".".join(["a"] * 1000) + "]\nx = 1\n")
+    err = _refused(capsys, "run", str(path), naming=f"{path}: a.a.a.a")
+    assert "nested more than 32 levels deep" in err
+
+
+@pytest.mark.parametrize("value", ["[" * 3000 + "]" * 3000, "[" * 40 + "]" * 40], ids=["3000", "40"])
+def test_a_set_value_nested_too_deeply(capsys, value):
+    _refused(capsys, "run", "positioning-kinematic", "--set", f"camera.noise_std={value}",
+             naming="--set: '[[[[")
+
+
+@pytest.mark.parametrize("body, override, key", [
+    ("[instances]\ncamera = 3\n", "camera.delay_frames=2", "instances.camera: expected a table"),
+    ("[instances.camera]\nparameters = 0.5\n", "camera.delay_frames=2", "instances.camera.parameters: expected a table"),
+    ("instances = 3\n", "camera.delay_frames=2", "instances: expected a table of instances"),
+    ("log = 3\n", "log.image=false", "--set log.image=false: log is not a table here"),
+], ids=["instance", "parameters", "instances", "log"])
+def test_a_set_into_something_that_is_not_a_table(capsys, tmp_path, body, override, key):
+    path = tmp_path / "odd.toml"
+    path.write_text('extends = "positioning-kinematic"\n' + body)
+    _refused(capsys, "run", str(path), "--set", override, naming=f"{path}: {key}")
+
+
+# ---- found by the log fuzzer (tests/fuzz/log_fuzz.py), left to the rewrite of cosim/record/reader.py ----
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=False, reason="reader finding: a chunk's declared uncompressed size is trusted, so a "
+                   "zstd chunk of 64 KB that inflates to 512 MiB takes 512 MiB, then its zeros are walked as "
+                   "9-byte records for minutes")
+def test_a_decompression_bomb_stays_within_the_memory_bound(short_log, tmp_path):
+    path = tmp_path / "bomb.mcap"
+    path.write_bytes(log_fuzz.bomb_log(short_log.path.read_bytes(), 512 << 20))
+    assert path.stat().st_size < 20_000 + (512 << 20) // 32768
+    work, tmp = tmp_path / "work", tmp_path / "tmp"
+    work.mkdir()
+    tmp.mkdir()
+    clichild.preload(["validate", str(short_log.path)])
+    o = clichild.run_in_child(["validate", str(path)], work, tmp, timeout=10)
+    assert o.signal is None and o.code in (1, 2), o.label
+    assert o.max_rss_mb < log_fuzz.MEMORY_BOUND_MB, o.max_rss_mb
+
+
+@pytest.fixture(scope="module")
+def passing_log(fmu_dir, tmp_path_factory) -> Path:
+    """A short log that passes validate: what damage must then make fail."""
+    scenario = load_scenario("tracking-compensated", ["stop_time=0.05", "log.foxglove=false"], fmu_dir=fmu_dir)
+    out = tmp_path_factory.mktemp("hostile") / "passing.mcap"
+    run_scenario(scenario, RunOptions(output=out))
+    return out
+
+
+@pytest.mark.xfail(strict=False, reason="reader finding: a chunk whose declared uncompressed size is wrong is "
+                   "read through mcap's own reader without a problem noted, so validate passes it")
+@pytest.mark.parametrize("declared", [lambda n: 1, lambda n: n + 1, lambda n: 1 << 40], ids=["1", "size+1", "1TiB"])
+def test_a_chunk_with_a_wrong_uncompressed_size_is_not_readable(fmu_dir, passing_log, tmp_path, declared):
+    assert _cli(fmu_dir, "validate", str(passing_log)).returncode == 0
+    data, summary = log_fuzz.split(passing_log.read_bytes())
+    i = next(k for k, (op, _) in enumerate(data) if op == log_fuzz.CHUNK)
+    body = bytearray(data[i][1])
+    body[16:24] = declared(int.from_bytes(body[16:24], "little")).to_bytes(8, "little")   # uncompressed_size
+    data[i] = (log_fuzz.CHUNK, bytes(body))
+    path = tmp_path / "size.mcap"
+    path.write_bytes(log_fuzz.layout(data, summary))
+    r = _cli(fmu_dir, "validate", str(path))
+    assert r.returncode == 1 and "readable" in r.stdout and "FAIL" in r.stdout, (r.returncode, r.stdout)

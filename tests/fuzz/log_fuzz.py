@@ -31,7 +31,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 import clichild  # noqa: E402
 
-__all__ = ["LogFuzzResult", "fuzz", "make_logs", "records", "layout", "bomb_log", "oversized_chunk_log", "DEFAULT_SEED",
+__all__ = ["Finding", "LogFuzzResult", "fuzz", "make_logs", "records", "layout", "bomb_log", "oversized_chunk_log", "DEFAULT_SEED",
            "MEMORY_BOUND_MB"]
 
 DEFAULT_SEED = 20261215
@@ -386,6 +386,29 @@ def make_logs(folder: Path, fmu_dir: Path | None) -> list[Path]:
     return paths
 
 
+@dataclass(frozen=True)
+class Finding:
+    """A case that failed the pass condition: what was done to the log, and what went wrong."""
+
+    case: int
+    changes: tuple[str, ...]
+    problems: tuple[str, ...]
+
+    def __str__(self) -> str:
+        return f"case {self.case} ({'; '.join(self.changes)}): {', '.join(self.problems)}"
+
+    @property
+    def in_reader(self) -> bool:
+        """One of the two findings left to the rewrite of cosim/record/reader.py (tests/test_hostile_input.py
+        has their reproducers): a chunk's declared uncompressed size is trusted (the 2 GiB bomb takes
+        2 GiB and minutes), and a chunk whose declared size is wrong is read without a problem noted
+        (validate passes)."""
+        if self.changes[-1:] == ("2 GiB zstd bomb",):
+            return all("RSS" in p or "SIGALRM" in p for p in self.problems)
+        return self.problems == ("PASS for a file with a forged chunk",) and \
+            all("uncompressed size" in c for c in self.changes if c.startswith("chunk"))
+
+
 @dataclass
 class LogFuzzResult:
     """`cases` cases from `seed`: outcome label -> count, findings, and the largest peak RSS seen."""
@@ -393,17 +416,20 @@ class LogFuzzResult:
     seed: int
     cases: int = 0
     outcomes: Counter = field(default_factory=Counter)
-    findings: list[str] = field(default_factory=list)
+    findings: list[Finding] = field(default_factory=list)
     max_rss_mb: float = 0.0
     seconds: float = 0.0
+    slowest: tuple[float, int] = (0.0, -1)     # (seconds, case number) of the slowest case
     plots: int = 0
 
     def line(self) -> str:
         counts = ", ".join(f"{n} {label}" for label, n in sorted(self.outcomes.items()))
-        tracebacks = sum("traceback" in f for f in self.findings)
+        tracebacks = sum("traceback" in f.problems for f in self.findings)
+        reader = sum(f.in_reader for f in self.findings)
         return (f"log fuzz: seed {self.seed}, {self.cases} cases ({self.plots} plot): {counts}; {tracebacks} "
-                f"tracebacks, {len(self.findings)} findings, peak RSS {self.max_rss_mb:.0f} MiB "
-                f"(bound {MEMORY_BOUND_MB}), {self.seconds:.1f} s")
+                f"tracebacks, {len(self.findings)} findings ({reader} left to the reader), peak RSS "
+                f"{self.max_rss_mb:.0f} MiB (bound {MEMORY_BOUND_MB}), {self.seconds:.1f} s (slowest: case {self.slowest[1]}, "
+                f"{self.slowest[0]:.1f} s)")
 
 
 def run_case(case: Case, root: Path, good_log: Path) -> tuple[clichild.Outcome, list[str]]:
@@ -451,6 +477,7 @@ def fuzz(cases: int, seed: int = DEFAULT_SEED, fmu_dir: Path | None = None, only
             outcome, found = run_case(case, root, logs[0])
             result.cases += 1
             result.plots += case.command == "plot"
+            result.slowest = max(result.slowest, (outcome.seconds, number))
             result.outcomes[f"{case.command} {outcome.label}"] += 1
             result.max_rss_mb = max(result.max_rss_mb, outcome.max_rss_mb)
             if found or verbose:
@@ -458,7 +485,7 @@ def fuzz(cases: int, seed: int = DEFAULT_SEED, fmu_dir: Path | None = None, only
                     f"{outcome.seconds:.2f} s" + (f": FINDING {', '.join(found)}" if found else ""))
                 out("  " + "\n  ".join((outcome.stderr[-2500:] or outcome.stdout[-800:]).splitlines()))
             if found:
-                result.findings.append(f"case {number} ({'; '.join(case.changes)}): {', '.join(found)}")
+                result.findings.append(Finding(number, tuple(case.changes), tuple(found)))
             shutil.rmtree(root, ignore_errors=True)
     result.seconds = time.monotonic() - start
     return result

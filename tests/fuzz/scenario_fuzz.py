@@ -332,13 +332,15 @@ class ScenarioFuzzResult:
     outcomes: Counter = field(default_factory=Counter)
     findings: list[str] = field(default_factory=list)
     seconds: float = 0.0
+    slowest: tuple[float, int] = (0.0, -1)     # (seconds, case number) of the slowest case
     subprocess_cases: int = 0
 
     def line(self) -> str:
         counts = ", ".join(f"{n} {label}" for label, n in sorted(self.outcomes.items()))
         tracebacks = sum("traceback" in f for f in self.findings)
         return (f"scenario fuzz: seed {self.seed}, {self.cases} cases ({self.subprocess_cases} as subprocesses): "
-                f"{counts}; {tracebacks} tracebacks, {len(self.findings)} findings, {self.seconds:.1f} s")
+                f"{counts}; {tracebacks} tracebacks, {len(self.findings)} findings, {self.seconds:.1f} s "
+                f"(slowest: case {self.slowest[1]}, {self.slowest[0]:.1f} s)")
 
 
 def parameter_names(fmu_dir: Path | None) -> dict[str, list[str]]:
@@ -400,6 +402,7 @@ def fuzz(cases: int, seed: int = DEFAULT_SEED, fmu_dir: Path | None = None, only
             outcome, found = run_case(case, root, fmu_dir)
             result.cases += 1
             result.subprocess_cases += case.subprocess
+            result.slowest = max(result.slowest, (outcome.seconds, number))
             result.outcomes[outcome.label] += 1
             if found or verbose:
                 out(f"case {number} ({'; '.join(case.changes)}): {outcome.label} in {outcome.seconds:.2f} s"
