@@ -19,7 +19,7 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-__all__ = ["read_toml", "merge", "parse_override", "parse_toml_value", "MAX_DEPTH"]
+__all__ = ["read_toml", "merge", "parse_override", "parse_toml_value", "is_file", "MAX_DEPTH"]
 
 MAX_DEPTH = 32
 """Tables and arrays nested deeper than this are refused: no scenario needs more than four, and the
@@ -29,9 +29,17 @@ Resolver = Callable[[str, Path], Path]
 """(reference, folder of the file that names it) -> the file it names; raises ScenarioError if none."""
 
 
+def is_file(path: Path) -> bool:
+    """`Path.is_file`, and False for a name the system refuses (too long, a NUL) instead of OSError."""
+    try:
+        return path.is_file()
+    except (OSError, ValueError):
+        return False
+
+
 def _next_to(ref: str, folder: Path) -> Path:
     for c in (folder / ref, folder / f"{ref}.toml", Path(ref)):
-        if c.is_file():
+        if is_file(c):
             return c.resolve()
     raise ScenarioError(ref, "extends", "no such file")
 
@@ -82,7 +90,11 @@ def _read(path: Path, resolve: Resolver, chain: tuple = ()) -> dict:
     if "extends" in data:
         if not isinstance(data["extends"], str):
             raise ScenarioError(path, "extends", "must be a scenario name or file")
-        base = _read(resolve(data["extends"], path.parent), resolve, chain + (path,))
+        try:
+            found = resolve(data["extends"], path.parent)
+        except ScenarioError as exc:   # named by the file that says extends, not by the missing one
+            raise ScenarioError(path, "extends", f"{_short(data['extends'])!r}: {exc.reason}") from None
+        base = _read(found, resolve, chain + (path,))
         base.pop("name", None)
         data = merge(base, {k: v for k, v in data.items() if k != "extends"})
     return data

@@ -190,6 +190,10 @@ def default_log_path(scenario: Scenario, logs_dir: Path = Path("logs")) -> Path:
     utc = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")
     name = template.format(name=scenario.name, utc=utc, pid=os.getpid())
     check_log_relative(name, scenario.path)
+    for part in Path(name).parts:
+        if len(os.fsencode(part)) > 255:   # NAME_MAX of Linux and macOS: the OS would refuse it, exit 1
+            raise ScenarioError(scenario.path, "output", f"{part[:40]!r}... is {len(os.fsencode(part))} bytes "
+                                "long, more than a file name may have (255): shorten the name or the template")
     logs_dir = Path(logs_dir)
     path = logs_dir / name
     root = logs_dir.resolve()

@@ -190,6 +190,42 @@ def test_a_set_into_something_that_is_not_a_table(capsys, tmp_path, body, overri
     _refused(capsys, "run", str(path), "--set", override, naming=f"{path}: {key}")
 
 
+@pytest.mark.parametrize("override, key", [
+    ("name=\udcff", "name: '\\udcff' is not UTF-8 text"),           # non-UTF-8 bytes of an argument
+    ("description=\udcff", "description: '\\udcff' is not UTF-8 text"),
+    ("name=" + "n" * 300, "output: 'nnnn"),                         # the log's file name: 300 + 33 bytes
+    ("output={name}/" + "d" * 256 + "/x.mcap", "output: 'dddd"),
+], ids=["name-not-utf8", "description-not-utf8", "name-too-long", "folder-too-long"])
+def test_a_name_no_log_can_record(fmu_dir, capsys, tmp_path, monkeypatch, override, key):
+    # the log's metadata could not encode it (UnicodeEncodeError in the MCAP writer), or the OS refused
+    # the file name (exit 1): now refused before anything runs
+    monkeypatch.chdir(tmp_path)
+    code = cli.main(["run", "positioning-kinematic", "--set", override, "--set", "stop_time=0.003", "--quiet",
+                     "--fmu-dir", str(fmu_dir)])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and key in err, (code, err)
+    assert not (tmp_path / "logs").exists() or not any((tmp_path / "logs").rglob("*.mcap*"))
+
+
+def test_a_scenario_path_that_is_not_utf8(tmp_path):
+    # a subprocess: its stderr escapes the undecodable byte (capsys's stream would not)
+    path = Path(os.fsdecode(bytes(tmp_path) + b"/\xff.toml"))
+    path.write_text('extends = "positioning-kinematic"\n')
+    r = _cli(NOWHERE, "run", str(path))
+    _one_line(r)
+    assert "\\udcff.toml: file: the path is not UTF-8 text" in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("length", [300, 5000])
+def test_a_name_too_long_for_the_file_system(capsys, tmp_path, length):
+    # Path.is_file raised OSError (File name too long): exit 1, not a user error
+    _refused(capsys, "run", "s" * length, naming="scenario: no such file or shipped scenario")
+    path = tmp_path / "long.toml"
+    path.write_text(f'extends = "{"e" * length}"\n')
+    err = _refused(capsys, "run", str(path), naming=f"{path}: extends: 'eeee")
+    assert len(err) < 1000, err
+
+
 # ---- found by the log fuzzer (tests/fuzz/log_fuzz.py), left to the rewrite of cosim/record/reader.py ----
 
 @pytest.mark.slow

@@ -124,10 +124,11 @@ def resolve_scenario(ref: str, relative_to: Path | None = None) -> Path:
         candidates += [relative_to / ref, relative_to / f"{ref}.toml"]
     candidates += [Path(ref), SCENARIO_DIR / f"{ref}.toml"]
     for c in candidates:
-        if c.is_file():
+        if config.is_file(c):
             return c.resolve()
     names = ", ".join(shipped_scenarios())
-    raise ScenarioError(ref, "scenario", f"no such file or shipped scenario (shipped: {names})")
+    shown = ref if len(ref) <= 200 else ref[:200] + "..."
+    raise ScenarioError(shown, "scenario", f"no such file or shipped scenario (shipped: {names})")
 
 
 def read_scenario_file(path: str | Path) -> dict:
@@ -187,7 +188,18 @@ def _typed(path, key, value, kind):
         raise ScenarioError(path, key, f"expected an integer, got {value!r}")
     if kind is not int and not isinstance(value, kind):
         raise ScenarioError(path, key, f"expected a {kind.__name__}, got {value!r}")
+    if kind is str and not _utf8(value):
+        raise ScenarioError(path, key, f"{value!r} is not UTF-8 text (bytes the command line could not decode)")
     return value
+
+
+def _utf8(text: str) -> bool:
+    """False for a string holding lone surrogates: non-UTF-8 bytes of an argument, which a log cannot record."""
+    try:
+        text.encode("utf-8")
+        return True
+    except UnicodeEncodeError:
+        return False
 
 
 def _check_structure(data: dict, path: Path) -> None:
@@ -387,6 +399,8 @@ def _log_settings(table: dict, steps: dict[str, int], mds: dict, whole_ns, path:
 def load_scenario(ref: str | Path, overrides: list[str] = (), fmu_dir: Path | None = None) -> Scenario:
     """Read, merge, override and check a scenario; build missing component FMUs."""
     path = resolve_scenario(str(ref))
+    if not _utf8(str(path)):
+        raise ScenarioError(path, "file", "the path is not UTF-8 text, which a log cannot record: rename the file")
     data = read_scenario_file(path)
     for text in overrides:
         _apply_override(data, text, path)

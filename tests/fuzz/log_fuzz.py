@@ -39,6 +39,7 @@ MEMORY_BOUND_MB = 300
 """Peak RSS (MiB) a validate or plot child may reach; a forked child starts at its parent's RSS
 (the package, NumPy and Matplotlib imported: about 150 MiB), and a 0.2 s log adds a few MiB."""
 PLOT_EVERY = 10
+SUBPROCESS_EVERY = 25         # one case in this many runs through a real interpreter
 MAGIC = b"\x89MCAP0\r\n"
 HEADER, FOOTER, SCHEMA, CHANNEL, MESSAGE, CHUNK, MESSAGE_INDEX, CHUNK_INDEX = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x07, 0x08
 STATISTICS, METADATA, METADATA_INDEX, SUMMARY_OFFSET, DATA_END = 0x0B, 0x0C, 0x0D, 0x0E, 0x0F
@@ -190,6 +191,7 @@ class Case:
     compare: bool                  # validate --compare an undamaged log
     timeout: int = 60              # s, the child's time limit
     chunk_damaged: bool = False    # a chunk's CRC, sizes, compression or records were forged
+    subprocess: bool = False       # through a real `python -m cosim`, not a forked child
 
 
     @property
@@ -361,7 +363,8 @@ def make_case(number: int, seed: int, bases: list[bytes]) -> Case:
     if rng.random() < 0.4:
         content, what = _raw_damage(rng, content)
         changes.append(what)
-    return Case(number, content, changes, True, run_record, command, rng.random() < 0.1, chunk_damaged=chunk_damaged)
+    return Case(number, content, changes, True, run_record, command, rng.random() < 0.1, chunk_damaged=chunk_damaged,
+                subprocess=number % SUBPROCESS_EVERY == SUBPROCESS_EVERY - 2)
 
 
 def make_logs(folder: Path, fmu_dir: Path | None) -> list[Path]:
@@ -421,12 +424,14 @@ class LogFuzzResult:
     seconds: float = 0.0
     slowest: tuple[float, int] = (0.0, -1)     # (seconds, case number) of the slowest case
     plots: int = 0
+    subprocess_cases: int = 0
 
     def line(self) -> str:
         counts = ", ".join(f"{n} {label}" for label, n in sorted(self.outcomes.items()))
         tracebacks = sum("traceback" in f.problems for f in self.findings)
         reader = sum(f.in_reader for f in self.findings)
-        return (f"log fuzz: seed {self.seed}, {self.cases} cases ({self.plots} plot): {counts}; {tracebacks} "
+        return (f"log fuzz: seed {self.seed}, {self.cases} cases ({self.plots} plot, {self.subprocess_cases} as "
+                f"subprocesses): {counts}; {tracebacks} "
                 f"tracebacks, {len(self.findings)} findings ({reader} left to the reader), peak RSS "
                 f"{self.max_rss_mb:.0f} MiB (bound {MEMORY_BOUND_MB}), {self.seconds:.1f} s (slowest: case {self.slowest[1]}, "
                 f"{self.slowest[0]:.1f} s)")
@@ -446,7 +451,8 @@ def run_case(case: Case, root: Path, good_log: Path) -> tuple[clichild.Outcome, 
         argv += ["--compare", str(good_log)]
     if case.command == "plot":
         argv += ["--out", str(work / "figures"), "--dpi", "30", "--max-points", "200"]
-    outcome = clichild.run_in_child(argv, work, tmp, timeout=case.timeout)
+    runner = clichild.run_subprocess if case.subprocess else clichild.run_in_child
+    outcome = runner(argv, work, tmp, timeout=case.timeout)
     found = clichild.problems(outcome)
     if outcome.max_rss_mb > MEMORY_BOUND_MB:
         found.append(f"peak RSS {outcome.max_rss_mb:.0f} MiB over {MEMORY_BOUND_MB}")
@@ -477,6 +483,7 @@ def fuzz(cases: int, seed: int = DEFAULT_SEED, fmu_dir: Path | None = None, only
             outcome, found = run_case(case, root, logs[0])
             result.cases += 1
             result.plots += case.command == "plot"
+            result.subprocess_cases += case.subprocess
             result.slowest = max(result.slowest, (outcome.seconds, number))
             result.outcomes[f"{case.command} {outcome.label}"] += 1
             result.max_rss_mb = max(result.max_rss_mb, outcome.max_rss_mb)

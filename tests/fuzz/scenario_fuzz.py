@@ -66,6 +66,9 @@ VALID_SETS = ["algorithm=jacobi", "algorithm=gauss-seidel", "fmi_version=3", "fm
               "plant.tool_start=[0.6, 0.2, 0.4]", "base_step=0.001", "validation.tracking.enabled=false",
               "validation.extra.check=rms_error", "description=x", "camera.step=0.002", "visual_controller.step=0.002"]
 """Overrides a scenario can take: the runs must then succeed or fail cleanly, not only be refused."""
+NAME_SETS = ["name=\udcff", "name=" + "n" * 300, "output=" + "o" * 300 + ".mcap", "output=\udcff.mcap",
+             "description=\udcff", "name=" + "é" * 130, "output={name}/" + "d" * 256 + "/x.mcap"]
+"""Overrides that make the log's name or metadata unwritable: non-UTF-8 bytes of an argument, too long."""
 LOG_KEYS = ["foxglove", "image", "display_step", "scene_step", "image_step"]
 
 
@@ -310,8 +313,8 @@ def make_case(number: int, seed: int, names: dict[str, list[str]], outside: str)
     files = {"scenario.toml": text}
     if data.get("extends") == "base":
         files["base.toml"] = b'extends = "scenario"\nstop_time = 0.003\n'
-    sets = [rng.choice(VALID_SETS) if rng.random() < 0.6 else f"{_set_key(rng, names)}={_set_value(rng, outside)}"
-            for _ in range(rng.choice([0, 0, 1, 2, 3, 5]))]
+    sets = [rng.choice(VALID_SETS) if rng.random() < 0.6 else rng.choice(NAME_SETS) if rng.random() < 0.1 else
+            f"{_set_key(rng, names)}={_set_value(rng, outside)}" for _ in range(rng.choice([0, 0, 1, 2, 3, 5]))]
     if rng.random() < 0.05:
         sets.append(rng.choice(["novalue", "=", "", "=1"]))
     command = rng.choices(["run", "analyze", "export"], weights=[14, 3, 2])[0]
