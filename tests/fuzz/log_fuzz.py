@@ -178,6 +178,31 @@ CRAFTED_TIMEOUT = 10
 """s: the crafted cases' time limit (a bomb's inflated zeros take minutes to walk as records)."""
 
 
+RUN_SYSTEM = ("instances", "connections", "start_ns", "stop_ns", "base_step_ns", "epoch_ns", "algorithm")
+"""The run record's keys that say what system ran: damage to any of them is damage to the run."""
+
+
+def run_record_intact(content: bytes, original: bytes) -> bool:
+    """Whether `content` holds, anywhere, a well-formed metadata record named 'run' whose RUN_SYSTEM values
+    are the `original` record's (found by its bytes, so offsets left stale do not hide it)."""
+    want = read_metadata(original[9:])[1]
+    tag = _string(b"run")
+    at = content.find(tag)
+    while at >= 0:
+        head = at - 9
+        if head >= 0 and content[head] == METADATA:
+            length = struct.unpack_from("<Q", content, head + 1)[0]
+            try:
+                name, values = read_metadata(content[at:at + length])
+            except (struct.error, UnicodeDecodeError):
+                name, values = "", {}
+            if name == "run" and head + 9 + length <= len(content) and \
+                    all(values.get(k) == want.get(k) for k in RUN_SYSTEM):
+                return True
+        at = content.find(tag, at + 1)
+    return False
+
+
 # ---- cases ----
 
 @dataclass
@@ -196,8 +221,9 @@ class Case:
 
     @property
     def run_kept(self) -> bool:
-        """The damaged file still holds the base log's run record byte for byte."""
-        return self.content is not None and self.run_record in self.content
+        """The damaged file still holds a run record with the base log's system: its instances, connections
+        and times (a changed git commit or creation time leaves the run what it was)."""
+        return self.content is not None and run_record_intact(self.content, self.run_record)
 
 
 def _damage_json(rng: random.Random, text: str) -> str:
@@ -459,7 +485,7 @@ def run_case(case: Case, root: Path, good_log: Path) -> tuple[clichild.Outcome, 
     if not case.is_log and outcome.code != 2:
         found.append(f"not a log, yet {outcome.label}")
     if case.command == "validate" and outcome.code == 0 and not case.run_kept:
-        found.append("PASS for a file that lost its run record")
+        found.append("PASS for a file that lost its run record (or what it says of the system)")
     if case.command == "validate" and outcome.code == 0 and case.chunk_damaged:
         found.append("PASS for a file with a forged chunk")
     if list(tmp.iterdir()):
