@@ -5,8 +5,10 @@ start for each costs half a second, a fork of a process that has imported the pa
 milliseconds. The child gets its own working folder, ``TMPDIR``, stdout and stderr (files, wrapped
 as Python wraps a real process's: stdout strict UTF-8, stderr backslashreplace), a time limit
 (SIGALRM, default action: the child dies) and an address-space limit; an exception escaping
-``main`` is printed with its traceback and the child exits 1, as ``python -m cosim`` would.
-The parent reads the child's resource usage from `os.wait4`, so each case has its own peak RSS.
+``main`` is printed with its traceback, as ``python -m cosim`` would, and the child exits
+`ESCAPED` (not 1, so that the parent tells it from a failed run). `run_subprocess` runs the same
+command through a real interpreter, for a sample of the cases. The parent reads each child's
+resource usage from `os.wait4`, so each case has its own peak RSS.
 
 Linux only (fork, ru_maxrss in KiB).
 """

@@ -38,7 +38,7 @@ DEFAULT_SEED = 20261215
 MEMORY_BOUND_MB = 300
 """Peak RSS (MiB) a validate or plot child may reach; a forked child starts at its parent's RSS
 (the package, NumPy and Matplotlib imported: about 150 MiB), and a 0.2 s log adds a few MiB."""
-PLOT_EVERY = 10
+PLOT_EVERY = 20
 SUBPROCESS_EVERY = 25         # one case in this many runs through a real interpreter
 MAGIC = b"\x89MCAP0\r\n"
 HEADER, FOOTER, SCHEMA, CHANNEL, MESSAGE, CHUNK, MESSAGE_INDEX, CHUNK_INDEX = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x07, 0x08

@@ -300,9 +300,7 @@ def make_case(number: int, seed: int, names: dict[str, list[str]], outside: str)
     shipped = sorted(p for p in SCENARIO_DIR.glob("*.toml"))
     source = rng.choice(shipped)
     data = tomllib.loads(source.read_text())
-    data["stop_time"] = float(STOP_TIME)
-    if "extends" in data:
-        data["extends"] = data["extends"]   # shipped bases resolve by name from any folder
+    data["stop_time"] = float(STOP_TIME)   # its extends names a shipped base: found by name from any folder
     changes = [f"from {source.name}"]
     for _ in range(rng.choice([0, 0, 0, 1, 1, 2, 3])):
         changes.append(_mutate_tree(rng, data, names, outside))
