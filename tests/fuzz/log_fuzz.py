@@ -182,25 +182,24 @@ RUN_SYSTEM = ("instances", "connections", "start_ns", "stop_ns", "base_step_ns",
 """The run record's keys that say what system ran: damage to any of them is damage to the run."""
 
 
-def run_record_intact(content: bytes, original: bytes) -> bool:
-    """Whether `content` holds, anywhere, a well-formed metadata record named 'run' whose RUN_SYSTEM values
-    are the `original` record's (found by its bytes, so offsets left stale do not hide it)."""
-    want = read_metadata(original[9:])[1]
-    tag = _string(b"run")
+def run_records(content: bytes) -> list[dict[str, str]]:
+    """The values of every well-formed metadata record named 'run' anywhere in `content` (found by
+    their bytes, so offsets left stale do not hide one)."""
+    tag, out = _string(b"run"), []
     at = content.find(tag)
     while at >= 0:
         head = at - 9
         if head >= 0 and content[head] == METADATA:
             length = struct.unpack_from("<Q", content, head + 1)[0]
-            try:
-                name, values = read_metadata(content[at:at + length])
-            except (struct.error, UnicodeDecodeError):
-                name, values = "", {}
-            if name == "run" and head + 9 + length <= len(content) and \
-                    all(values.get(k) == want.get(k) for k in RUN_SYSTEM):
-                return True
+            if at + length <= len(content):
+                try:
+                    name, values = read_metadata(content[at:at + length])
+                    if name == "run":
+                        out.append(values)
+                except (struct.error, UnicodeDecodeError):
+                    pass
         at = content.find(tag, at + 1)
-    return False
+    return out
 
 
 # ---- cases ----
@@ -223,7 +222,14 @@ class Case:
     def run_kept(self) -> bool:
         """The damaged file still holds a run record with the base log's system: its instances, connections
         and times (a changed git commit or creation time leaves the run what it was)."""
-        return self.content is not None and run_record_intact(self.content, self.run_record)
+        want = read_metadata(self.run_record[9:])[1]
+        return self.content is not None and any(all(r.get(k) == want.get(k) for k in RUN_SYSTEM)
+                                                for r in run_records(self.content))
+
+    @property
+    def run_lost(self) -> bool:
+        """No run record is left at all: nothing can read the file as a run."""
+        return self.content is None or not run_records(self.content)
 
 
 def _damage_json(rng: random.Random, text: str) -> str:
@@ -484,6 +490,8 @@ def run_case(case: Case, root: Path, good_log: Path) -> tuple[clichild.Outcome, 
         found.append(f"peak RSS {outcome.max_rss_mb:.0f} MiB over {MEMORY_BOUND_MB}")
     if not case.is_log and outcome.code != 2:
         found.append(f"not a log, yet {outcome.label}")
+    elif case.run_lost and outcome.code != 2 and outcome.signal is None:
+        found.append(f"no run record left, yet {outcome.label}")
     if case.command == "validate" and outcome.code == 0 and not case.run_kept:
         found.append("PASS for a file that lost its run record (or what it says of the system)")
     if case.command == "validate" and outcome.code == 0 and case.chunk_damaged:
