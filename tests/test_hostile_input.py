@@ -226,7 +226,17 @@ def test_a_name_too_long_for_the_file_system(capsys, tmp_path, length):
     assert len(err) < 1000, err
 
 
-# ---- found by the log fuzzer (tests/fuzz/log_fuzz.py), left to the rewrite of cosim/record/reader.py ----
+# ---- found by the log fuzzer (tests/fuzz/log_fuzz.py) ----
+
+def test_a_set_on_a_recorded_rule_that_is_not_a_table(fmu_dir, short_log, tmp_path):
+    # rules_for assigned into the recorded rule: TypeError: 'int' object does not support item assignment
+    path = _damaged(short_log, tmp_path, _set("scenario", "as_run", '{"validation": {"x": 3}}'))
+    r = _cli(fmu_dir, "validate", str(path), "--set", "x.y=1")
+    _one_line(r)
+    assert "--set x.y=1: rule 'x' is not a table here (3)" in r.stderr
+
+
+# ---- found by the log fuzzer, left to the rewrite of cosim/record/reader.py ----
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=False, reason="reader finding: a chunk's declared uncompressed size is trusted, so a "

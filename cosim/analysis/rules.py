@@ -97,7 +97,9 @@ def rules_for(log: Log, files=(), overrides=()) -> dict[str, dict]:
             raise RuleError(str(exc)) from None
         if len(keys) != 2:
             raise RuleError(f"--set {text}: expected RULE.PARAMETER=VALUE")
-        rules.setdefault(keys[0], {})[keys[1]] = value
+        if not isinstance(rules.setdefault(keys[0], {}), dict):   # a damaged log's recorded rule
+            raise RuleError(f"--set {text}: rule {keys[0]!r} is not a table here ({rules[keys[0]]!r:.40})")
+        rules[keys[0]] = {**rules[keys[0]], keys[1]: value}
     return check_rules(rules)
 
 

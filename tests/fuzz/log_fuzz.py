@@ -213,6 +213,7 @@ class Case:
     run_record: bytes              # the base log's 'run' metadata record, as written
     command: str                   # validate or plot
     compare: bool                  # validate --compare an undamaged log
+    rule_sets: tuple[str, ...] = ()  # validate --set RULE.PARAM=VALUE (none switches a rule off)
     timeout: int = 60              # s, the child's time limit
     chunk_damaged: bool = False    # a chunk's CRC, sizes, compression or records were forged
     subprocess: bool = False       # through a real `python -m cosim`, not a forked child
@@ -354,6 +355,11 @@ def _not_a_log(rng: random.Random, base: bytes) -> tuple[bytes | None, str]:
              "an empty MCAP")][op]
 
 
+RULE_SETS = ["tracking.max_px=2", "x.check=rms_error", "camera_delay.noise_sigmas=8", "x.y=1", "readable.x=1",
+             "tracking.max_px=nan", "complete=1", "a.b.c=1", "fields.enabled=3"]
+"""Rule overrides for `validate --set`: on the log's recorded rules, which damage may have made odd."""
+
+
 def make_case(number: int, seed: int, bases: list[bytes]) -> Case:
     """Case `number` of seed `seed`, the same on every machine."""
     rng = random.Random(f"{seed}:{number}")
@@ -395,8 +401,9 @@ def make_case(number: int, seed: int, bases: list[bytes]) -> Case:
     if rng.random() < 0.4:
         content, what = _raw_damage(rng, content)
         changes.append(what)
-    return Case(number, content, changes, True, run_record, command, rng.random() < 0.1, chunk_damaged=chunk_damaged,
-                subprocess=number % SUBPROCESS_EVERY == SUBPROCESS_EVERY - 2)
+    rule_sets = tuple(rng.sample(RULE_SETS, rng.choice([1, 2]))) if rng.random() < 0.15 else ()
+    return Case(number, content, changes, True, run_record, command, rng.random() < 0.1, rule_sets,
+                chunk_damaged=chunk_damaged, subprocess=number % SUBPROCESS_EVERY == SUBPROCESS_EVERY - 2)
 
 
 def make_logs(folder: Path, fmu_dir: Path | None) -> list[Path]:
@@ -481,6 +488,8 @@ def run_case(case: Case, root: Path, good_log: Path) -> tuple[clichild.Outcome, 
     argv = [case.command, str(log)]
     if case.compare:
         argv += ["--compare", str(good_log)]
+    for text in case.rule_sets:
+        argv += ["--set", text]
     if case.command == "plot":
         argv += ["--out", str(work / "figures"), "--dpi", "30", "--max-points", "200"]
     runner = clichild.run_subprocess if case.subprocess else clichild.run_in_child
