@@ -31,7 +31,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 import clichild  # noqa: E402
 
-__all__ = ["Finding", "LogFuzzResult", "fuzz", "make_logs", "records", "layout", "bomb_log", "oversized_chunk_log", "DEFAULT_SEED",
+__all__ = ["Finding", "LogFuzzResult", "fuzz", "make_logs", "records", "layout", "bomb_log", "oversized_chunk_log",
+           "DEFAULT_SEED",
            "MEMORY_BOUND_MB"]
 
 DEFAULT_SEED = 20261215
@@ -41,7 +42,8 @@ MEMORY_BOUND_MB = 300
 PLOT_EVERY = 20
 SUBPROCESS_EVERY = 25         # one case in this many runs through a real interpreter
 MAGIC = b"\x89MCAP0\r\n"
-HEADER, FOOTER, SCHEMA, CHANNEL, MESSAGE, CHUNK, MESSAGE_INDEX, CHUNK_INDEX = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x07, 0x08
+HEADER, FOOTER, SCHEMA, CHANNEL, MESSAGE, CHUNK, MESSAGE_INDEX = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x07
+CHUNK_INDEX = 0x08
 STATISTICS, METADATA, METADATA_INDEX, SUMMARY_OFFSET, DATA_END = 0x0B, 0x0C, 0x0D, 0x0E, 0x0F
 GIB = 1 << 30
 
@@ -73,7 +75,8 @@ def _read_string(body: bytes, pos: int) -> tuple[bytes, int]:
 
 def chunk_body(start_ns: int, end_ns: int, size: int, crc: int, compression: bytes, payload: bytes) -> bytes:
     """A Chunk record's body: message times, uncompressed size and CRC, compression, compressed records."""
-    return struct.pack("<QQQI", start_ns, end_ns, size, crc) + _string(compression) + struct.pack("<Q", len(payload)) + payload
+    return (struct.pack("<QQQI", start_ns, end_ns, size, crc) + _string(compression)
+            + struct.pack("<Q", len(payload)) + payload)
 
 
 def _chunk_index(offset: int, body: bytes) -> bytes:
@@ -244,9 +247,17 @@ def _damage_json(rng: random.Random, text: str) -> str:
 
 def _edit_metadata(rng: random.Random, data, summary) -> str:
     """One metadata record changed: a value's JSON damaged, a key or the whole record removed or renamed."""
-    meta = [i for i, (op, _) in enumerate(data) if op == METADATA]
-    i = rng.choice(meta)
-    name, values = read_metadata(data[i][1])
+    meta = []
+    for i, (op, body) in enumerate(data):
+        if op != METADATA:
+            continue
+        try:
+            meta.append((i, *read_metadata(body)))
+        except (struct.error, UnicodeDecodeError):   # made unreadable by an earlier change
+            pass
+    if not meta:
+        return "no readable metadata record"
+    i, name, values = rng.choice(meta)
     op = rng.randrange(5)
     if op == 0:
         del data[i]
@@ -371,7 +382,8 @@ def make_case(number: int, seed: int, bases: list[bytes]) -> Case:
     command = "plot" if number % PLOT_EVERY == PLOT_EVERY - 1 else "validate"
     if number in CRAFTED:
         what, craft = CRAFTED[number]
-        return Case(number, craft(base), changes + [what], True, run_record, command, False, CRAFTED_TIMEOUT)
+        return Case(number, craft(base), changes + [what], True, run_record, command, False,
+                    timeout=CRAFTED_TIMEOUT)
     if rng.randrange(20) == 0:
         content, what = _not_a_log(rng, base)
         return Case(number, content, [what], False, run_record, command, False)
@@ -472,8 +484,8 @@ class LogFuzzResult:
         return (f"log fuzz: seed {self.seed}, {self.cases} cases ({self.plots} plot, {self.subprocess_cases} as "
                 f"subprocesses): {counts}; {tracebacks} "
                 f"tracebacks, {len(self.findings)} findings ({reader} left to the reader), peak RSS "
-                f"{self.max_rss_mb:.0f} MiB (bound {MEMORY_BOUND_MB}), {self.seconds:.1f} s (slowest: case {self.slowest[1]}, "
-                f"{self.slowest[0]:.1f} s)")
+                f"{self.max_rss_mb:.0f} MiB (bound {MEMORY_BOUND_MB}), {self.seconds:.1f} s "
+                f"(slowest: case {self.slowest[1]}, {self.slowest[0]:.1f} s)")
 
 
 def run_case(case: Case, root: Path, good_log: Path) -> tuple[clichild.Outcome, list[str]]:

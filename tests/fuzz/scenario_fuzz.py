@@ -205,7 +205,8 @@ def _mutate_tree(rng: random.Random, data: dict, names: dict[str, list[str]], ou
     if isinstance(rules, dict):
         rule = rules.setdefault(rng.choice(["tracking", "complete", "nope", "x"]), {})
         if isinstance(rule, dict):
-            rule[rng.choice(["check", "enabled", "max_px", "window_s", "nope", "description"])] = _odd_value(rng, outside)
+            key = rng.choice(["check", "enabled", "max_px", "window_s", "nope", "description"])
+            rule[key] = _odd_value(rng, outside)
     return "validation rule"
 
 
@@ -215,7 +216,8 @@ def _mutate_bytes(rng: random.Random, text: bytes) -> tuple[bytes, str]:
     lines = text.split(b"\n")
     if op == 0:
         at = rng.randrange(len(text) + 1)
-        return text[:at] + rng.choice([b"\xff", b"\xc3", b"\xed\xa0\x80", b"\xfe\xff", b"\x80\x80"]) + text[at:], "non-UTF-8"
+        bad = rng.choice([b"\xff", b"\xc3", b"\xed\xa0\x80", b"\xfe\xff", b"\x80\x80"])
+        return text[:at] + bad + text[at:], "non-UTF-8"
     if op == 1:
         at = rng.randrange(len(text) + 1)
         return text[:at], f"truncated at {at}"
@@ -265,7 +267,8 @@ def _set_key(rng: random.Random, names: dict[str, list[str]]) -> str:
     if k == 2:
         return f"log.{rng.choice(LOG_KEYS + ['nope'])}"
     if k == 3:
-        return f"validation.{rng.choice(['tracking', 'complete', 'x'])}.{rng.choice(['check', 'enabled', 'max_px', 'y'])}"
+        rule, param = rng.choice(["tracking", "complete", "x"]), rng.choice(["check", "enabled", "max_px", "y"])
+        return f"validation.{rule}.{param}"
     if k == 4:
         return rng.choice(["a.b.c.d", ".", "..", "plant.", ".step", "plant..step", "instances.plant.step",
                            "validation", "validation.x", "log", "log.a.b", "nope.step", "\udcff", "plant.step.x"])
