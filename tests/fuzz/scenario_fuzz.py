@@ -285,6 +285,7 @@ class Case:
     changes: list[str]
     subprocess: bool
     trap: bool                    # logs/trap is a symlink to the outside folder
+    closed_loop: bool = False     # export also --fmu (a second or so: one export in four)
 
     def argv(self, work: Path) -> list[str]:
         args = [self.command, str(work / "scenario.toml")]
@@ -293,7 +294,7 @@ class Case:
         if self.command == "run":
             args += ["--quiet"]
         elif self.command == "export":
-            args += ["--ssp", "logs/out.ssp"]
+            args += ["--ssp", "logs/out.ssp"] + (["--fmu", "logs/out.fmu"] if self.closed_loop else [])
         return args
 
 
@@ -324,7 +325,7 @@ def make_case(number: int, seed: int, names: dict[str, list[str]], outside: str)
         sets.append("stop_time=" + (STOP_TIME if rng.random() < 0.9 else
                                     rng.choice(["0", "-1", "nan", "inf", "1e300", "x", "[1]", "true", "5e-324"])))
     return Case(number, command, files, sets, changes, number % SUBPROCESS_EVERY == SUBPROCESS_EVERY - 1,
-                trap=rng.random() < 0.2)
+                trap=rng.random() < 0.2, closed_loop=command == "export" and rng.random() < 0.25)
 
 
 @dataclass
@@ -396,7 +397,8 @@ def fuzz(cases: int, seed: int = DEFAULT_SEED, fmu_dir: Path | None = None, only
         fmus = ["--fmu-dir", str(fmu_dir)] if fmu_dir else []
         clichild.preload(["run", "positioning-kinematic", "--set", f"stop_time={STOP_TIME}", "--quiet", "--out",
                           f"{warm}/warm.mcap", *fmus], ["analyze", "positioning-kinematic", *fmus],
-                         ["export", "positioning-kinematic", "--ssp", f"{warm}/warm.ssp", *fmus])
+                         ["export", "positioning-kinematic", "--ssp", f"{warm}/warm.ssp", "--fmu",
+                          f"{warm}/warm.fmu", *fmus])
     result = ScenarioFuzzResult(seed, 0)
     start = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="scenario-fuzz-") as top:
