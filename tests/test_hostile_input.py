@@ -240,16 +240,16 @@ def test_a_set_on_a_recorded_rule_that_is_not_a_table(fmu_dir, short_log, tmp_pa
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=False, reason="reader finding: a chunk's declared uncompressed size is trusted, so a "
-                   "zstd chunk of 64 KB that inflates to 512 MiB takes 512 MiB, then its zeros are walked as "
+                   "zstd chunk of 16 KB that inflates to 512 MiB takes 512 MiB, then its zeros are walked as "
                    "9-byte records for minutes")
-def test_a_decompression_bomb_stays_within_the_memory_bound(short_log, tmp_path):
+def test_a_decompression_bomb_stays_within_the_memory_bound(passing_log, tmp_path):
     path = tmp_path / "bomb.mcap"
-    path.write_bytes(log_fuzz.bomb_log(short_log.path.read_bytes(), 512 << 20))
+    path.write_bytes(log_fuzz.bomb_log(passing_log.read_bytes(), 512 << 20))
     assert path.stat().st_size < 20_000 + (512 << 20) // 32768
     work, tmp = tmp_path / "work", tmp_path / "tmp"
     work.mkdir()
     tmp.mkdir()
-    clichild.preload(["validate", str(short_log.path)])
+    clichild.preload(["validate", str(passing_log)])
     o = clichild.run_in_child(["validate", str(path)], work, tmp, timeout=10)
     assert o.signal is None and o.code in (1, 2), o.label
     assert o.max_rss_mb < log_fuzz.MEMORY_BOUND_MB, o.max_rss_mb
