@@ -124,10 +124,11 @@ def resolve_scenario(ref: str, relative_to: Path | None = None) -> Path:
         candidates += [relative_to / ref, relative_to / f"{ref}.toml"]
     candidates += [Path(ref), SCENARIO_DIR / f"{ref}.toml"]
     for c in candidates:
-        if c.is_file():
+        if config.is_file(c):
             return c.resolve()
     names = ", ".join(shipped_scenarios())
-    raise ScenarioError(ref, "scenario", f"no such file or shipped scenario (shipped: {names})")
+    shown = ref if len(ref) <= 200 else ref[:200] + "..."
+    raise ScenarioError(shown, "scenario", f"no such file or shipped scenario (shipped: {names})")
 
 
 def read_scenario_file(path: str | Path) -> dict:
@@ -141,8 +142,16 @@ def _apply_override(data: dict, text: str, path: Path) -> None:
     except ValueError as exc:
         raise ScenarioError(path, "--set", str(exc)) from None
     instances = data.get("instances", {})
+    if not isinstance(instances, dict):
+        if len(keys) == 1 or keys[0] in ("log", "validation"):
+            instances = {}
+        else:
+            raise ScenarioError(path, "instances", f"expected a table of instances, got {instances!r:.60} "
+                                f"(for --set {text})")
     if len(keys) == 2 and keys[0] == "log" and "log" not in instances:
-        data.setdefault("log", {})[keys[1]] = value
+        if not isinstance(data.setdefault("log", {}), dict):
+            raise ScenarioError(path, f"--set {text}", "log is not a table here")
+        data["log"][keys[1]] = value
     elif len(keys) == 1:
         if keys[0] not in TOP_KEYS or keys[0] in ("instances", "connections", "extends"):
             raise ScenarioError(path, f"--set {text}", f"{keys[0]!r} is not a top-level scenario key")
@@ -154,10 +163,15 @@ def _apply_override(data: dict, text: str, path: Path) -> None:
         rules[keys[1]][keys[2]] = value
     elif len(keys) == 2 and keys[0] in instances:
         inst = instances[keys[0]]
+        if not isinstance(inst, dict):
+            raise ScenarioError(path, f"instances.{keys[0]}", f"expected a table, got {inst!r:.60} (for --set {text})")
         if keys[1] in INSTANCE_KEYS and keys[1] != "parameters":
             inst[keys[1]] = value
+        elif not isinstance(inst.setdefault("parameters", {}), dict):
+            raise ScenarioError(path, f"instances.{keys[0]}.parameters",
+                                f"expected a table, got {inst['parameters']!r:.60} (for --set {text})")
         else:
-            inst.setdefault("parameters", {})[keys[1]] = value
+            inst["parameters"][keys[1]] = value
     else:
         known = ", ".join(instances)
         raise ScenarioError(path, f"--set {text}",
@@ -174,7 +188,18 @@ def _typed(path, key, value, kind):
         raise ScenarioError(path, key, f"expected an integer, got {value!r}")
     if kind is not int and not isinstance(value, kind):
         raise ScenarioError(path, key, f"expected a {kind.__name__}, got {value!r}")
+    if kind is str and not _utf8(value):
+        raise ScenarioError(path, key, f"{value!r} is not UTF-8 text (bytes the command line could not decode)")
     return value
+
+
+def _utf8(text: str) -> bool:
+    """False for a string holding lone surrogates: non-UTF-8 bytes of an argument, which a log cannot record."""
+    try:
+        text.encode("utf-8")
+        return True
+    except UnicodeEncodeError:
+        return False
 
 
 def _check_structure(data: dict, path: Path) -> None:
@@ -374,6 +399,8 @@ def _log_settings(table: dict, steps: dict[str, int], mds: dict, whole_ns, path:
 def load_scenario(ref: str | Path, overrides: list[str] = (), fmu_dir: Path | None = None) -> Scenario:
     """Read, merge, override and check a scenario; build missing component FMUs."""
     path = resolve_scenario(str(ref))
+    if not _utf8(str(path)):
+        raise ScenarioError(path, "file", "the path is not UTF-8 text, which a log cannot record: rename the file")
     data = read_scenario_file(path)
     for text in overrides:
         _apply_override(data, text, path)
