@@ -62,7 +62,10 @@ def test_an_unknown_log_category_is_refused(any_fmu_paths):
 
 
 def test_camera_reports_the_start_of_clamping(any_fmu_paths):
-    params = {"clip": True, "p": [0.5, -0.15, 0.4]}
+    # clipping applies to what the camera measures: on the article's endless image plane (with a real
+    # field of view a mark outside the image is not measured, so nothing is clamped)
+    params = {"clip": True, "field_of_view": parameter_enum("camera", "field_of_view").UNBOUNDED,
+              "p": [0.5, -0.15, 0.4]}
     with FMUInstance(any_fmu_paths["Camera"], initialize=False) as fmu:
         fmu.fmu.setDebugLogging(True, [])
         fmu.initialize(params)

@@ -1,6 +1,9 @@
 """The shipped layout's fixed plot scales fit what the shipped scenarios log: the velocity-error plot's
 y range holds every compensated scenario's q'~ after the start-up transient (the first 0.2 s), with
-room to spare, and not the transient itself (which would flatten the rest: it reaches 16-205)."""
+room to spare, and not the transient itself (which would flatten the rest: it reaches 16-205).
+
+realistic-faults is left out: its lost frames, occlusions and outliers kick q'~ off any scale that
+suits the fault-free motion (to about 17 rad/s), and seeing those kicks leave the plot is the point."""
 
 import json
 import re
@@ -10,11 +13,13 @@ import numpy as np
 import pytest
 
 from cosim.record.reader import read_log
-from cosim.run import RunOptions, run_scenario
 from cosim.system.scenario import load_scenario, shipped_scenarios
 
 TRANSIENT_S = 0.2
-COMPENSATED = [n for n in shipped_scenarios() if "compensator" in load_scenario(n).data["instances"]]
+WITH_COMPENSATOR = [n for n in shipped_scenarios() if "compensator" in load_scenario(n).data["instances"]]
+SENSOR_FAULTS = ["realistic-faults"]
+COMPENSATED = [n for n in WITH_COMPENSATOR if n not in SENSOR_FAULTS]
+STARTS_ON_THE_PATH = ["tracking-compensated-converging"]   # no start-up transient to keep off the scale
 
 
 def _velocity_plot():
@@ -22,23 +27,34 @@ def _velocity_plot():
     return layout["configById"]["Plot!velocity"]
 
 
+def _velocity_error(paper_logs, name):
+    """(t in s, q'~ of the joints the plot draws in rad/s) of a shipped scenario's full-length log."""
+    cfg = _velocity_plot()
+    log = read_log(paper_logs[name].summary.log_path)
+    joints = [int(re.fullmatch(r"/compensator\.q_dot_err\[(\d)\]", p["value"]).group(1)) for p in cfg["paths"]]
+    return log.times_s("compensator"), log.channel("compensator").array("q_dot_err")[:, joints]
+
+
 def test_the_shipped_scenarios_with_a_compensator_are_known():
-    assert COMPENSATED == ["realistic-200fps", "tracking-compensated"]
+    assert set(WITH_COMPENSATOR) == {"realistic-200fps", "realistic-faults", "tracking-compensated",
+                                     "tracking-compensated-converging"}
 
 
 @pytest.mark.parametrize("name", COMPENSATED)
-def test_the_velocity_error_plot_holds_the_motion_after_the_transient(fmu_dir, tmp_path, name):
+def test_the_velocity_error_plot_holds_the_motion_after_the_transient(paper_logs, name):
     cfg = _velocity_plot()
     low, high = cfg["minYValue"], cfg["maxYValue"]
     assert f"+-{high:g}" in cfg["lichtblickPanelTitle"] and low == -high
-    log = read_log(run_scenario(load_scenario(name, ["log.image=false"], fmu_dir=fmu_dir),
-                                RunOptions(output=tmp_path / f"{name}.mcap")).log_path)
-    t = log.times_s("compensator")
-    joints = [int(re.fullmatch(r"/compensator\.q_dot_err\[(\d)\]", p["value"]).group(1)) for p in cfg["paths"]]
-    err = log.channel("compensator").array("q_dot_err")[:, joints]
+    t, err = _velocity_error(paper_logs, name)
     after = err[t >= TRANSIENT_S]
-    # every value after the transient on the scale, and the largest at least half of it (not lost in it)
     assert low < after.min() and after.max() < high, (after.min(), after.max())
-    assert np.abs(after).max() > high / 2, np.abs(after).max()
-    # the transient off it
-    assert np.abs(err[t < TRANSIENT_S]).max() > 5 * high
+    if name not in STARTS_ON_THE_PATH:   # the article's start, 0.36 m off the spiral: its transient off the scale
+        assert np.abs(err[t < TRANSIENT_S]).max() > 5 * high
+
+
+def test_the_velocity_error_scale_is_not_loose(paper_logs):
+    """Some scenario's motion after the transient uses at least half of the scale (not lost in it)."""
+    high = _velocity_plot()["maxYValue"]
+    largest = max(np.abs(_velocity_error(paper_logs, n)[1][_velocity_error(paper_logs, n)[0] >= TRANSIENT_S]).max()
+                  for n in COMPENSATED)
+    assert largest > high / 2, largest

@@ -287,4 +287,4 @@ def test_relative_links_resolve(page):
 def test_model_page_keeps_the_section_numbers():
     """Other files cite "docs/model.md section N": the numbering must stay as it is."""
     headings = re.findall(r"^#{2,3} (\d+(?:\.\d+)?)\.? ", (ROOT / "docs" / "model.md").read_text(), flags=re.M)
-    assert headings == ["1", "1.1", "2", "3", "4", "5", "6"]
+    assert headings == ["1", "1.1", "2", "2.1", "3", "4", "5", "6"]
