@@ -1,12 +1,26 @@
-"""The log reader's fast path (cosim.record.reader.iter_chunk_messages) reads what mcap's reader reads,
-and leaves every file it does not expect to mcap's reader, which reports the damage as before."""
+"""The log reader (cosim.record.reader) gives, as columns, what mcap's own reader and json give message by
+message; decodes only the channels asked for; reads a damaged file up to its first damaged chunk; and
+refuses a chunk declaring more than the cap without allocating it."""
 
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
 import pytest
+import zstandard
 from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
 
 import cosim.record.reader as reader
+from cosim.record import mcap_scan
 from cosim.run import RunOptions, run_scenario
 from cosim.system.scenario import load_scenario
+from logread import read_log as read_with_mcap
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +38,7 @@ def _as_mcap_reads_it(path):
                 for _, _, m in make_reader(f, validate_crcs=True).iter_messages(log_time_order=False)]
 
 
-def test_fast_path_yields_what_mcap_yields(small_log):
+def test_iter_chunk_messages_yields_what_mcap_yields(small_log):
     with open(small_log, "rb") as f:
         summary = make_reader(f).get_summary()
         assert len(summary.chunk_indexes) > 20
@@ -32,24 +46,277 @@ def test_fast_path_yields_what_mcap_yields(small_log):
     assert fast == _as_mcap_reads_it(small_log) and len(fast) > 1000
 
 
-def _fields(log):
-    return ({t: (c.log_times, c.messages, c.schema, c.schema_name) for t, c in log.channels.items()},
-            log.metadata, log.summary_counts, log.problems)
+def _chunks(path):
+    """(records, message index bytes) of every chunk, through the reader's bounded loader."""
+    with open(path, "rb") as f:
+        units = mcap_scan.units_from_index(path, make_reader(f).get_summary().chunk_indexes, path.stat().st_size)
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        return [mcap_scan.load_unit(fd, u, True) for u in units]
+    finally:
+        os.close(fd)
 
 
-@pytest.mark.parametrize("damage", ["none", "chunk byte", "chunk cut"])
-def test_read_log_is_the_same_with_or_without_the_fast_path(small_log, tmp_path, monkeypatch, damage):
-    data = bytearray(small_log.read_bytes())
-    with open(small_log, "rb") as f:
-        index = make_reader(f).get_summary().chunk_indexes[5]
-    if damage == "chunk byte":   # inside a chunk's compressed records: its CRC no longer matches
+def _same_found(a, b):
+    assert a.keys() == b.keys()
+    for cid in a:
+        for name in ("times", "starts", "ends"):
+            assert np.array_equal(getattr(a[cid], name), getattr(b[cid], name)), (cid, name)
+
+
+def test_the_message_index_is_used_only_as_the_records_confirm_it(small_log):
+    chunks = _chunks(small_log)
+    for records, index in chunks:
+        _same_found(mcap_scan.locate_messages(records, index), mcap_scan.walk_records(records))
+    # a message index pointing one record off, or naming another channel: the walk decides
+    records, index = chunks[3]
+    for at, delta in ((15 + 8, 1), (9, 1)):     # an entry's offset; the index record's channel id
+        bad = bytearray(index)
+        bad[at] = (bad[at] + delta) % 256
+        _same_found(mcap_scan.locate_messages(records, bytes(bad)), mcap_scan.walk_records(records))
+
+
+def test_columns_are_what_json_gives_message_by_message(small_log):
+    ref = read_with_mcap(small_log)
+    log = reader.read_log(small_log)
+    assert set(log.channels) == {t for t, m in ref["messages"].items() if m}
+    assert log.summary_counts == ref["counts"] and log.problems == []
+    for topic, messages in ref["messages"].items():
+        ch = log.channels[topic]
+        assert ch.log_times == [t for t, _ in messages] and len(ch) == len(messages)
+        assert ch.schema == ref["schemas"][topic]
+        for key in messages[0][1]:
+            try:
+                expected = np.array([m[key] for _, m in messages], dtype=float)
+            except (ValueError, TypeError) as exc:       # a string, a nested object: the same error
+                with pytest.raises(type(exc)):
+                    ch.array(key)
+                continue
+            assert np.array_equal(ch.array(key), expected, equal_nan=True), (topic, key)
+        assert ch.fields == tuple(messages[0][1]) and ch.messages == [m for _, m in messages]
+    assert log.metadata == ref["metadata"]
+    with pytest.raises(KeyError):
+        log.channel("plant").array("no_such_field")
+
+
+def test_only_the_channels_asked_for_are_decoded(small_log, monkeypatch):
+    decoded = []
+    real = reader.decode_batch
+    monkeypatch.setattr(reader, "decode_batch", lambda parts: decoded.append(len(parts)) or real(parts))
+    log = reader.read_log(small_log)
+    log.load(["plant", "camera"])
+    n_plant, n_camera = len(log.channel("plant")), len(log.channel("camera"))
+    assert sum(decoded) == n_plant + n_camera and len(log.channels["/camera/image"]) > 0
+    log.channel("plant").array("q")
+    assert sum(decoded) == n_plant + n_camera        # decoded once, in the first pass
+    log.channel("target").array("x_d")               # asked for later: a pass of its own, that channel only
+    assert sum(decoded) == n_plant + n_camera + len(log.channel("target"))
+
+
+def _damaged_copy(path, tmp_path, at_chunk, how):
+    data = bytearray(path.read_bytes())
+    with open(path, "rb") as f:
+        index = make_reader(f).get_summary().chunk_indexes[at_chunk]
+    if how == "chunk byte":    # inside the compressed records
         data[index.chunk_start_offset + index.chunk_length - 10] ^= 0xFF
-    elif damage == "chunk cut":  # the chunk claims more records than it holds
+    elif how == "crc field":   # the records decompress, but their CRC is not the recorded one
+        data[index.chunk_start_offset + 9 + 24] ^= 0xFF
+    elif how == "chunk cut":   # the chunk claims more records than it holds
         del data[index.chunk_start_offset + index.chunk_length - 10:index.chunk_start_offset + index.chunk_length]
-    path = tmp_path / "x.mcap"
-    path.write_bytes(bytes(data))
-    fast = reader.read_log(path)
-    monkeypatch.setattr(reader, "_read_chunks_fast", lambda *a: False)
-    slow = reader.read_log(path)
-    assert _fields(fast) == _fields(slow)
-    assert bool(fast.problems) == (damage != "none")
+    out = tmp_path / "x.mcap"
+    out.write_bytes(bytes(data))
+    return out, index
+
+
+def _messages_before(path, offset):
+    """{topic: log times} of the messages in the chunks before file offset `offset`, read by mcap."""
+    out = {}
+    with open(path, "rb") as f:
+        r = make_reader(f)
+        summary = r.get_summary()
+        keep = {c.chunk_start_offset for c in summary.chunk_indexes if c.chunk_start_offset < offset}
+        for cid, _, log_time, _, _ in _records_of_chunks(f, summary, keep):
+            out.setdefault(summary.channels[cid].topic, []).append(log_time)
+    return out
+
+
+def _records_of_chunks(f, summary, offsets):
+    """Messages of the chunks at `offsets`, parsed by mcap's record classes from the file's bytes."""
+    import io
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import breakup_chunk
+    for c in summary.chunk_indexes:
+        if c.chunk_start_offset not in offsets:
+            continue
+        f.seek(c.chunk_start_offset + 9)
+        chunk = Chunk.read(ReadDataStream(io.BytesIO(f.read(c.chunk_length - 9))))
+        for record in breakup_chunk(chunk, validate_crc=True):
+            if isinstance(record, Message):
+                yield record.channel_id, record.sequence, record.log_time, record.publish_time, record.data
+
+
+@pytest.mark.parametrize("damage", ["chunk byte", "crc field", "chunk cut"])
+def test_a_damaged_chunk_ends_the_read_there(small_log, tmp_path, damage):
+    path, index = _damaged_copy(small_log, tmp_path, 5, damage)
+    whole = _messages_before(small_log, index.chunk_start_offset)
+    log = reader.read_log(path)
+    assert {t: c.log_times for t, c in log.channels.items()} == whole
+    assert log.problems and any(str(index.chunk_start_offset) in p or "record by record" in p for p in log.problems)
+
+
+def test_crcs_unchecked_by_a_figure_pass_are_checked_when_problems_are_asked_for(small_log, tmp_path):
+    path, index = _damaged_copy(small_log, tmp_path, 5, "crc field")
+    log = reader.read_log(path)
+    log.load(["plant"], check_crcs=False)
+    full = len(log.channel("plant"))
+    assert full == len(reader.read_log(small_log).channel("plant"))
+    assert any("CRC" in p for p in log.problems)             # the CRC pass runs now, and cuts the channels
+    checked = reader.read_log(path)
+    assert len(log.channel("plant")) == len(checked.channel("plant")) < full
+    assert np.array_equal(log.channel("plant").array("q"), checked.channel("plant").array("q"))
+    assert len(log.channel("plant").array("q")) == len(log.channel("plant"))
+
+
+def test_a_torn_file_is_read_record_by_record_as_far_as_it_goes(small_log, tmp_path):
+    data = small_log.read_bytes()
+    torn = tmp_path / "torn.mcap.partial"
+    torn.write_bytes(data[:len(data) // 2])
+    log = reader.read_log(torn)
+    whole = reader.read_log(small_log)
+    assert log.summary_counts is None and log.problems and log.metadata["run"] == whole.metadata["run"]
+    plant = log.channel("plant")
+    assert 0 < len(plant) < len(whole.channel("plant"))
+    assert np.array_equal(plant.array("q"), whole.channel("plant").array("q")[:len(plant)])
+    assert plant.schema == whole.channel("plant").schema
+
+
+def _write_small_mcap(path, messages, chunk_size=1024, metadata=None):
+    with open(path, "wb") as f:
+        w = Writer(f, compression=CompressionType.ZSTD, chunk_size=chunk_size)
+        w.start(profile="test", library="test_reader")
+        sid = w.register_schema(name="s", encoding="jsonschema", data=b'{"type": "object"}')
+        cid = w.register_channel(topic="/a", message_encoding="json", schema_id=sid)
+        for k, data in enumerate(messages):
+            w.add_message(cid, log_time=1000 * (k + 1), publish_time=1000 * (k + 1), data=data, sequence=k)
+        w.add_metadata("run", metadata or {"instances": "[]"})
+        w.finish()
+    return path
+
+
+def test_a_message_that_is_not_json_is_left_out_and_named(tmp_path):
+    good = [json.dumps({"t": k * 1e-6, "v": [k, 2 * k]}).encode() for k in range(200)]
+    data = good[:50] + [b'{"t": 1, "v": [1,'] + good[50:120] + [b"[1, 2]"] + good[120:]
+    log = reader.read_log(_write_small_mcap(tmp_path / "j.mcap", data))
+    log.load(["a"])                        # decoded in the first pass: its length is that of the JSON messages
+    ch = log.channel("a")
+    assert len(ch) == 200 and ch.times_ns[50] == 52_000 and ch.times_ns[120] == 123_000
+    assert np.array_equal(ch.array("v"), np.array([[k, 2 * k] for k in range(200)], dtype=float))
+    assert [p.split(" is ")[0] for p in log.problems] == ["/a: message at 51000 ns", "/a: message at 122000 ns"]
+
+
+def test_a_field_a_message_lacks_is_a_key_error_and_a_ragged_one_a_value_error(tmp_path):
+    data = [json.dumps({"t": k, "v": [k] * (2 if k != 700 else 3), **({"w": 1} if k != 900 else {})}).encode()
+            for k in range(1000)]
+    ch = reader.read_log(_write_small_mcap(tmp_path / "r.mcap", data)).channel("a")
+    assert np.array_equal(ch.array("t"), np.arange(1000.0))
+    with pytest.raises(KeyError):
+        ch.array("w")
+    with pytest.raises(ValueError):
+        ch.array("v")
+    assert ch.field_counts() == {3: 0, 2: 900}
+
+
+# -- the decompression-bomb cap -------------------------------------------------------------------
+
+def _bomb_chunk(claimed: int) -> bytes:
+    """A zstd frame of `claimed` zero bytes (it says so in its header): ~32 bytes per MiB compressed."""
+    c = zstandard.ZstdCompressor(level=1, write_content_size=True).compressobj(size=claimed)
+    out = bytearray()
+    block = bytes(4 << 20)
+    for _ in range(claimed // len(block)):
+        out += c.compress(block)
+    return bytes(out + c.flush())
+
+
+def _bomb_mcap(path, claimed=2 << 30, summary=True):
+    """A log with the `run` metadata record and one zstd chunk claiming `claimed` bytes uncompressed."""
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Metadata, MetadataIndex, Schema,
+                              Statistics)
+    b = RecordBuilder()
+    b.write(mcap_scan.MAGIC)
+    Header(profile="scara-cosim", library="bomb").write(b)
+    meta_offset = b.count
+    Metadata(name="run", metadata={"instances": "[]"}).write(b)
+    meta_length = b.count - meta_offset
+    schema, channel = Schema(id=1, name="s", encoding="jsonschema", data=b"{}"), \
+        Channel(id=1, schema_id=1, topic="/a", message_encoding="json", metadata={})
+    schema.write(b)
+    channel.write(b)
+    chunk_offset = b.count
+    data = _bomb_chunk(claimed)
+    Chunk(compression="zstd", data=data, message_start_time=0, message_end_time=0, uncompressed_crc=0,
+          uncompressed_size=claimed).write(b)
+    chunk_length = b.count - chunk_offset
+    DataEnd(data_section_crc=0).write(b)
+    summary_start = b.count
+    if summary:
+        schema.write(b)
+        channel.write(b)
+        Statistics(message_count=1, schema_count=1, channel_count=1, attachment_count=0, metadata_count=1,
+                   chunk_count=1, message_start_time=0, message_end_time=0, channel_message_counts={1: 1}).write(b)
+        ChunkIndex(message_start_time=0, message_end_time=0, chunk_start_offset=chunk_offset,
+                   chunk_length=chunk_length, message_index_offsets={}, message_index_length=0, compression="zstd",
+                   compressed_size=len(data), uncompressed_size=claimed).write(b)
+        MetadataIndex(offset=meta_offset, length=meta_length, name="run").write(b)
+    Footer(summary_start=summary_start if summary else 0, summary_offset_start=0, summary_crc=0).write(b)
+    b.write(mcap_scan.MAGIC)
+    path.write_bytes(b.end())
+    return path, chunk_offset
+
+
+@pytest.mark.parametrize("summary", [True, False], ids=["indexed", "no-summary"])
+def test_a_chunk_above_the_cap_is_refused_without_allocating_it(tmp_path, summary):
+    path, offset = _bomb_mcap(tmp_path / "bomb.mcap", summary=summary)
+    assert path.stat().st_size < 100_000
+    with pytest.raises(reader.ChunkTooLarge, match=rf"{path}: chunk at offset {offset} declares 2147483648 bytes"):
+        reader.read_log(path)
+    for command in ("validate", "plot"):
+        args = [sys.executable, "-m", "cosim", command, str(path)] + (["--out", str(tmp_path / "f")]
+                                                                       if command == "plot" else [])
+        p = subprocess.Popen(args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             env={**os.environ, "PYTHONPATH": str(REPO)})
+        _, status, usage = os.wait4(p.pid, 0)
+        err = p.stderr.read().decode()
+        p.stdout.close()
+        p.stderr.close()
+        assert os.waitstatus_to_exitcode(status) == 2, err
+        assert len(err.strip().splitlines()) == 1 and str(path) in err and f"offset {offset}" in err, err
+        assert usage.ru_maxrss < 100 * 1024, usage.ru_maxrss      # KiB (an idle interpreter is ~45 MB): no 2 GiB
+
+
+def test_the_cap_is_above_every_chunk_the_writer_makes(small_log):
+    with open(small_log, "rb") as f:
+        sizes = [c.uncompressed_size for c in make_reader(f).get_summary().chunk_indexes]
+    # the writer flushes a chunk every 1,000 messages: a 60 s log's largest (with camera images) is ~1.5 MB
+    assert max(sizes) * 16 < reader.MAX_CHUNK_BYTES
+
+
+def test_a_frame_holding_more_than_its_chunk_declares_is_damage_not_an_allocation():
+    frame = _bomb_chunk(64 << 20)
+    with pytest.raises(mcap_scan.Damage, match="holds 67108864 bytes, the chunk declares 1024"):
+        mcap_scan._decompress("zstd", frame, 1024)
+    unknown = zstandard.ZstdCompressor().compressobj()
+    stream = unknown.compress(bytes(1 << 20)) + unknown.flush()
+    with pytest.raises(zstandard.ZstdError):
+        mcap_scan._decompress("zstd", stream, 1024)
+
+
+def test_a_record_claiming_more_than_the_file_holds_is_read_as_short(tmp_path):
+    path = tmp_path / "f.bin"
+    path.write_bytes(b"x" * 100)
+    with open(path, "rb") as f:
+        bounded = mcap_scan.Bounded(f, 100)
+        f.seek(90)
+        assert bounded.read(1 << 40) == b"x" * 10

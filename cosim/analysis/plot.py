@@ -71,6 +71,14 @@ def decimate(t: np.ndarray, y: np.ndarray, max_points: int = 4000) -> tuple[np.n
     return t[idx], y[idx]
 
 
+def _load_drawn(logs: list[Log]) -> None:
+    """Decode the channels the figures draw (controller, plant, target, compensator) in one pass per log.
+    Figures do not judge integrity: the chunks' CRCs are left to `validate`."""
+    for log in logs:
+        roles = log.roles
+        log.load([roles.visual_controller, roles.plant, roles.target, roles.compensator], check_crcs=False)
+
+
 def _pyplot():
     import matplotlib
     matplotlib.use("Agg")
@@ -280,7 +288,7 @@ def _velocity_error(log: Log) -> tuple[np.ndarray, np.ndarray] | None:
     if not _has(log, plant):
         return None
     t, ch = log.times_s(plant), log.channel(plant)
-    if "q_dot_ref" in ch.messages[0]:
+    if "q_dot_ref" in ch.fields:
         return t, ch.array("q_dot") - ch.array("q_dot_ref")
     if _has(log, vc):
         tv, qd = log.times_s(vc), log.channel(vc).array("q_dot_d")
@@ -403,6 +411,7 @@ def joints_figure(log: Log, f: _Figures) -> Path:
 def log_figures(log: Log, out: Path, options: FigureOptions | None = None) -> list[Path]:
     """Every figure that applies to `log`, written into the folder `out`."""
     out.mkdir(parents=True, exist_ok=True)
+    _load_drawn([log])
     f = _Figures(out, options or FigureOptions())
     paths = [features_figure(log, f), error_figure(log, f), vision_estimates_figure(log, f),
              image_plane_figure(log, f)]
@@ -423,8 +432,9 @@ def compare_figures(logs: list[Log], out: Path, options: FigureOptions | None = 
     """Several logs overlaid in the same panels as the per-log figures (the paper's figs. 3-10 show
     the kinematic, dynamic and compensated cases together): features, error norm, vision estimates,
     image plane, tool path, and where available velocity error norm and robot estimates."""
-    plt = _pyplot()
     out.mkdir(parents=True, exist_ok=True)
+    _load_drawn(logs)
+    plt = _pyplot()
     f = _Figures(out, options or FigureOptions())
     vcs = [_controller(log) for log in logs]
     colors = _colors(len(logs))

@@ -18,7 +18,7 @@ limits they were held to.
 
 from __future__ import annotations
 
-from ..errors import RuleError
+from ..errors import LogError, RuleError
 from ..record.reader import Log
 from .checks import CHECKS, Skip, settling_metrics
 from .report import Finding, Measurement, Report, Result
@@ -32,6 +32,11 @@ def validate_log(log: Log, rules: dict, compare: list[Log] = ()) -> Report:
     """Run every enabled rule of `rules` (already checked by check_rules) on `log`."""
     report = Report(str(log.path), log.name, log.outcome)
     ctx = {"compare": list(compare)}
+    # the rules read every instance's channel: decode them all in one pass over the file, which
+    # checks the CRCs too; of a compared log only the controller's (compare_rms)
+    _load(log, lambda: [i["name"] for i in log.instances], check_crcs=True)
+    for other in ctx["compare"]:
+        _load(other, lambda: [other.roles.visual_controller], check_crcs=False)
     for name, rule in rules.items():
         if not rule.get("enabled", True):
             continue
@@ -42,13 +47,22 @@ def validate_log(log: Log, rules: dict, compare: list[Log] = ()) -> Report:
             finding = Finding(name, kind, _verdict(result), result.measurements, result.detail)
         except Skip as why:
             finding = Finding(name, kind, "skip", [], str(why))
-        except RuleError:
+        except (RuleError, LogError):      # a malformed rule; a file refused (a chunk above the cap)
             raise
         # the log lacks what the rule needs, or its metadata is damaged (bad JSON, a step of 0 ns, ...)
         except (KeyError, ValueError, IndexError, TypeError, ZeroDivisionError, OverflowError, AttributeError) as exc:
             finding = Finding(name, kind, "fail", [], f"cannot evaluate: {type(exc).__name__}: {exc}")
         report.findings.append(finding)
     return report
+
+
+def _load(log: Log, names, check_crcs: bool) -> None:
+    """log.load(names()), unless its metadata is too damaged to name them: each rule then says so."""
+    try:
+        wanted = [n for n in names() if isinstance(n, str)]
+    except (KeyError, ValueError, IndexError, TypeError, AttributeError):
+        return
+    log.load(wanted, check_crcs=check_crcs)
 
 
 def _verdict(result: Result) -> str:

@@ -1,73 +1,398 @@
-"""Read a run's MCAP log back into arrays: what validation, figures and analysis start from.
+"""Read a run's MCAP log back as NumPy columns: what validation, figures and analysis start from.
 
 Only the file is read, never the scenario or the FMUs: a log written by this
 runner, or by another tool with the same channels and metadata, is all that is
 needed. A damaged file is read as far as it goes and the damage is recorded in
 `Log.problems` instead of raising, so that validation can report it.
+
+`read_log` reads the summary and the metadata only. The messages are read when
+first asked for, chunk by chunk (`cosim.record.mcap_scan`: every declared length
+checked, chunks above `MAX_CHUNK_BYTES` refused), in one pass that takes every
+channel's log times and decodes the JSON of only the channels asked for, into one
+column per field (`cosim.record.columns`): a channel nobody asks for (the camera
+image, /tf, /scene) is never decoded, and memory grows with the channels decoded,
+not with the messages read. `Log.load` names the channels to decode in the first
+pass; a channel asked for later costs a pass over the chunks that hold it.
+
+The channels of a file are read up to its first damaged chunk (a record that is not
+what it claims, data that cannot be decompressed to its declared size, a CRC
+mismatch): that chunk and the later ones are left out, and the damage is a problem.
 """
 
 from __future__ import annotations
 
+import gc
 import json
+import os
 import struct
-import zlib
-from dataclasses import dataclass, field
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from functools import cached_property
+from itertools import islice
 from pathlib import Path
 
 import numpy as np
-import zstandard
 from mcap.reader import make_reader
-from mcap.records import Channel as ChannelRecord, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
 
 from ..errors import LogError
 from ..roles import Roles, find_roles
 from ..system.system import NS_PER_S
+from . import mcap_scan as scan
+from .columns import Columns, decode_batch
+from .mcap_scan import MAX_CHUNK_BYTES, ChunkTooLarge
 
-try:
-    from orjson import loads as _loads
-except ImportError:  # pragma: no cover
-    _loads = json.loads
+__all__ = ["Channel", "StoredChannel", "Log", "LogError", "ChunkTooLarge", "MAX_CHUNK_BYTES", "read_log",
+           "read_run_log", "iter_chunk_messages"]
 
-__all__ = ["Channel", "Log", "LogError", "read_log", "read_run_log", "iter_chunk_messages"]
-
+_WORKERS = max(1, min(4, os.cpu_count() or 1))   # threads reading, decompressing and checking chunks
+_AHEAD = 2 * _WORKERS                            # chunks in flight: bounds the memory of a pass
 
 
-@dataclass
 class Channel:
-    """One topic's messages in log order: integer-ns log times and decoded JSON bodies."""
+    """One topic's messages in log order, held in memory: integer-ns log times and decoded JSON bodies.
 
-    topic: str
-    schema: dict | None
-    schema_name: str = ""
-    log_times: list[int] = field(default_factory=list)
-    messages: list[dict] = field(default_factory=list)
+    What a log edited in memory is made of (tests/logedit.py); a log read from a file has
+    `StoredChannel`s, which answer the same questions from columns."""
+
+    def __init__(self, topic: str, schema: dict | None, schema_name: str = "", log_times=None, messages=None):
+        self.topic, self.schema, self.schema_name = topic, schema, schema_name
+        self.log_times: list[int] = list(log_times or [])
+        self.messages: list[dict] = list(messages or [])
+        self._arrays: dict[str, np.ndarray] = {}
 
     @cached_property
     def times_ns(self) -> np.ndarray:
+        """Log times (int64 ns)."""
         return np.array(self.log_times, dtype=np.int64)
 
     def array(self, name: str) -> np.ndarray:
         """Field `name` of every message as an array (n,) or (n, k); KeyError if a message lacks it.
 
         Computed once per field (checks ask for the same signals many times); do not modify it."""
-        cache = self.__dict__.setdefault("_arrays", {})
-        if name not in cache:
-            cache[name] = np.array([m[name] for m in self.messages], dtype=float)
-        return cache[name]
+        if name not in self._arrays:
+            self._arrays[name] = np.array([m[name] for m in self.messages], dtype=float)
+        return self._arrays[name]
+
+    @property
+    def fields(self) -> tuple[str, ...]:
+        """The field names of the first message (() if there is none)."""
+        return tuple(self.messages[0]) if self.messages else ()
+
+    def field_counts(self) -> dict[int, int]:
+        """{number of fields: index of the first message with that many}."""
+        out: dict[int, int] = {}
+        for k, m in enumerate(self.messages):
+            out.setdefault(len(m), k)
+        return out
+
+    def iter_messages(self):
+        """The decoded messages in order."""
+        return iter(self.messages)
+
+    def message(self, k: int) -> dict:
+        return self.messages[k]
 
     def __len__(self) -> int:
         return len(self.messages)
 
 
-@dataclass
+class StoredChannel:
+    """One topic of a log file: its log times, and its fields as columns, read from the file when first
+    asked for (see the module's docstring).
+
+    Its messages are its message records; decoding leaves out those that are not JSON objects (each
+    named in the log's problems), so a channel decoded after its length was taken can shrink:
+    `Log.load` decodes in the first pass, before anything is counted."""
+
+    def __init__(self, store: "_Store", topic: str, schema: dict | None, schema_name: str):
+        self._store = store
+        self.topic, self.schema, self.schema_name = topic, schema, schema_name
+        self._raw_times: list[np.ndarray] = []     # per unit read, every message record's log time
+        self._unit_counts: dict[int, int] = {}     # unit number -> message records in it
+        self._dropped: list[int] = []              # record positions whose data is not a JSON object
+        self._times: np.ndarray | None = None
+        self._columns: Columns | None = None
+
+    @property
+    def times_ns(self) -> np.ndarray:
+        """Log times (int64 ns) of the messages (once decoded: of those that are JSON objects)."""
+        if self._times is None:
+            raw = np.concatenate(self._raw_times) if self._raw_times else np.empty(0, np.int64)
+            self._times = np.delete(raw, self._dropped) if self._dropped else raw
+            self._raw_times = [raw]
+        return self._times
+
+    @property
+    def log_times(self) -> list[int]:
+        return self.times_ns.tolist()
+
+    def _decoded(self) -> Columns:
+        if self._columns is None:
+            self._store.decode({self.topic})
+        return self._columns
+
+    def array(self, name: str) -> np.ndarray:
+        """Field `name` of every message as an array (n,) or (n, k); KeyError if a message lacks it.
+
+        Decoded once per channel (every field at once); do not modify it."""
+        return self._decoded().column(name)
+
+    @property
+    def fields(self) -> tuple[str, ...]:
+        """The field names of the first message (() if there is none)."""
+        first = self._decoded().first
+        return tuple(first) if first else ()
+
+    def field_counts(self) -> dict[int, int]:
+        """{number of fields: index of the first message with that many}."""
+        return self._decoded().field_counts
+
+    def iter_messages(self):
+        """The decoded messages in order, read chunk by chunk (for the rare look at whole messages)."""
+        self._decoded()
+        yield from self._store.iter_messages(self.topic)
+
+    def message(self, k: int) -> dict:
+        return next(islice(self.iter_messages(), k, None))
+
+    @property
+    def messages(self) -> list[dict]:
+        """Every message as a dict: memory for the whole channel; prefer `array`."""
+        return list(self.iter_messages())
+
+    def __len__(self) -> int:
+        return len(self.times_ns)
+
+    def _truncate(self, units: int) -> None:
+        """Forget what units `units` and later held (a later pass found one of them damaged)."""
+        kept = sum(n for i, n in self._unit_counts.items() if i < units)
+        raw = np.concatenate(self._raw_times) if self._raw_times else np.empty(0, np.int64)
+        self._raw_times = [raw[:kept]]
+        self._unit_counts = {i: n for i, n in self._unit_counts.items() if i < units}
+        self._dropped = [k for k in self._dropped if k < kept]
+        self._times = None
+        if self._columns is not None:
+            rows = kept - len(self._dropped)
+            self._columns.arrays = {k: v[:rows] for k, v in self._columns.arrays.items()}
+
+
+class _Store:
+    """The messages of one log file: its units (chunks) and what the passes over them found."""
+
+    def __init__(self, path: Path, units: list[scan.Unit], topics: dict[int, tuple], indexed: bool):
+        self.path = path
+        self.units = units
+        self.indexed = indexed             # False: channels are defined inside the chunks (no summary)
+        self.topics: dict[int, tuple] = {}  # channel id -> (topic, schema record (name, encoding, data) or None)
+        self.schemas: dict[int, tuple] = {}
+        for cid, (topic, schema) in topics.items():
+            self.topics[cid] = (topic, schema)
+        self.all: dict[str, StoredChannel] = {}
+        self.problems: list[str] = []
+        self.extent = len(units)           # units before the first damaged one
+        self.scanned = False
+        self.crc_checked = False
+        self.wanted: set[str] = set()
+        self.want_crc = True
+
+    # ------------------------------------------------------------------ what the passes give
+    def channels(self) -> dict[str, StoredChannel]:
+        self.scan()
+        return {t: c for t, c in self.all.items() if len(c)}
+
+    def scan(self) -> None:
+        if not self.scanned:
+            self._pass(set(self.wanted), self.want_crc, first=True)
+
+    def decode(self, topics: set[str]) -> None:
+        self.scan()
+        missing = {t for t in topics if t in self.all and self.all[t]._columns is None}
+        if missing:
+            self._pass(missing, False, first=False)
+
+    def check_crcs(self) -> None:
+        self.scan()
+        if not self.crc_checked:
+            self._pass(set(), True, first=False)
+
+    # ------------------------------------------------------------------ definitions
+    def _channel(self, cid: int) -> StoredChannel | None:
+        found = self.topics.get(cid)
+        if found is None:
+            return None
+        topic, schema = found
+        ch = self.all.get(topic)
+        if ch is None:
+            ch = self.all[topic] = StoredChannel(self, topic, _decode_schema(schema), schema[0] if schema else "")
+        return ch
+
+    def _define(self, opcode: int, body) -> None:
+        """A Schema or Channel record met inside a chunk of a file without a summary."""
+        if opcode == scan.OP_SCHEMA:
+            sid, schema = scan.parse_schema(body)
+            self.schemas.setdefault(sid, schema)
+        else:
+            cid, (topic, sid) = scan.parse_channel(body)
+            self.topics.setdefault(cid, (topic, self.schemas.get(sid)))
+
+    # ------------------------------------------------------------------ one pass
+    def _pass(self, decode: set[str], check_crc: bool, first: bool) -> None:
+        """Read the units up to the first damaged one: every channel's log times (`first`), the
+        columns of the `decode` topics, the CRCs (`check_crc`)."""
+        ids = {cid for cid, (t, _) in self.topics.items() if t in decode}
+        todo = [(i, u) for i, u in enumerate(self.units[:self.extent])
+                if first or check_crc or u.channels is None or u.channels & ids]
+        columns = {t: Columns() for t in decode}
+        seen: dict[str, int] = {}          # message records of a decoded topic met so far this pass
+        dropped: dict[str, list[int]] = {t: [] for t in decode}
+        unknown: set[int] = set()
+        gc_was = gc.isenabled()
+        gc.disable()                       # the decoded dicts hold no cycles; sweeping them is all cost
+        fd = os.open(self.path, os.O_RDONLY)
+        try:
+            with ThreadPoolExecutor(_WORKERS) as pool:
+                for (i, unit), result in _in_order(pool, fd, todo, check_crc):
+                    if isinstance(result, scan.Damage):
+                        self._damaged(i, unit, result)
+                        break
+                    records, index = result
+                    definitions = None if self.indexed else self._define
+                    try:
+                        found = scan.locate_messages(records, index, definitions)
+                    except (scan.Damage, struct.error, UnicodeDecodeError) as exc:
+                        self._damaged(i, unit, exc)
+                        break
+                    for cid, where in found.items():
+                        ch = self._channel(cid) if first else self.all.get(self.topics.get(cid, ("",))[0])
+                        if ch is None:
+                            unknown.add(cid)
+                            continue
+                        if first:
+                            ch._raw_times.append(where.times)
+                            ch._unit_counts[i] = ch._unit_counts.get(i, 0) + len(where.times)
+                        if ch.topic in columns:
+                            base = seen.get(ch.topic, 0)
+                            seen[ch.topic] = base + len(where.times)
+                            parts = [records[s:e] for s, e in zip(where.starts.tolist(), where.ends.tolist())]
+                            messages, bad = decode_batch(parts)
+                            columns[ch.topic].add(messages)
+                            for k, why in bad:
+                                dropped[ch.topic].append(base + k)
+                                self.problems.append(f"{ch.topic}: message at {int(where.times[k])} ns is {why}")
+        finally:
+            os.close(fd)
+            if gc_was:
+                gc.enable()
+        if unknown and first:
+            self.problems.append(f"messages on channel id(s) {', '.join(map(str, sorted(unknown)))}, which the "
+                                 "file does not define, are left out")
+        if first:
+            self.scanned = True
+        if check_crc:
+            self.crc_checked = True
+        for topic, cols in columns.items():
+            ch = self.all.get(topic)
+            if ch is None:
+                continue
+            cols.finish()
+            ch._columns = cols
+            if dropped[topic]:
+                ch._dropped = dropped[topic]
+                ch._times = None
+
+    def _damaged(self, i: int, unit: scan.Unit, exc: Exception) -> None:
+        what = "chunk" if unit.chunk else "records"
+        self.problems.append(f"{what} at offset {unit.offset} is damaged ({exc}); it and the "
+                             f"{len(self.units) - i - 1} after it are not read")
+        if i < self.extent:
+            self.extent = i
+            for ch in self.all.values():
+                ch._truncate(i)
+
+    def iter_messages(self, topic: str):
+        """The messages of `topic` as dicts, chunk by chunk, without the ones that are not JSON objects."""
+        ids = {cid for cid, (t, _) in self.topics.items() if t == topic}
+        fd = os.open(self.path, os.O_RDONLY)
+        try:
+            for i, unit in enumerate(self.units[:self.extent]):
+                if unit.channels is not None and not unit.channels & ids:
+                    continue
+                try:
+                    records, index = scan.load_unit(fd, unit, False)
+                    found = scan.locate_messages(records, index)
+                except scan.Damage:
+                    return
+                for cid in ids & set(found):
+                    where = found[cid]
+                    for s, e in zip(where.starts.tolist(), where.ends.tolist()):
+                        messages, _ = decode_batch([records[s:e]])
+                        yield from messages
+        finally:
+            os.close(fd)
+
+
+def _in_order(pool, fd: int, todo, check_crc: bool):
+    """(item, (records, index) or Damage) for each (number, unit) of `todo`, in order, loaded by the
+    pool's threads a few units ahead (zstd, zlib and pread let go of the GIL while they work)."""
+    it = iter(todo)
+    pending = deque((item, pool.submit(scan.load_unit, fd, item[1], check_crc)) for item in islice(it, _AHEAD))
+    while pending:
+        item, future = pending.popleft()
+        nxt = next(it, None)
+        if nxt is not None:
+            pending.append((nxt, pool.submit(scan.load_unit, fd, nxt[1], check_crc)))
+        try:
+            yield item, future.result()
+        except scan.Damage as exc:
+            for _, f in pending:
+                f.cancel()
+            yield item, exc
+            return
+
+
 class Log:
-    path: Path
-    channels: dict[str, Channel]
-    metadata: dict[str, dict[str, str]]
-    summary_counts: dict[str, int] | None      # from the summary section; None if it is missing
-    problems: list[str]                        # damage found while reading
+    """A run's log: metadata, the summary's message counts, the channels (by topic) and the damage found.
+
+    Built by `read_log` from a file (channels read when first asked for), or in memory from
+    `Channel`s (``Log(path, channels, metadata, summary_counts, problems)``)."""
+
+    def __init__(self, path, channels: dict | None, metadata: dict[str, dict[str, str]],
+                 summary_counts: dict[str, int] | None, problems: list[str], store: _Store | None = None):
+        self.path = Path(path)
+        self._channels = channels
+        self.metadata = metadata
+        self.summary_counts = summary_counts        # from the summary section; None if it is missing
+        self._problems = problems
+        self._store = store
+
+    @property
+    def channels(self) -> dict:
+        """Topic -> channel, for every topic with at least one message read."""
+        return self._store.channels() if self._store is not None else self._channels
+
+    @property
+    def problems(self) -> list[str]:
+        """Damage found while reading (CRCs checked)."""
+        if self._store is None:
+            return self._problems
+        self._store.check_crcs()
+        return self._problems + self._store.problems
+
+    def load(self, instances, check_crcs: bool = True) -> None:
+        """Decode the channels of `instances` (names, or topics starting with "/") in the first pass over
+        the file, checking the CRCs on the way unless told not to: one pass instead of one per
+        channel. Does nothing for a log in memory, or once the first pass is done (a channel not
+        decoded then is decoded in a pass of its own when asked for)."""
+        store = self._store
+        if store is None:
+            return
+        topics = {n if n.startswith("/") else f"/{n}" for n in instances if n}
+        if store.scanned:
+            store.decode({t for t in topics if t in store.all})
+            return
+        store.wanted |= topics
+        store.want_crc = check_crcs
+        store.scan()
 
     @property
     def partial(self) -> bool:
@@ -148,139 +473,18 @@ class Log:
     def outcome(self) -> str:
         return self.metadata.get("outcome", {}).get("outcome", "unknown (no outcome record)")
 
-    def channel(self, instance: str) -> Channel | None:
+    def channel(self, instance: str):
         return self.channels.get(f"/{instance}")
 
 
 def _decode_schema(schema) -> dict | None:
-    if schema is None or schema.encoding != "jsonschema":
+    """A jsonschema record's (name, encoding, data) as a dict; None for another encoding or bad JSON."""
+    if schema is None or schema[1] != "jsonschema":
         return None
     try:
-        return json.loads(schema.data)
+        return json.loads(schema[2])
     except ValueError:
         return None
-
-
-def _add(channels, topic, schema, message, problems):
-    """Append one message; `schema` is the raw record (decoded once, with the channel)."""
-    _add_data(channels, topic, schema, message.log_time, message.data, problems)
-
-
-def _add_data(channels, topic, schema, log_time, data, problems):
-    ch = channels.get(topic)
-    if ch is None:
-        ch = channels[topic] = Channel(topic, _decode_schema(schema), schema.name if schema is not None else "")
-    try:
-        body = _loads(data)
-    except ValueError as exc:
-        problems.append(f"{topic}: message at {log_time} ns is not JSON ({exc})")
-        return
-    ch.log_times.append(log_time)
-    ch.messages.append(body)
-
-
-_CHUNK_HEAD = struct.Struct("<QQQII")   # message start and end time, uncompressed size and CRC, compression length
-_U64 = struct.Struct("<Q")
-_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
-_CHUNK, _MESSAGE = 0x06, 0x05
-
-
-def iter_chunk_messages(f, summary, validate_crcs: bool = True):
-    """(channel id, sequence, log time, publish time, data) of every message in the chunks that
-    `summary` indexes, in the order of mcap's ``iter_messages(log_time_order=False)`` (chunk by chunk
-    as indexed, records in chunk order), several times faster: records are cut out of each
-    decompressed chunk with `struct` instead of one Python object each. Raises ValueError (or
-    struct.error, KeyError) on anything it does not expect; callers then read with mcap itself."""
-    for index in summary.chunk_indexes:
-        f.seek(index.chunk_start_offset)
-        record = f.read(index.chunk_length)
-        if len(record) != index.chunk_length or record[0] != _CHUNK:
-            raise ValueError(f"no chunk record at offset {index.chunk_start_offset}")
-        end = 9 + _U64.unpack_from(record, 1)[0]
-        _, _, size, crc, name_length = _CHUNK_HEAD.unpack_from(record, 9)
-        pos = 9 + _CHUNK_HEAD.size
-        compression = record[pos:pos + name_length].decode()
-        pos += name_length
-        data_length = _U64.unpack_from(record, pos)[0]
-        pos += 8
-        if pos + data_length > end or end > len(record):
-            raise ValueError(f"chunk at offset {index.chunk_start_offset} is cut short")
-        data = record[pos:pos + data_length]
-        if compression == "zstd":
-            data = zstandard.decompress(data, size)
-        elif compression:
-            raise ValueError(f"compression {compression!r} is left to mcap")
-        if len(data) != size:
-            raise ValueError(f"chunk at offset {index.chunk_start_offset}: {len(data)} bytes, not {size}")
-        if validate_crcs and crc and zlib.crc32(data) != crc:
-            raise ValueError(f"chunk at offset {index.chunk_start_offset}: CRC mismatch")
-        pos, n = 0, len(data)
-        while pos < n:
-            opcode = data[pos]
-            start = pos + 9
-            pos = start + _U64.unpack_from(data, pos + 1)[0]
-            if pos > n:
-                raise ValueError(f"chunk at offset {index.chunk_start_offset}: a record runs past its end")
-            if opcode == _MESSAGE:
-                if pos - start < _MESSAGE_HEAD.size:
-                    raise ValueError(f"chunk at offset {index.chunk_start_offset}: a message record too short")
-                channel, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, start)
-                yield channel, sequence, log_time, publish_time, data[start + _MESSAGE_HEAD.size:pos]
-
-
-def _read_chunks_fast(f, summary, channels, problems) -> bool:
-    """The messages of an indexed file through `iter_chunk_messages`; False (nothing added) if that
-    cannot read it, and mcap's reader is to do it instead."""
-    found: dict[str, Channel] = {}
-    noted: list[str] = []
-    topics: dict[int, tuple] = {}   # channel id -> (topic, schema record), looked up as mcap does
-    try:
-        for cid, _, log_time, _, data in iter_chunk_messages(f, summary, validate_crcs=True):
-            if cid not in topics:
-                ch = summary.channels[cid]
-                topics[cid] = (ch.topic, summary.schemas[ch.schema_id] if ch.schema_id else None)
-            topic, schema = topics[cid]
-            _add_data(found, topic, schema, log_time, data, noted)
-    except (ValueError, KeyError, struct.error, zstandard.ZstdError):
-        return False
-    channels.update(found)
-    problems.extend(noted)
-    return True
-
-
-def _read_indexed(f, channels, metadata, problems):
-    reader = make_reader(f, validate_crcs=True)
-    summary = reader.get_summary()
-    counts = None
-    if summary is None:
-        problems.append("no summary section (the writer did not finish)")
-    elif summary.statistics is not None:
-        counts = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
-    if not (summary is not None and summary.chunk_indexes and _read_chunks_fast(f, summary, channels, problems)):
-        for schema, channel, message in reader.iter_messages(log_time_order=False):
-            _add(channels, channel.topic, schema, message, problems)
-    for md in reader.iter_metadata():
-        metadata[md.name] = dict(md.metadata)
-    return counts
-
-
-def _read_stream(f, channels, metadata, problems):
-    """Record by record, up to the first damaged one (a file whose writer died)."""
-    schemas, topics = {}, {}
-    try:
-        for record in StreamReader(f, skip_magic=False).records:
-            if isinstance(record, Schema):
-                schemas[record.id] = record
-            elif isinstance(record, ChannelRecord):
-                topics[record.id] = (record.topic, schemas.get(record.schema_id))
-            elif isinstance(record, Message) and record.channel_id in topics:
-                topic, schema = topics[record.channel_id]
-                _add(channels, topic, schema, record, problems)
-            elif isinstance(record, Metadata):
-                metadata[record.name] = dict(record.metadata)
-    except Exception as exc:  # the torn end of the file: keep what came before
-        problems.append(f"file ends in a damaged record after {sum(len(c) for c in channels.values())} "
-                        f"messages ({type(exc).__name__}: {exc})")
 
 
 def read_run_log(path: str | Path) -> Log:
@@ -293,25 +497,87 @@ def read_run_log(path: str | Path) -> Log:
     return log
 
 
+def _summary(f, size: int, problems: list[str]):
+    """(summary, metadata) through mcap's reader on a bounded view of the file; (None, None) if the file
+    has no usable summary (the problem noted)."""
+    try:
+        f.seek(0)
+        reader = make_reader(scan.Bounded(f, size))
+        summary = reader.get_summary()
+        if summary is None:
+            problems.append("no summary section (the writer did not finish)")
+            return None, None
+        metadata = {md.name: dict(md.metadata) for md in reader.iter_metadata()}
+        return summary, metadata
+    except ChunkTooLarge:
+        raise
+    except Exception as exc:  # a torn or damaged end of file: read it record by record instead
+        problems.append(f"indexed read failed ({type(exc).__name__}: {exc}); read record by record instead")
+        return None, None
+
+
 def read_log(path: str | Path) -> Log:
-    """Read every message and metadata record of the MCAP file at `path`."""
+    """The log at `path`: its summary and metadata read now, its messages when first asked for.
+
+    LogError if it is not an MCAP file, or if a chunk declares more than MAX_CHUNK_BYTES uncompressed
+    (`ChunkTooLarge`, naming the chunk's offset)."""
     path = Path(path)
     if not path.is_file():
         raise LogError(f"{path}: no such log file")
     problems: list[str] = []
-    channels: dict[str, Channel] = {}
-    metadata: dict[str, dict[str, str]] = {}
-    counts = None
+    size = path.stat().st_size
     with open(path, "rb") as f:
-        if f.read(8) != b"\x89MCAP0\r\n":
+        if f.read(len(scan.MAGIC)) != scan.MAGIC:
             raise LogError(f"{path}: not an MCAP file (bad magic)")
-        f.seek(0)
-        try:
-            counts = _read_indexed(f, channels, metadata, problems)
-        except Exception as exc:
-            problems.append(f"indexed read failed ({type(exc).__name__}: {exc}); read record by record instead")
-            channels.clear()
-            metadata.clear()
-            f.seek(0)
-            _read_stream(f, channels, metadata, problems)
-    return Log(path, channels, metadata, counts, problems)
+        summary, metadata = _summary(f, size, problems)
+        counts = None
+        if summary is not None and summary.statistics is not None:
+            counts = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()
+                      if c in summary.channels}
+        units = None
+        if summary is not None and summary.chunk_indexes:
+            try:
+                units = scan.units_from_index(path, summary.chunk_indexes, size)
+            except scan.Damage as exc:
+                problems.append(f"{exc}; read record by record instead")
+        if units is not None:
+            topics = {cid: (c.topic, _schema_record(summary.schemas.get(c.schema_id)))
+                      for cid, c in summary.channels.items()}
+            store = _Store(path, units, topics, indexed=True)
+        else:
+            skimmed = scan.skim(f, path, size)
+            if skimmed.damage:
+                problems.append(f"file ends in {skimmed.damage}")
+            if metadata is None:
+                metadata = skimmed.metadata
+            store = _Store(path, skimmed.units, {}, indexed=False)
+            store.schemas.update(skimmed.schemas)
+            for cid, (topic, sid) in skimmed.channels.items():
+                store.topics[cid] = (topic, skimmed.schemas.get(sid))
+    return Log(path, None, metadata, counts, problems, store)
+
+
+def _schema_record(schema) -> tuple | None:
+    return None if schema is None else (schema.name, schema.encoding, schema.data)
+
+
+def iter_chunk_messages(f, summary, validate_crcs: bool = True):
+    """(channel id, sequence, log time, publish time, data) of every message in the chunks that
+    `summary` indexes, in the order of mcap's ``iter_messages(log_time_order=False)`` (chunk by chunk
+    as indexed, records in chunk order). Raises ValueError (or struct.error, KeyError) on anything it
+    does not expect, and ChunkTooLarge for a chunk declaring more than MAX_CHUNK_BYTES."""
+    size = os.fstat(f.fileno()).st_size
+    units = scan.units_from_index(getattr(f, "name", "log"), summary.chunk_indexes, size)
+    for unit in units:
+        records, _ = scan.load_unit(f.fileno(), unit, validate_crcs)
+        pos, n = 0, len(records)
+        while pos < n:
+            opcode = records[pos]
+            start = pos + 9
+            pos = start + struct.unpack_from("<Q", records, pos + 1)[0]
+            if pos > n:
+                raise ValueError(f"chunk at offset {unit.offset}: a record runs past its end")
+            if opcode == scan.OP_MESSAGE:
+                channel, sequence, log_time, publish_time = struct.unpack_from("<HIQQ", records, start)
+                yield channel, sequence, log_time, publish_time, records[start + 22:pos]
+

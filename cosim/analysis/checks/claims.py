@@ -16,6 +16,7 @@ from ...fmu.spec import parameter_enum
 from ...record.reader import Log
 from ...roles import ROBOT_PARAMETERS
 from ..report import Measurement, Result
+from ..step_response import step_info
 from .base import (REQUIRED, REQUIRED_TEXT, Skip, camera_truth, check, controller, error_norm, require, rms,
                    source, times_s, window)
 
@@ -150,11 +151,11 @@ def check_compare_rms(log: Log, p: dict, ctx: dict) -> Result:
 
 
 def settling_metrics(log: Log, threshold: float = 0.02, min_step_px: float = 5.0) -> dict[str, dict]:
-    """control.step_info of each feature axis, normalised from its start to the desired (final) value.
+    """step_info (python-control's definitions, cosim.analysis.step_response) of each feature axis,
+    normalised from its start to the desired (final) value.
 
     Returns {axis: step_info dict} for the axes whose step is at least min_step_px.
     """
-    import control
     vc = controller(log)
     t = times_s(log, vc)
     ch = require(log, vc)
@@ -165,14 +166,14 @@ def settling_metrics(log: Log, threshold: float = 0.02, min_step_px: float = 5.0
         if abs(step) < min_step_px:
             continue
         y = (s[:, k] - s[0, k]) / step
-        out[axis] = control.step_info(y, T=t - t[0], SettlingTimeThreshold=threshold, yfinal=1.0)
+        out[axis] = step_info(y, t - t[0], final=1.0, settling_threshold=threshold)
     return out
 
 
 # threshold and min_step_px say how to measure (not what is claimed): they have defaults.
 @check("settling", max_settling_s=REQUIRED, max_overshoot_pct=REQUIRED, threshold=0.02, min_step_px=5.0)
 def check_settling(log: Log, p: dict, ctx: dict) -> Result:
-    """Per feature axis (control.step_info): settling time within max_settling_s, overshoot within max_overshoot_pct."""
+    """Per feature axis (step_info): settling time within max_settling_s, overshoot within max_overshoot_pct."""
     metrics = settling_metrics(log, p["threshold"], p["min_step_px"])
     if not metrics:
         raise Skip(f"no feature axis moves by {p['min_step_px']:g} px or more")

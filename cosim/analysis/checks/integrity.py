@@ -33,8 +33,8 @@ def check_complete(log: Log, p: dict, ctx: dict) -> Result:
     """
     run = log.metadata.get("run", {})
     start, stop = int(run.get("start_ns", 0)), int(run.get("stop_ns", 0))
-    end = int(log.metadata.get("outcome", {}).get("end_ns", max((c.log_times[-1] for c in log.channels.values()
-                                                                 if c.log_times), default=0)))
+    end = int(log.metadata.get("outcome", {}).get("end_ns", max((int(c.times_ns[-1]) for c in log.channels.values()
+                                                                 if len(c)), default=0)))
     reached = f"{log.outcome} at {(end - start) / NS_PER_S:.6g} of {(stop - start) / NS_PER_S:.6g} s"
     ok = log.outcome == "complete" and not log.partial
     detail = ""
@@ -85,8 +85,8 @@ def check_monotonic_time(log: Log, p: dict, ctx: dict) -> Result:
         if n:
             k = int(np.argmax(dt <= 0 if strict else dt < 0))
             bad.append(f"{topic}: {n} times {'not increasing' if strict else 'decreasing'} "
-                       f"(first at message {k + 1}, {ch.log_times[k]} -> {ch.log_times[k + 1]} ns)")
-        if strict and ch.messages and "t" in ch.messages[0]:
+                       f"(first at message {k + 1}, {ch.times_ns[k]} -> {ch.times_ns[k + 1]} ns)")
+        if strict and len(ch) and "t" in ch.fields:
             try:
                 t_field = np.round(ch.array("t") * NS_PER_S).astype(np.int64)
             except KeyError:
@@ -131,14 +131,15 @@ def _fields_problem(ch, props: dict, required: list) -> str | None:
         want = (len(ch), spec["minItems"]) if spec.get("type") == "array" else (len(ch),)
         if values is None or values.shape != want or not np.isfinite(values).all() \
                 or spec.get("maxItems", want[-1]) != want[-1]:
-            for k, msg in enumerate(ch.messages):
+            for k, msg in enumerate(ch.iter_messages()):
                 why = _message_problem(msg, props, required)
                 if why:
                     return f"message {k + 1}: {why}"
             return f"{key}: not {want} finite values"
-    if any(len(m) != len(props) for m in ch.messages):
-        k = next(k for k, m in enumerate(ch.messages) if len(m) != len(props))
-        return f"message {k + 1}: {_message_problem(ch.messages[k], props, required)}"
+    wrong = [k for n, k in ch.field_counts().items() if n != len(props)]
+    if wrong:
+        k = min(wrong)
+        return f"message {k + 1}: {_message_problem(ch.message(k), props, required)}"
     return None
 
 
