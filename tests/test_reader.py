@@ -102,7 +102,7 @@ def test_columns_are_what_json_gives_message_by_message(small_log):
 def test_only_the_channels_asked_for_are_decoded(small_log, monkeypatch):
     decoded = []
     real = reader.decode_batch
-    monkeypatch.setattr(reader, "decode_batch", lambda parts: decoded.append(len(parts)) or real(parts))
+    monkeypatch.setattr(reader, "decode_batch", lambda parts, *a: decoded.append(len(parts)) or real(parts, *a))
     log = reader.read_log(small_log)
     log.load(["plant", "camera"])
     n_plant, n_camera = len(log.channel("plant")), len(log.channel("camera"))

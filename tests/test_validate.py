@@ -266,6 +266,31 @@ def test_settling_metrics_agree_with_a_direct_computation(paper_logs):
     assert "d_I" not in metrics   # d_I moves by under 5 px: no step to measure
 
 
+def _step_responses(log):
+    """Normalised feature steps of a log (what the settling rule measures) and synthetic responses: an
+    overshooting rise, a step down with undershoot, one that never settles within 2 %."""
+    ch = log.channel("visual_controller")
+    t, s, s_d = ch.array("t"), ch.array("s"), ch.array("s_d")
+    out = [((s[:, k] - s[0, k]) / (s_d[-1, k] - s[0, k]), t - t[0], 1.0) for k in (0, 1)]
+    tt = np.linspace(0.0, 5.0, 5001)
+    out.append((1.0 - np.exp(-tt) * np.cos(4 * tt), tt, 1.0))
+    out.append((-2.0 * (1.0 - np.exp(-2 * tt) * (1 + 3 * np.sin(7 * tt))), tt, -2.0))
+    out.append((1.0 + 0.1 * np.sin(3 * tt), tt, 1.0))
+    return out
+
+
+def test_step_info_is_python_controls(paper_logs):
+    import control
+    from cosim.analysis.step_response import step_info
+    for y, t, final in _step_responses(paper_logs["positioning-dynamic"].log):
+        for threshold in (0.02, 0.05):
+            ours = step_info(y, t, final=final, settling_threshold=threshold)
+            theirs = control.step_info(y, T=t, SettlingTimeThreshold=threshold, yfinal=final)
+            assert ours.keys() == theirs.keys()
+            for k in ours:       # the same definitions on the same arrays: equal to the last bit
+                assert ours[k] == theirs[k] or (math.isnan(ours[k]) and math.isnan(theirs[k])), (k, ours, theirs)
+
+
 def test_lyapunov_function_recomputed_from_the_spec(paper_logs):
     log = paper_logs["positioning-law-b"].log
     vc = log.channel("visual_controller")

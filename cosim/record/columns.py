@@ -11,6 +11,7 @@ array, ...), raised when the field is asked for.
 from __future__ import annotations
 
 import json
+from itertools import chain
 
 import numpy as np
 
@@ -19,23 +20,26 @@ try:
 except ImportError:  # pragma: no cover
     loads = json.loads
 
-__all__ = ["Columns", "decode_batch", "loads"]
+__all__ = ["Columns", "Growing", "decode_batch", "loads"]
 
 _FLUSH = 1024    # dicts held before they become columns: enough to make np.array cheap per message
 
 
-def decode_batch(parts: list[bytes]) -> tuple[list, list[tuple[int, str]]]:
+def decode_batch(parts: list[bytes], objects: bool | None = None) -> tuple[list, list[tuple[int, str]]]:
     """(decoded messages, [(position, why), ...] of the parts that are not JSON objects) for one batch.
     A part that is JSON but not an object is left out too.
 
-    One JSON array of all parts when every part is an object on its own ('{' ... '}') and the array
-    has one dict per part; otherwise part by part, so that a part that is not JSON is named."""
-    if parts and all(p[:1] == b"{" and p[-1:] == b"}" for p in parts):
+    One JSON array of all parts when every part looks like an object on its own ('{' ... '}': the
+    caller may say so in `objects`) and the array has one dict per part; otherwise part by part, so
+    that a part that is not JSON is named."""
+    if objects is None:
+        objects = bool(parts) and all(p[:1] == b"{" and p[-1:] == b"}" for p in parts)
+    if objects:
         try:
             out = loads(b"[" + b",".join(parts) + b"]")
         except ValueError:
             out = None
-        if out is not None and len(out) == len(parts) and all(type(m) is dict for m in out):
+        if out is not None and len(out) == len(parts) and set(map(type, out)) == {dict}:
             return out, []
     out, bad = [], []
     for k, p in enumerate(parts):
@@ -51,12 +55,66 @@ def decode_batch(parts: list[bytes]) -> tuple[list, list[tuple[int, str]]]:
     return out, bad
 
 
-class Columns:
-    """The columns of one channel, filled batch by batch (`add`) and closed by `finish`."""
+def _column(values: list) -> np.ndarray:
+    """np.array(values, dtype=float), the same numbers and errors, faster for the usual case: every value a
+    number, or every value a list of numbers of one length (anything else goes to np.array)."""
+    try:
+        first = values[0]
+        if type(first) is list:
+            width = len(first)
+            if set(map(len, values)) == {width}:
+                return np.fromiter(chain.from_iterable(values), dtype=float,
+                                   count=len(values) * width).reshape(len(values), width)
+        else:
+            return np.fromiter(values, dtype=float, count=len(values))
+    except (TypeError, ValueError, OverflowError):
+        pass
+    return np.array(values, dtype=float)
 
-    def __init__(self):
+
+class Growing:
+    """An array filled row block by row block, its capacity doubled as needed (or set from a count the
+    caller expects): a few large blocks of memory rather than thousands of small ones, which the
+    C allocator could not give back once the decoded messages between them are freed."""
+
+    def __init__(self, first: np.ndarray, capacity: int = 0):
+        self.data = np.empty((max(capacity, 2 * len(first), 1024),) + first.shape[1:], dtype=first.dtype)
+        self.n = 0
+        self._shared = False       # `result` handed the array out: never resized in place again
+        self.append(first)
+
+    def append(self, rows: np.ndarray) -> None:
+        """ValueError if the rows' shape differs from the first block's (a ragged field)."""
+        if rows.shape[1:] != self.data.shape[1:]:
+            raise ValueError(f"rows of shape {rows.shape[1:]} after rows of shape {self.data.shape[1:]}")
+        if self._shared:           # someone holds the array: grow a copy
+            self.data, self._shared = self.data[:self.n].copy(), False
+        end = self.n + len(rows)
+        if end > len(self.data):
+            grown = np.empty((max(end, 2 * len(self.data)),) + self.data.shape[1:], dtype=self.data.dtype)
+            grown[:self.n] = self.data[:self.n]
+            self.data = grown
+        self.data[self.n:end] = rows
+        self.n = end
+
+    def result(self) -> np.ndarray:
+        """The rows filled: the first time, the spare capacity given back in place; later, a view."""
+        if self._shared:
+            return self.data[:self.n]
+        if self.n < len(self.data):
+            self.data.resize((self.n,) + self.data.shape[1:], refcheck=False)
+        self._shared = True
+        return self.data
+
+
+class Columns:
+    """The columns of one channel, filled batch by batch (`add`) and closed by `finish`; `expected` is
+    how many messages the caller expects (a capacity, not a limit)."""
+
+    def __init__(self, expected: int = 0):
+        self._expected = expected
         self._pending: list[dict] = []
-        self._parts: dict[str, list[np.ndarray]] = {}
+        self._parts: dict[str, Growing] = {}
         self._errors: dict[str, Exception] = {}
         self._n = 0               # messages turned into columns so far
         self._field_counts: dict[int, int] = {}
@@ -88,11 +146,13 @@ class Columns:
                 self._fail(key, KeyError(key))     # earlier messages lack it
                 continue
             try:
-                column = np.array([m[key] for m in batch], dtype=float)
+                column = _column([m[key] for m in batch])
+                if key in self._parts:
+                    self._parts[key].append(column)
+                else:
+                    self._parts[key] = Growing(column, self._expected)
             except (KeyError, ValueError, TypeError, OverflowError) as exc:
                 self._fail(key, exc)
-                continue
-            self._parts.setdefault(key, []).append(column)
         self._n += len(batch)
 
     def _fail(self, key: str, exc: Exception) -> None:
@@ -103,11 +163,7 @@ class Columns:
         """Make the columns (one concatenation per field)."""
         self._flush()
         for key in list(self._parts):
-            parts = self._parts.pop(key)       # freed field by field: the peak is one field's copy
-            try:
-                self.arrays[key] = parts[0] if len(parts) == 1 else np.concatenate(parts)
-            except ValueError as exc:          # shapes differ between batches: a ragged field
-                self._errors[key] = exc
+            self.arrays[key] = self._parts.pop(key).result()
 
     def column(self, key: str) -> np.ndarray:
         if key in self.arrays:

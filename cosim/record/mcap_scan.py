@@ -27,7 +27,8 @@ import zstandard
 from ..errors import LogError
 
 __all__ = ["MAGIC", "MAX_CHUNK_BYTES", "Damage", "ChunkTooLarge", "Bounded", "Unit", "Found", "Skim",
-           "units_from_index", "skim", "load_unit", "locate_messages", "walk_records", "parse_string_map"]
+           "units_from_index", "skim", "load_unit", "locate_messages", "walk_records", "all_objects",
+           "parse_string_map"]
 
 MAGIC = b"\x89MCAP0\r\n"
 MAX_CHUNK_BYTES = 64 << 20
@@ -311,10 +312,18 @@ def walk_records(records: bytes, on_definition=None) -> dict[int, Found]:
     return out
 
 
-def _gather_u64(a: np.ndarray, at: np.ndarray, width: int = 8) -> np.ndarray:
-    """Little-endian unsigned integers of `width` bytes at byte offsets `at` of the uint8 array `a`."""
-    b = a[at[:, None] + np.arange(width)].astype(np.uint64)
-    return (b << (np.arange(width, dtype=np.uint64) * np.uint64(8))).sum(axis=1, dtype=np.uint64)
+# the head of a message record, as NumPy reads it from the records at once
+_MESSAGE_RECORD = np.dtype({"names": ["opcode", "length", "channel", "log_time"], "formats": ["u1", "<u8", "<u2", "<u8"],
+                            "offsets": [0, 1, 9, 15], "itemsize": _MESSAGE_DATA})
+_SPAN = np.arange(_MESSAGE_DATA)
+
+
+def all_objects(records: bytes, where: Found) -> bool:
+    """True if every message's data begins with '{' and ends with '}' (it may be a JSON object)."""
+    a = np.frombuffer(records, dtype=np.uint8)
+    starts, ends = where.starts, where.ends
+    return bool(len(starts)) and bool((ends > starts).all()) and bool((a[starts] == 0x7B).all()) \
+        and bool((a[ends - 1] == 0x7D).all())
 
 
 def _index_entries(index: bytes) -> list[tuple[int, np.ndarray]] | None:
@@ -353,33 +362,38 @@ def _gaps_hold_no_message(records: bytes, gaps) -> bool:
 
 
 def locate_messages(records: bytes, index: bytes, on_definition=None) -> dict[int, Found]:
-    """The messages per channel id in a unit's records: from its message index when the index names
-    every message record exactly (checked against the records, all at once with NumPy), else by
-    `walk_records`. Both give the same answer; the index only saves a Python loop per record."""
+    """The messages per channel id in a unit's records (channels in the order they first appear): from
+    its message index when the index names every message record exactly (checked against the
+    records, all at once with NumPy), else by `walk_records`. Both give the same answer; the index
+    only saves a Python loop per record."""
     entries = _index_entries(index) if index else None
     n = len(records)
     if not entries or on_definition is not None:
         return walk_records(records, on_definition)
-    pairs = np.concatenate([p for _, p in entries]) if entries else np.empty((0, 2), np.uint64)
-    cids = np.concatenate([np.full(len(p), c, np.int64) for c, p in entries])
+    pairs = np.concatenate([p for _, p in entries])
     if not len(pairs) or (pairs[:, 1] > max(n - _MESSAGE_DATA, 0)).any():
         return walk_records(records)
-    order = np.argsort(pairs[:, 1], kind="stable")
-    times, off, cids = pairs[order, 0], pairs[order, 1].astype(np.int64), cids[order]
+    cids = np.concatenate([np.full(len(p), c, np.int64) for c, p in entries])
+    order = np.argsort(pairs[:, 1])
+    off = pairs[order, 1].astype(np.int64)
     a = np.frombuffer(records, dtype=np.uint8)
-    lengths = _gather_u64(a, off + 1)
-    if (a[off] != OP_MESSAGE).any() or (lengths < _MESSAGE_HEAD.size).any() or (lengths > n).any() \
-            or (_gather_u64(a, off + 9, 2).astype(np.int64) != cids).any() or (_gather_u64(a, off + 15) != times).any():
+    head = a[off[:, None] + _SPAN].view(_MESSAGE_RECORD).ravel()
+    lengths = head["length"]
+    if (head["opcode"] != OP_MESSAGE).any() or (lengths < _MESSAGE_HEAD.size).any() or (lengths > n).any() \
+            or (head["channel"] != cids[order]).any() or (head["log_time"] != pairs[order, 0]).any():
         return walk_records(records)
     ends = off + 9 + lengths.astype(np.int64)
     bounds = np.concatenate([[0], ends])
     starts = np.concatenate([off, [n]])
+    if (bounds > starts).any():
+        return walk_records(records)
     gaps = np.nonzero(bounds != starts)[0]
-    if (bounds > starts).any() or not _gaps_hold_no_message(records, [(int(bounds[g]), int(starts[g])) for g in gaps]):
+    if len(gaps) and not _gaps_hold_no_message(records, [(int(bounds[g]), int(starts[g])) for g in gaps]):
         return walk_records(records)
     out = {}
-    times = times.astype(np.int64)
-    for cid in np.unique(cids):
-        sel = cids == cid
-        out[int(cid)] = Found(times[sel], off[sel] + _MESSAGE_DATA, ends[sel])
+    channels = head["channel"]
+    times = head["log_time"].astype(np.int64)
+    for cid in dict.fromkeys(channels.tolist()):
+        sel = channels == cid
+        out[cid] = Found(times[sel], off[sel] + _MESSAGE_DATA, ends[sel])
     return out

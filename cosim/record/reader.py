@@ -38,7 +38,7 @@ from ..errors import LogError
 from ..roles import Roles, find_roles
 from ..system.system import NS_PER_S
 from . import mcap_scan as scan
-from .columns import Columns, decode_batch
+from .columns import Columns, Growing, decode_batch
 from .mcap_scan import MAX_CHUNK_BYTES, ChunkTooLarge
 
 __all__ = ["Channel", "StoredChannel", "Log", "LogError", "ChunkTooLarge", "MAX_CHUNK_BYTES", "read_log",
@@ -107,7 +107,7 @@ class StoredChannel:
     def __init__(self, store: "_Store", topic: str, schema: dict | None, schema_name: str):
         self._store = store
         self.topic, self.schema, self.schema_name = topic, schema, schema_name
-        self._raw_times: list[np.ndarray] = []     # per unit read, every message record's log time
+        self._raw_times: Growing | None = None     # every message record's log time, in the order read
         self._unit_counts: dict[int, int] = {}     # unit number -> message records in it
         self._dropped: list[int] = []              # record positions whose data is not a JSON object
         self._times: np.ndarray | None = None
@@ -117,9 +117,8 @@ class StoredChannel:
     def times_ns(self) -> np.ndarray:
         """Log times (int64 ns) of the messages (once decoded: of those that are JSON objects)."""
         if self._times is None:
-            raw = np.concatenate(self._raw_times) if self._raw_times else np.empty(0, np.int64)
+            raw = self._raw_times.result() if self._raw_times is not None else np.empty(0, np.int64)
             self._times = np.delete(raw, self._dropped) if self._dropped else raw
-            self._raw_times = [raw]
         return self._times
 
     @property
@@ -166,8 +165,8 @@ class StoredChannel:
     def _truncate(self, units: int) -> None:
         """Forget what units `units` and later held (a later pass found one of them damaged)."""
         kept = sum(n for i, n in self._unit_counts.items() if i < units)
-        raw = np.concatenate(self._raw_times) if self._raw_times else np.empty(0, np.int64)
-        self._raw_times = [raw[:kept]]
+        if self._raw_times is not None:
+            self._raw_times.n = min(self._raw_times.n, kept)
         self._unit_counts = {i: n for i, n in self._unit_counts.items() if i < units}
         self._dropped = [k for k in self._dropped if k < kept]
         self._times = None
@@ -194,6 +193,7 @@ class _Store:
         self.crc_checked = False
         self.wanted: set[str] = set()
         self.want_crc = True
+        self.expected: dict[str, int] = {}    # messages per topic the summary counts: capacities, not limits
 
     # ------------------------------------------------------------------ what the passes give
     def channels(self) -> dict[str, StoredChannel]:
@@ -242,7 +242,7 @@ class _Store:
         ids = {cid for cid, (t, _) in self.topics.items() if t in decode}
         todo = [(i, u) for i, u in enumerate(self.units[:self.extent])
                 if first or check_crc or u.channels is None or u.channels & ids]
-        columns = {t: Columns() for t in decode}
+        columns = {t: Columns(self.expected.get(t, 0)) for t in decode}
         seen: dict[str, int] = {}          # message records of a decoded topic met so far this pass
         dropped: dict[str, list[int]] = {t: [] for t in decode}
         unknown: set[int] = set()
@@ -268,13 +268,16 @@ class _Store:
                             unknown.add(cid)
                             continue
                         if first:
-                            ch._raw_times.append(where.times)
+                            if ch._raw_times is None:
+                                ch._raw_times = Growing(where.times, self.expected.get(ch.topic, 0))
+                            else:
+                                ch._raw_times.append(where.times)
                             ch._unit_counts[i] = ch._unit_counts.get(i, 0) + len(where.times)
                         if ch.topic in columns:
                             base = seen.get(ch.topic, 0)
                             seen[ch.topic] = base + len(where.times)
                             parts = [records[s:e] for s, e in zip(where.starts.tolist(), where.ends.tolist())]
-                            messages, bad = decode_batch(parts)
+                            messages, bad = decode_batch(parts, scan.all_objects(records, where))
                             columns[ch.topic].add(messages)
                             for k, why in bad:
                                 dropped[ch.topic].append(base + k)
@@ -544,6 +547,9 @@ def read_log(path: str | Path) -> Log:
             topics = {cid: (c.topic, _schema_record(summary.schemas.get(c.schema_id)))
                       for cid, c in summary.channels.items()}
             store = _Store(path, units, topics, indexed=True)
+            # a capacity hint only: no more messages than the chunks' declared (capped) sizes can hold
+            room = sum(u.size for u in units) // 31
+            store.expected = {t: min(n, room) for t, n in (counts or {}).items()}
         else:
             skimmed = scan.skim(f, path, size)
             if skimmed.damage:
