@@ -16,6 +16,8 @@ per-repetition ratios and the median times.
            default log / --no-image (the image's share; no target).
   tools    `scara-cosim validate` and `plot` of the 60 s positioning-dynamic log, each in a child
            process: wall time and peak memory (ru_maxrss of that child). Targets <= 3 s, <= 150 MB.
+           The CPU time of the child (user + system, all its threads) is reported beside the wall
+           time: on a shared machine it is the steadier number. --tools-log reuses a log.
   startup  `scara-cosim run positioning-kinematic --no-log` in a child: time from before its
            process starts to the master's first tick (target: none set; reported), and the
            heavy top-level imports of that process (python -X importtime).
@@ -180,8 +182,8 @@ def bench_log(args, table, tmp):
 
 
 # ---------------------------------------------------------------- 4. validate and plot
-def _child(cmd) -> tuple[float, float, int]:
-    """Run cmd; (wall s, peak RSS MB of that child alone, exit code)."""
+def _child(cmd) -> tuple[float, float, int, float]:
+    """Run cmd; (wall s, peak RSS MB of that child alone, exit code, CPU s of the child)."""
     start = time.perf_counter()
     p = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     _, status, usage = os.wait4(p.pid, 0)
@@ -191,16 +193,21 @@ def _child(cmd) -> tuple[float, float, int]:
     p.stderr.close()
     if p.returncode not in (0, 1):   # validate exits 1 when a rule fails: still a measured run
         raise RuntimeError(f"{cmd} exited {p.returncode}: {err[-2000:]}")
-    return wall, usage.ru_maxrss / 1024.0, p.returncode   # ru_maxrss in KiB on Linux
+    # ru_maxrss in KiB on Linux
+    return wall, usage.ru_maxrss / 1024.0, p.returncode, usage.ru_utime + usage.ru_stime
 
 
 def bench_tools(args, table, tmp):
     stop = args.tools_stop
-    log = tmp / "positioning-dynamic.mcap"
-    start = time.perf_counter()
-    summary = run_scenario(load_scenario("positioning-dynamic", [f"stop_time={stop}"]), RunOptions(output=log))
-    print(f"  positioning-dynamic {stop} s log: {log.stat().st_size / 1e6:.1f} MB, written in "
-          f"{time.perf_counter() - start:.1f} s ({summary.outcome})", flush=True)
+    if args.tools_log:
+        log = Path(args.tools_log)
+        print(f"  positioning-dynamic log {log}: {log.stat().st_size / 1e6:.1f} MB", flush=True)
+    else:
+        log = tmp / "positioning-dynamic.mcap"
+        start = time.perf_counter()
+        summary = run_scenario(load_scenario("positioning-dynamic", [f"stop_time={stop}"]), RunOptions(output=log))
+        print(f"  positioning-dynamic {stop} s log: {log.stat().st_size / 1e6:.1f} MB, written in "
+              f"{time.perf_counter() - start:.1f} s ({summary.outcome})", flush=True)
     cmds = {"validate": [sys.executable, "-m", "cosim", "validate", str(log)],
             "plot": [sys.executable, "-m", "cosim", "plot", str(log), "--out", None]}
     res = {k: [] for k in cmds}
@@ -208,13 +215,14 @@ def bench_tools(args, table, tmp):
         for name, cmd in cmds.items():
             cmd = [c if c is not None else str(tmp / f"figures{k}") for c in cmd]
             res[name].append(_child(cmd))
-        print("  tools rep %d: " % k + ", ".join(f"{a} {v[-1][0]:.2f} s {v[-1][1]:.0f} MB (exit {v[-1][2]})"
-                                                for a, v in res.items()), flush=True)
+        print("  tools rep %d: " % k + ", ".join(f"{a} {v[-1][0]:.2f} s (CPU {v[-1][3]:.2f} s) {v[-1][1]:.0f} MB "
+                                                f"(exit {v[-1][2]})" for a, v in res.items()), flush=True)
     for name, rows in res.items():
         wall = _median([r[0] for r in rows])
+        cpu = _median([r[3] for r in rows])
         mem = max(r[1] for r in rows)
         table.add(f"{name} {stop:g} s log: time", f"{wall:.2f} s", "<= 3 s", wall <= 3.0,
-                  f"positioning-dynamic, {log.stat().st_size / 1e6:.0f} MB log")
+                  f"positioning-dynamic, {log.stat().st_size / 1e6:.0f} MB log; CPU {cpu:.2f} s (user + system)")
         table.add(f"{name} {stop:g} s log: peak RSS", f"{mem:.0f} MB", "<= 150 MB", mem <= 150.0,
                   "ru_maxrss of the child (largest of the repetitions)")
 
@@ -291,6 +299,7 @@ def main() -> None:
     p.add_argument("--stop", type=float, default=2.0, help="simulated s of the tracking-compensated runs")
     p.add_argument("--engine-stop", type=float, default=3.0, help="simulated s of the engine comparison")
     p.add_argument("--tools-stop", type=float, default=60.0, help="simulated s of the log validate/plot read")
+    p.add_argument("--tools-log", help="an existing positioning-dynamic log for the tools section (not written anew)")
     p.add_argument("--quick", action="store_true", help="short runs, one repetition (checks the script only)")
     args = p.parse_args()
     if args.quick:

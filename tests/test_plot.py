@@ -116,6 +116,25 @@ def short_log(fmu_dir, tmp_path_factory):
                                  RunOptions(output=out / "short.mcap")).log_path)
 
 
+def test_figures_from_the_columns_are_those_of_the_messages(short_log, tmp_path):
+    """The columnar reader feeds the figures exactly what message-by-message JSON decoding gives: the
+    same log held in memory as decoded messages draws byte-identical PNGs. Only the channels drawn
+    are decoded."""
+    from cosim.record.reader import Channel, Log, read_log
+    from logread import read_log as read_with_mcap
+    ref = read_with_mcap(short_log.path)
+    channels = {t: Channel(t, ref["schemas"][t], "", [lt for lt, _ in ms], [m for _, m in ms])
+                for t, ms in ref["messages"].items() if ms}
+    eager = Log(short_log.path, channels, ref["metadata"], ref["counts"], [])
+    lazy = read_log(short_log.path)
+    a, b = log_figures(eager, tmp_path / "messages"), log_figures(lazy, tmp_path / "columns")
+    assert [p.name for p in a] == [p.name for p in b] and len(a) == len(WITH_COMPENSATOR)
+    for pa, pb in zip(a, b):
+        assert pa.read_bytes() == pb.read_bytes(), pa.name
+    decoded = {t for t, ch in lazy.channels.items() if ch.decoded}
+    assert decoded == {"/visual_controller", "/plant", "/target", "/compensator"}
+
+
 def test_pdf_figures_render(short_log, tmp_path):
     if shutil.which("pdftoppm") is None:
         if os.environ.get("SCARA_COSIM_CI") == "1":

@@ -230,6 +230,17 @@ def test_truncated_log_is_read_as_far_as_it_goes(short_logs, tmp_path):
     assert st == {"readable": "fail", "complete": "fail", "message_counts": "fail"}
 
 
+def test_validate_imports_no_python_control_scipy_or_matplotlib(short_logs):
+    """Settling is measured in NumPy (cosim.analysis.step_response): validate costs no ~2 s of imports."""
+    code = ("import sys; from cosim import cli; code = cli.main(['validate', sys.argv[1]]); "
+            "print(sorted({m.split('.')[0] for m in sys.modules} & {'control', 'scipy', 'matplotlib'})); "
+            "sys.exit(code)")
+    r = subprocess.run([sys.executable, "-c", code, str(short_logs["positioning-kinematic"])], cwd=REPO,
+                       capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert r.returncode in (0, 1) and "settling" in r.stdout, r.stdout + r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "[]", r.stdout
+
+
 def test_failed_run_log_reports_how_far_it_got(fmu_dir, tmp_path):
     from cosim.run import RunOptions, run_scenario
     scenario = load_scenario("positioning-kinematic", ["camera.t_c=[0.5, -0.15, 0.42]"], fmu_dir=fmu_dir)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,7 @@ import numpy as np
 from ..geometry import CameraModel
 from ..record.reader import Log
 from ..roles import ROBOT_PARAMETERS
+from .forked import run_forked
 
 __all__ = ["log_figures", "compare_figures", "decimate", "FigureOptions", "FORMATS",
            "settled_index", "image_limits"]
@@ -71,12 +73,18 @@ def decimate(t: np.ndarray, y: np.ndarray, max_points: int = 4000) -> tuple[np.n
     return t[idx], y[idx]
 
 
+# the fields the figures draw (another one costs its channel a second pass over the file)
+DRAWN = {"s", "s_d", "e", "theta_hat", "alpha_hat", "q_dot_d", "x", "q", "q_dot", "q_dot_ref", "x_d", "q_dot_err",
+         "X_hat"}
+
+
 def _load_drawn(logs: list[Log]) -> None:
-    """Decode the channels the figures draw (controller, plant, target, compensator) in one pass per log.
-    Figures do not judge integrity: the chunks' CRCs are left to `validate`."""
+    """Decode the channels the figures draw (controller, plant, target, compensator), only the fields
+    drawn, in one pass per log. Figures do not judge integrity: the CRCs are left to `validate`."""
     for log in logs:
         roles = log.roles
-        log.load([roles.visual_controller, roles.plant, roles.target, roles.compensator], check_crcs=False)
+        log.load([roles.visual_controller, roles.plant, roles.target, roles.compensator], check_crcs=False,
+                 fields=DRAWN)
 
 
 def _pyplot():
@@ -413,13 +421,13 @@ def log_figures(log: Log, out: Path, options: FigureOptions | None = None) -> li
     out.mkdir(parents=True, exist_ok=True)
     _load_drawn([log])
     f = _Figures(out, options or FigureOptions())
-    paths = [features_figure(log, f), error_figure(log, f), vision_estimates_figure(log, f),
-             image_plane_figure(log, f)]
+    figures = [features_figure, error_figure, vision_estimates_figure, image_plane_figure]
     if _has(log, log.roles.plant):
-        paths += [tool_path_figure(log, f), joints_figure(log, f)]
+        figures += [tool_path_figure, joints_figure]
     if _has(log, log.roles.compensator):
-        paths += [velocity_error_figure(log, f), robot_estimates_figure(log, f)]
-    return paths
+        figures += [velocity_error_figure, robot_estimates_figure]
+    _pyplot()       # imported once, before the copies that draw are forked
+    return run_forked([partial(figure, log, f) for figure in figures])
 
 
 # ------------------------------------------------------------------------------------ several logs

@@ -109,10 +109,12 @@ class Growing:
 
 class Columns:
     """The columns of one channel, filled batch by batch (`add`) and closed by `finish`; `expected` is
-    how many messages the caller expects (a capacity, not a limit)."""
+    how many messages the caller expects (a capacity, not a limit); `keep`, if given, the only fields
+    to make columns of (the others are parsed, and dropped)."""
 
-    def __init__(self, expected: int = 0):
+    def __init__(self, expected: int = 0, keep: frozenset | None = None):
         self._expected = expected
+        self.keep = keep
         self._pending: list[dict] = []
         self._parts: dict[str, Growing] = {}
         self._errors: dict[str, Exception] = {}
@@ -135,7 +137,7 @@ class Columns:
         lengths = np.fromiter(map(len, batch), dtype=np.int64, count=len(batch))
         for count in np.unique(lengths):
             self._field_counts.setdefault(int(count), self._n + int(np.argmax(lengths == count)))
-        keys = list(batch[0])
+        keys = [k for k in batch[0] if self.keep is None or k in self.keep]
         for key in list(self._parts):
             if key not in keys:
                 self._fail(key, KeyError(key))

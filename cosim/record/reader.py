@@ -125,6 +125,11 @@ class StoredChannel:
     def log_times(self) -> list[int]:
         return self.times_ns.tolist()
 
+    @property
+    def decoded(self) -> bool:
+        """True once its JSON has been decoded (a channel nobody asked for never is)."""
+        return self._columns is not None
+
     def _decoded(self) -> Columns:
         if self._columns is None:
             self._store.decode({self.topic})
@@ -134,7 +139,11 @@ class StoredChannel:
         """Field `name` of every message as an array (n,) or (n, k); KeyError if a message lacks it.
 
         Decoded once per channel (every field at once); do not modify it."""
-        return self._decoded().column(name)
+        columns = self._decoded()
+        if columns.keep is not None and name not in columns.keep:
+            self._columns = None            # decoded for some fields only (Log.load): now all of them
+            columns = self._decoded()
+        return columns.column(name)
 
     @property
     def fields(self) -> tuple[str, ...]:
@@ -193,6 +202,7 @@ class _Store:
         self.crc_checked = False
         self.wanted: set[str] = set()
         self.want_crc = True
+        self.keep: frozenset | None = None   # the fields Log.load asked for (None: all)
         self.expected: dict[str, int] = {}    # messages per topic the summary counts: capacities, not limits
 
     # ------------------------------------------------------------------ what the passes give
@@ -242,7 +252,8 @@ class _Store:
         ids = {cid for cid, (t, _) in self.topics.items() if t in decode}
         todo = [(i, u) for i, u in enumerate(self.units[:self.extent])
                 if first or check_crc or u.channels is None or u.channels & ids]
-        columns = {t: Columns(self.expected.get(t, 0)) for t in decode}
+        keep = self.keep if first else None
+        columns = {t: Columns(self.expected.get(t, 0), keep) for t in decode}
         seen: dict[str, int] = {}          # message records of a decoded topic met so far this pass
         dropped: dict[str, list[int]] = {t: [] for t in decode}
         unknown: set[int] = set()
@@ -381,11 +392,12 @@ class Log:
         self._store.check_crcs()
         return self._problems + self._store.problems
 
-    def load(self, instances, check_crcs: bool = True) -> None:
+    def load(self, instances, check_crcs: bool = True, fields=None) -> None:
         """Decode the channels of `instances` (names, or topics starting with "/") in the first pass over
         the file, checking the CRCs on the way unless told not to: one pass instead of one per
-        channel. Does nothing for a log in memory, or once the first pass is done (a channel not
-        decoded then is decoded in a pass of its own when asked for)."""
+        channel. `fields`, if given, are the only fields kept as columns (another one asked for
+        later costs a pass). Does nothing for a log in memory; once the first pass is done, decodes
+        the channels not decoded yet in a pass of their own."""
         store = self._store
         if store is None:
             return
@@ -395,6 +407,7 @@ class Log:
             return
         store.wanted |= topics
         store.want_crc = check_crcs
+        store.keep = frozenset(fields) if fields is not None else None
         store.scan()
 
     @property

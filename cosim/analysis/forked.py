@@ -1,0 +1,64 @@
+"""Independent jobs run side by side in forked copies of this process: how the figures of a log are drawn
+on every core (drawing is matplotlib's Python, one core's worth per process)."""
+
+from __future__ import annotations
+
+import os
+import pickle
+import threading
+from typing import Callable
+
+__all__ = ["run_forked"]
+
+
+def run_forked(jobs: list[Callable], workers: int | None = None) -> list:
+    """The results of the callables `jobs`, in their order. The jobs are dealt out between this process
+    and up to `workers` - 1 forked copies of it (default: one per CPU), which return their results
+    (picklable values) through pipes; an exception a job raised is raised here, the first in job
+    order. Run here one by one with one job or one CPU, without fork, or while other threads run
+    (a forked copy of those could hold their locks forever)."""
+    workers = min(len(jobs), workers or os.cpu_count() or 1)
+    if workers <= 1 or not hasattr(os, "fork") or threading.active_count() > 1:
+        return [job() for job in jobs]
+    groups = [list(range(k, len(jobs), workers)) for k in range(workers)]
+    children = [_fork(jobs, group) for group in groups[1:]]
+    results: dict[int, tuple[bool, object]] = {}
+    try:
+        for i in groups[0]:
+            results[i] = (True, jobs[i]())
+    finally:
+        for pid, fd in children:
+            with os.fdopen(fd, "rb") as pipe:
+                data = pipe.read()
+            os.waitpid(pid, 0)
+            for i, ok, value in pickle.loads(data) if data else []:
+                results[i] = (ok, value)
+    ordered = [results.get(i, (False, RuntimeError(f"the process drawing job {i} died"))) for i in range(len(jobs))]
+    for ok, value in ordered:
+        if not ok:
+            raise value
+    return [value for _, value in ordered]
+
+
+def _fork(jobs: list[Callable], group: list[int]) -> tuple[int, int]:
+    """(pid, read end of its pipe) of a forked copy running `jobs[i]` for i in `group`."""
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid:
+        os.close(write)
+        return pid, read
+    os.close(read)
+    out: list = []
+    try:
+        for i in group:
+            try:
+                out.append((i, True, jobs[i]()))
+            except Exception as exc:        # raised in the parent, in job order
+                out.append((i, False, exc))
+                break
+        data = pickle.dumps(out)
+    except Exception as exc:                # a result or an exception that does not pickle
+        data = pickle.dumps([(group[0], False, RuntimeError(f"{type(exc).__name__}: {exc}"))])
+    with os.fdopen(write, "wb") as pipe:
+        pipe.write(data)
+    os._exit(0)                             # no atexit handlers, no flushing of the parent's buffers
