@@ -112,6 +112,7 @@ class StoredChannel:
         self._dropped: list[int] = []              # record positions whose data is not a JSON object
         self._times: np.ndarray | None = None
         self._columns: Columns | None = None
+        self._messages: list[dict] | None = None
 
     @property
     def times_ns(self) -> np.ndarray:
@@ -157,6 +158,9 @@ class StoredChannel:
 
     def iter_messages(self):
         """The decoded messages in order, read chunk by chunk (for the rare look at whole messages)."""
+        if self._messages is not None:
+            yield from self._messages
+            return
         self._decoded()
         yield from self._store.iter_messages(self.topic)
 
@@ -165,8 +169,11 @@ class StoredChannel:
 
     @property
     def messages(self) -> list[dict]:
-        """Every message as a dict: memory for the whole channel; prefer `array`."""
-        return list(self.iter_messages())
+        """Every message as a dict, kept once asked for (tests edit logs message by message): memory for
+        the whole channel; prefer `array`."""
+        if self._messages is None:
+            self._messages = list(self.iter_messages())
+        return self._messages
 
     def __len__(self) -> int:
         return len(self.times_ns)
@@ -179,6 +186,7 @@ class StoredChannel:
         self._unit_counts = {i: n for i, n in self._unit_counts.items() if i < units}
         self._dropped = [k for k in self._dropped if k < kept]
         self._times = None
+        self._messages = None
         if self._columns is not None:
             rows = kept - len(self._dropped)
             self._columns.arrays = {k: v[:rows] for k, v in self._columns.arrays.items()}
