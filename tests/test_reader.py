@@ -285,15 +285,28 @@ def test_a_chunk_above_the_cap_is_refused_without_allocating_it(tmp_path, summar
     for command in ("validate", "plot"):
         args = [sys.executable, "-m", "cosim", command, str(path)] + (["--out", str(tmp_path / "f")]
                                                                        if command == "plot" else [])
-        p = subprocess.Popen(args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                             env={**os.environ, "PYTHONPATH": str(REPO)})
-        _, status, usage = os.wait4(p.pid, 0)
-        err = p.stderr.read().decode()
-        p.stdout.close()
-        p.stderr.close()
-        assert os.waitstatus_to_exitcode(status) == 2, err
+        code, peak_kib, err = _run_measured(args)
+        assert code == 2, err
         assert len(err.strip().splitlines()) == 1 and str(path) in err and f"offset {offset}" in err, err
-        assert usage.ru_maxrss < 100 * 1024, usage.ru_maxrss      # KiB (an idle interpreter is ~45 MB): no 2 GiB
+        assert peak_kib < 100 * 1024, peak_kib     # an idle interpreter is ~45 MB: the 2 GiB were never allocated
+
+
+# started from a small Python of its own: a child forked from this test process would count this
+# process's memory in its peak until it execs
+_LAUNCHER = """
+import json, os, subprocess, sys
+p = subprocess.Popen(sys.argv[1:], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+err = p.stderr.read().decode()
+_, status, usage = os.wait4(p.pid, 0)
+print(json.dumps([os.waitstatus_to_exitcode(status), usage.ru_maxrss, err]))
+"""
+
+
+def _run_measured(args):
+    """(exit code, peak RSS in KiB, stderr) of `args` run in a child process."""
+    r = subprocess.run([sys.executable, "-c", _LAUNCHER, *args], cwd=REPO, capture_output=True, text=True,
+                       env={**os.environ, "PYTHONPATH": str(REPO)}, check=True)
+    return tuple(json.loads(r.stdout))
 
 
 def test_the_cap_is_above_every_chunk_the_writer_makes(small_log):
