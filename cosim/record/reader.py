@@ -568,8 +568,9 @@ def read_log(path: str | Path) -> Log:
             topics = {cid: (c.topic, _schema_record(summary.schemas.get(c.schema_id)))
                       for cid, c in summary.channels.items()}
             store = _Store(path, units, topics, indexed=True)
-            # a capacity hint only: no more messages than the chunks' declared (capped) sizes can hold
-            room = sum(u.size for u in units) // 31
+            # a capacity hint only (a column grows past it): never more rows than the chunks' declared
+            # (capped) sizes can hold, nor more 8-byte numbers than the file has bytes
+            room = min(sum(u.size for u in units) // 31, size // 8)
             store.expected = {t: min(n, room) for t, n in (counts or {}).items()}
         else:
             skimmed = scan.skim(f, path, size)
