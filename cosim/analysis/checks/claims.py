@@ -173,7 +173,7 @@ def settling_metrics(log: Log, threshold: float = 0.02, min_step_px: float = 5.0
 # threshold and min_step_px say how to measure (not what is claimed): they have defaults.
 @check("settling", max_settling_s=REQUIRED, max_overshoot_pct=REQUIRED, threshold=0.02, min_step_px=5.0)
 def check_settling(log: Log, p: dict, ctx: dict) -> Result:
-    """Per feature axis (step_info): settling time within max_settling_s, overshoot within max_overshoot_pct."""
+    """Per feature axis (control.step_info): settling time within max_settling_s, overshoot within max_overshoot_pct."""
     metrics = settling_metrics(log, p["threshold"], p["min_step_px"])
     if not metrics:
         raise Skip(f"no feature axis moves by {p['min_step_px']:g} px or more")
