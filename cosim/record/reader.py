@@ -199,10 +199,8 @@ class _Store:
         self.path = path
         self.units = units
         self.indexed = indexed             # False: channels are defined inside the chunks (no summary)
-        self.topics: dict[int, tuple] = {}  # channel id -> (topic, schema record (name, encoding, data) or None)
+        self.topics: dict[int, tuple] = dict(topics)   # channel id -> (topic, schema (name, encoding, data) | None)
         self.schemas: dict[int, tuple] = {}
-        for cid, (topic, schema) in topics.items():
-            self.topics[cid] = (topic, schema)
         self.all: dict[str, StoredChannel] = {}
         self.problems: list[str] = []
         self.extent = len(units)           # units before the first damaged one
