@@ -27,8 +27,7 @@ import zstandard
 from ..errors import LogError
 
 __all__ = ["MAGIC", "MAX_CHUNK_BYTES", "Damage", "ChunkTooLarge", "Bounded", "Unit", "Found", "Skim",
-           "units_from_index", "skim", "load_unit", "locate_messages", "walk_records", "all_objects",
-           "parse_string_map"]
+           "units_from_index", "skim", "load_unit", "locate_messages", "walk_records", "parse_string_map"]
 
 MAGIC = b"\x89MCAP0\r\n"
 MAX_CHUNK_BYTES = 64 << 20
@@ -101,6 +100,7 @@ class Found:
     times: np.ndarray                   # int64 ns
     starts: np.ndarray                  # data of message k is records[starts[k]:ends[k]]
     ends: np.ndarray
+    objects: bool = False               # every message's data is '{' ... '}' (it may be a JSON object)
 
 
 @dataclass
@@ -306,9 +306,11 @@ def walk_records(records: bytes, on_definition=None) -> dict[int, Found]:
         elif opcode in (OP_SCHEMA, OP_CHANNEL) and on_definition is not None:
             on_definition(opcode, memoryview(records)[start:pos])
     out = {}
+    buffer = np.frombuffer(records, dtype=np.uint8)
     for cid, rows in times.items():
         a = np.array(rows, dtype=np.int64).reshape(-1, 3)
-        out[cid] = Found(a[:, 0].copy(), a[:, 1].copy(), a[:, 2].copy())
+        starts, ends = a[:, 1].copy(), a[:, 2].copy()
+        out[cid] = Found(a[:, 0].copy(), starts, ends, bool(_braced(buffer, starts, ends).all()))
     return out
 
 
@@ -318,12 +320,10 @@ _MESSAGE_RECORD = np.dtype({"names": ["opcode", "length", "channel", "log_time"]
 _SPAN = np.arange(_MESSAGE_DATA)
 
 
-def all_objects(records: bytes, where: Found) -> bool:
-    """True if every message's data begins with '{' and ends with '}' (it may be a JSON object)."""
-    a = np.frombuffer(records, dtype=np.uint8)
-    starts, ends = where.starts, where.ends
-    return bool(len(starts)) and bool((ends > starts).all()) and bool((a[starts] == 0x7B).all()) \
-        and bool((a[ends - 1] == 0x7D).all())
+def _braced(a: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """Per message: its data (records `a`[start:end]) begins with '{' and ends with '}'."""
+    last = len(a) - 1
+    return (ends > starts) & (a[np.minimum(starts, last)] == 0x7B) & (a[np.clip(ends - 1, 0, last)] == 0x7D)
 
 
 def _index_entries(index: bytes) -> list[tuple[int, np.ndarray]] | None:
@@ -393,7 +393,9 @@ def locate_messages(records: bytes, index: bytes, on_definition=None) -> dict[in
     out = {}
     channels = head["channel"]
     times = head["log_time"].astype(np.int64)
+    begins = off + _MESSAGE_DATA
+    braced = _braced(a, begins, ends)
     for cid in dict.fromkeys(channels.tolist()):
         sel = channels == cid
-        out[cid] = Found(times[sel], off[sel] + _MESSAGE_DATA, ends[sel])
+        out[cid] = Found(times[sel], begins[sel], ends[sel], bool(braced[sel].all()))
     return out

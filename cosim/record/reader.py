@@ -294,7 +294,7 @@ class _Store:
                             base = seen.get(ch.topic, 0)
                             seen[ch.topic] = base + len(where.times)
                             parts = [records[s:e] for s, e in zip(where.starts.tolist(), where.ends.tolist())]
-                            messages, bad = decode_batch(parts, scan.all_objects(records, where))
+                            messages, bad = decode_batch(parts, where.objects)
                             columns[ch.topic].add(messages)
                             for k, why in bad:
                                 dropped[ch.topic].append(base + k)
