@@ -18,6 +18,7 @@ from __future__ import annotations
 import io
 import os
 import struct
+import threading
 import zlib
 from dataclasses import dataclass, field
 
@@ -237,6 +238,17 @@ def skim(f, path, file_size: int) -> Skim:
     return out
 
 
+_THREAD = threading.local()
+
+
+def _zstd() -> zstandard.ZstdDecompressor:
+    """This thread's decompressor (one may not be shared between threads; making one per chunk costs)."""
+    d = getattr(_THREAD, "zstd", None)
+    if d is None:
+        d = _THREAD.zstd = zstandard.ZstdDecompressor()
+    return d
+
+
 def _decompress(compression: str, data, size: int) -> bytes:
     """At most `size` bytes out, whatever the compressed data claims about itself."""
     if compression == "":
@@ -245,7 +257,7 @@ def _decompress(compression: str, data, size: int) -> bytes:
         claimed = zstandard.get_frame_parameters(data).content_size
         if claimed != zstandard.CONTENTSIZE_UNKNOWN and claimed != size:
             raise Damage(f"its zstd frame holds {claimed} bytes, the chunk declares {size}")
-        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+        return _zstd().decompress(data, max_output_size=size)
     if compression == "lz4":
         import lz4.frame
         return lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=size)
