@@ -238,6 +238,17 @@ def test_truncated_log_is_read_as_far_as_it_goes(short_logs, tmp_path):
     assert st == {"readable": "fail", "complete": "fail", "message_counts": "fail"}
 
 
+def test_validate_imports_no_python_control_scipy_or_matplotlib(short_logs):
+    """Settling is measured in NumPy (cosim.analysis.step_response): validate costs no ~2 s of imports."""
+    code = ("import sys; from cosim import cli; code = cli.main(['validate', sys.argv[1]]); "
+            "print(sorted({m.split('.')[0] for m in sys.modules} & {'control', 'scipy', 'matplotlib'})); "
+            "sys.exit(code)")
+    r = subprocess.run([sys.executable, "-c", code, str(short_logs["positioning-kinematic"])], cwd=REPO,
+                       capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert r.returncode in (0, 1) and "settling" in r.stdout, r.stdout + r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "[]", r.stdout
+
+
 def test_failed_run_log_reports_how_far_it_got(fmu_dir, tmp_path):
     from cosim.run import RunOptions, run_scenario
     scenario = load_scenario("positioning-kinematic", ["camera.t_c=[0.5, -0.15, 0.42]"], fmu_dir=fmu_dir)
@@ -272,6 +283,31 @@ def test_settling_metrics_agree_with_a_direct_computation(paper_logs):
         assert m["Overshoot"] == pytest.approx(overshoot, rel=1e-6), axis
         assert abs(m["RiseTime"] - rise) <= 1.5e-3, axis
     assert "d_I" not in metrics   # d_I moves by under 5 px: no step to measure
+
+
+def _step_responses(log):
+    """Normalised feature steps of a log (what the settling rule measures) and synthetic responses: an
+    overshooting rise, a step down with undershoot, one that never settles within 2 %."""
+    ch = log.channel("visual_controller")
+    t, s, s_d = ch.array("t"), ch.array("s"), ch.array("s_d")
+    out = [((s[:, k] - s[0, k]) / (s_d[-1, k] - s[0, k]), t - t[0], 1.0) for k in (0, 1)]
+    tt = np.linspace(0.0, 5.0, 5001)
+    out.append((1.0 - np.exp(-tt) * np.cos(4 * tt), tt, 1.0))
+    out.append((-2.0 * (1.0 - np.exp(-2 * tt) * (1 + 3 * np.sin(7 * tt))), tt, -2.0))
+    out.append((1.0 + 0.1 * np.sin(3 * tt), tt, 1.0))
+    return out
+
+
+def test_step_info_is_python_controls(paper_logs):
+    import control
+    from cosim.analysis.step_response import step_info
+    for y, t, final in _step_responses(paper_logs["positioning-dynamic"].log):
+        for threshold in (0.02, 0.05):
+            ours = step_info(y, t, final=final, settling_threshold=threshold)
+            theirs = control.step_info(y, T=t, SettlingTimeThreshold=threshold, yfinal=final)
+            assert ours.keys() == theirs.keys()
+            for k in ours:       # the same definitions on the same arrays: equal to the last bit
+                assert ours[k] == theirs[k] or (math.isnan(ours[k]) and math.isnan(theirs[k])), (k, ours, theirs)
 
 
 def test_lyapunov_function_recomputed_from_the_spec(paper_logs):

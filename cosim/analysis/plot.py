@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,7 @@ import numpy as np
 from ..geometry import CameraModel
 from ..record.reader import Log
 from ..roles import ROBOT_PARAMETERS
+from .forked import run_forked
 
 __all__ = ["log_figures", "compare_figures", "decimate", "FigureOptions", "FORMATS",
            "settled_index", "image_limits"]
@@ -69,6 +71,20 @@ def decimate(t: np.ndarray, y: np.ndarray, max_points: int = 4000) -> tuple[np.n
         keep += [full * size + np.array([np.argmin(tail, axis=0), np.argmax(tail, axis=0)]).ravel()]
     idx = np.unique(np.concatenate(keep))
     return t[idx], y[idx]
+
+
+# the fields the figures draw (another one costs its channel a second pass over the file)
+DRAWN = {"s", "s_d", "e", "theta_hat", "alpha_hat", "q_dot_d", "x", "q", "q_dot", "q_dot_ref", "x_d", "q_dot_err",
+         "X_hat"}
+
+
+def _load_drawn(logs: list[Log]) -> None:
+    """Decode the channels the figures draw (controller, plant, target, compensator), only the fields
+    drawn, in one pass per log. Figures do not judge integrity: the CRCs are left to `validate`."""
+    for log in logs:
+        roles = log.roles
+        log.load([roles.visual_controller, roles.plant, roles.target, roles.compensator], check_crcs=False,
+                 fields=DRAWN)
 
 
 def _pyplot():
@@ -283,7 +299,7 @@ def _velocity_error(log: Log) -> tuple[np.ndarray, np.ndarray] | None:
     if not _has(log, plant) or len(log.channel(plant)) < 2:
         return None
     t, ch = log.times_s(plant), log.channel(plant)
-    if "q_dot_ref" in ch.messages[0]:
+    if "q_dot_ref" in ch.fields:
         return t[1:], ch.array("q_dot")[1:] - ch.array("q_dot_ref")[:-1]
     if _has(log, vc):
         tv, qd = log.times_s(vc), log.channel(vc).array("q_dot_d")
@@ -407,14 +423,15 @@ def joints_figure(log: Log, f: _Figures) -> Path:
 def log_figures(log: Log, out: Path, options: FigureOptions | None = None) -> list[Path]:
     """Every figure that applies to `log`, written into the folder `out`."""
     out.mkdir(parents=True, exist_ok=True)
+    _load_drawn([log])
     f = _Figures(out, options or FigureOptions())
-    paths = [features_figure(log, f), error_figure(log, f), vision_estimates_figure(log, f),
-             image_plane_figure(log, f)]
+    figures = [features_figure, error_figure, vision_estimates_figure, image_plane_figure]
     if _has(log, log.roles.plant):
-        paths += [tool_path_figure(log, f), joints_figure(log, f)]
+        figures += [tool_path_figure, joints_figure]
     if _has(log, log.roles.compensator):
-        paths += [velocity_error_figure(log, f), robot_estimates_figure(log, f)]
-    return paths
+        figures += [velocity_error_figure, robot_estimates_figure]
+    _pyplot()       # imported once, before the copies that draw are forked
+    return run_forked([partial(figure, log, f) for figure in figures])
 
 
 # ------------------------------------------------------------------------------------ several logs
@@ -427,8 +444,9 @@ def compare_figures(logs: list[Log], out: Path, options: FigureOptions | None = 
     """Several logs overlaid in the same panels as the per-log figures (the paper's figs. 3-10 show
     the kinematic, dynamic and compensated cases together): features, error norm, vision estimates,
     image plane, tool path, and where available velocity error norm and robot estimates."""
-    plt = _pyplot()
     out.mkdir(parents=True, exist_ok=True)
+    _load_drawn(logs)
+    plt = _pyplot()
     f = _Figures(out, options or FigureOptions())
     vcs = [_controller(log) for log in logs]
     colors = _colors(len(logs))
