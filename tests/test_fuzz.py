@@ -62,8 +62,4 @@ def test_log_fuzzer_finds_nothing(fmu_dir, capsys):
     assert result.cases == LOG_CASES and sum(result.outcomes.values()) == LOG_CASES
     assert result.outcomes["validate exit 0"] and result.outcomes["validate exit 1"] and \
         result.outcomes["validate exit 2"], result.line()
-    others = [f for f in result.findings if not f.in_reader]
-    assert not others, "\n".join(map(str, others))
-    if result.findings:
-        pytest.xfail(f"{len(result.findings)} findings left to the reader's rewrite: "
-                     + "; ".join(map(str, result.findings[:5])))
+    assert not result.findings, "\n".join(map(str, result.findings))

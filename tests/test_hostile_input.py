@@ -236,12 +236,9 @@ def test_a_set_on_a_recorded_rule_that_is_not_a_table(fmu_dir, short_log, tmp_pa
     assert "--set x.y=1: rule 'x' is not a table here (3)" in r.stderr
 
 
-# ---- found by the log fuzzer, left to the rewrite of cosim/record/reader.py ----
+# ---- found by the log fuzzer in the reader before its rewrite (a chunk's declared size was trusted) ----
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="reader finding: a chunk's declared uncompressed size is trusted, so a "
-                   "zstd chunk of 16 KB that inflates to 512 MiB takes 512 MiB, then its zeros are walked as "
-                   "9-byte records for minutes")
 def test_a_decompression_bomb_stays_within_the_memory_bound(passing_log, tmp_path):
     path = tmp_path / "bomb.mcap"
     path.write_bytes(log_fuzz.bomb_log(passing_log.read_bytes(), 512 << 20))
@@ -264,8 +261,6 @@ def passing_log(fmu_dir, tmp_path_factory) -> Path:
     return out
 
 
-@pytest.mark.xfail(strict=False, reason="reader finding: a chunk whose declared uncompressed size is wrong is "
-                   "read through mcap's own reader without a problem noted, so validate passes it")
 @pytest.mark.parametrize("declared", [lambda n: 1, lambda n: n + 1, lambda n: 1 << 40], ids=["1", "size+1", "1TiB"])
 def test_a_chunk_with_a_wrong_uncompressed_size_is_not_readable(fmu_dir, passing_log, tmp_path, declared):
     assert _cli(fmu_dir, "validate", str(passing_log)).returncode == 0
@@ -277,4 +272,8 @@ def test_a_chunk_with_a_wrong_uncompressed_size_is_not_readable(fmu_dir, passing
     path = tmp_path / "size.mcap"
     path.write_bytes(log_fuzz.layout(data, summary))
     r = _cli(fmu_dir, "validate", str(path))
-    assert r.returncode == 1 and "readable" in r.stdout and "FAIL" in r.stdout, (r.returncode, r.stdout)
+    if declared(0) > 64 << 20:   # above the reader's cap (docs/safety.md): not read at all, one line, exit 2
+        assert r.returncode == 2 and r.stdout == "" and "declares 1099511627776 bytes uncompressed" in r.stderr \
+            and "Traceback" not in r.stderr, (r.returncode, r.stderr)
+    else:                        # read, and the chunk that does not inflate to its size is a failure
+        assert r.returncode == 1 and "readable" in r.stdout and "FAIL" in r.stdout, (r.returncode, r.stdout)

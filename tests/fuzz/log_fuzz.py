@@ -451,17 +451,6 @@ class Finding:
     def __str__(self) -> str:
         return f"case {self.case} ({'; '.join(self.changes)}): {', '.join(self.problems)}"
 
-    @property
-    def in_reader(self) -> bool:
-        """One of the two findings left to the rewrite of cosim/record/reader.py (tests/test_hostile_input.py
-        has their reproducers): a chunk's declared uncompressed size is trusted (the 2 GiB bomb takes
-        2 GiB and minutes), and a chunk whose declared size is wrong is read without a problem noted
-        (validate passes)."""
-        if self.changes[-1:] == ("2 GiB zstd bomb",):
-            return all("RSS" in p or "SIGALRM" in p for p in self.problems)
-        return self.problems == ("PASS for a file with a forged chunk",) and \
-            all("uncompressed size" in c for c in self.changes if c.startswith("chunk"))
-
 
 @dataclass
 class LogFuzzResult:
@@ -480,10 +469,9 @@ class LogFuzzResult:
     def line(self) -> str:
         counts = ", ".join(f"{n} {label}" for label, n in sorted(self.outcomes.items()))
         tracebacks = sum("traceback" in f.problems for f in self.findings)
-        reader = sum(f.in_reader for f in self.findings)
         return (f"log fuzz: seed {self.seed}, {self.cases} cases ({self.plots} plot, {self.subprocess_cases} as "
                 f"subprocesses): {counts}; {tracebacks} "
-                f"tracebacks, {len(self.findings)} findings ({reader} left to the reader), peak RSS "
+                f"tracebacks, {len(self.findings)} findings, peak RSS "
                 f"{self.max_rss_mb:.0f} MiB (bound {MEMORY_BOUND_MB}), {self.seconds:.1f} s "
                 f"(slowest: case {self.slowest[1]}, {self.slowest[0]:.1f} s)")
 
