@@ -3,6 +3,7 @@ full-length runs (`paper_logs`), in two other processes while the tests that do 
 the modules that use them are run last."""
 
 import functools
+import os
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -70,7 +71,9 @@ def _paper_runs_ahead(request, tmp_path_factory):
     if not request.config.stash.get(_WANTED, False):
         yield None
         return
-    runs = PaperRuns(request.getfixturevalue("fmu_dir"), tmp_path_factory.mktemp("logs"))
+    # under pytest-xdist every worker runs its own (they share no files): one process each, not two
+    workers = 1 if os.environ.get("PYTEST_XDIST_WORKER") else 2
+    runs = PaperRuns(request.getfixturevalue("fmu_dir"), tmp_path_factory.mktemp("logs"), workers=workers)
     yield runs
     runs.close()
 
