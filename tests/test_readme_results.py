@@ -30,6 +30,12 @@ QUOTED = [
     ("tracking-compensated", "better_than_uncompensated", None, "{}x better than tracking-dynamic", "{:.0f}"),
     ("tracking-compensated", "velocity_error", "", "velocity error {} rad/s RMS", "{:.2g}"),
     ("realistic-200fps", "tracking", "", "RMS {} px", "{:.2g}"),
+    ("realistic-faults", "tracking", "", "RMS {} px over the last 4 s", "{:.3g}"),
+    ("realistic-faults", "recovery_drops", None, "within {} s of a lost frame", "{:.2g}"),
+    ("realistic-faults", "recovery_occlusion", None, "{} s of an occlusion", "{:.2g}"),
+    ("realistic-faults", "recovery_outliers", None, "{} s of an outlier", "{:.2g}"),
+    ("tracking-compensated-converging", "planar_estimates_converge", None, "the four planar ones within {} %",
+     "{:.1f}", 100),
 ]
 
 
