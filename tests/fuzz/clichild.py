@@ -187,3 +187,20 @@ def snapshot(root: Path) -> dict[str, tuple]:
                 st = p.stat()
                 out[rel] = (st.st_size, st.st_mtime_ns)
     return out
+
+
+def fuzz_main(fuzz, doc: str, default_seed: int, argv=None) -> int:
+    """The command line both fuzzers share: run `fuzz(cases, seed, fmu_dir, case, verbose)` and print its
+    result's one line; exit 1 if it found anything."""
+    import argparse
+
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("--cases", type=int, default=300)
+    parser.add_argument("--seed", type=int, default=default_seed)
+    parser.add_argument("--case", type=int, help="run only this case (replay)")
+    parser.add_argument("--verbose", action="store_true", help="print every case, not only findings")
+    parser.add_argument("--fmu-dir", type=Path, help="built FMUs (default: the checkout's fmus/)")
+    args = parser.parse_args(argv)
+    result = fuzz(args.cases, args.seed, args.fmu_dir, args.case, args.verbose)
+    print(result.line())
+    return 1 if result.findings else 0

@@ -16,7 +16,6 @@ log or lost its ``run`` metadata record.
 
 from __future__ import annotations
 
-import argparse
 import random
 import shutil
 import struct
@@ -541,18 +540,5 @@ def fuzz(cases: int, seed: int = DEFAULT_SEED, fmu_dir: Path | None = None, only
     return result
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--cases", type=int, default=300)
-    parser.add_argument("--seed", type=int, default=DEFAULT_SEED)
-    parser.add_argument("--case", type=int, help="run only this case (replay)")
-    parser.add_argument("--verbose", action="store_true", help="print every case, not only findings")
-    parser.add_argument("--fmu-dir", type=Path, help="built FMUs (default: the checkout's fmus/)")
-    args = parser.parse_args(argv)
-    result = fuzz(args.cases, args.seed, args.fmu_dir, args.case, args.verbose)
-    print(result.line())
-    return 1 if result.findings else 0
-
-
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(clichild.fuzz_main(fuzz, __doc__, DEFAULT_SEED))
