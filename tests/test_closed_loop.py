@@ -97,7 +97,10 @@ def test_parameters_are_the_scenarios_baked_in(exported, tmp_path):
             else:
                 assert int(got) == int(expected), (inst.name, v.name)
             count += 1
-    assert not params and count == 71   # every parameter of the five instances, none extra
+    # every parameter of the five instances, none extra: 71, and since the camera became a sensor 14 more
+    # on each of the two cameras (field of view, unmeasured, drops, 2 x 4 occlusion times, outliers) and the
+    # controller's `missing`
+    assert not params and count == 71 + 2 * 14 + 1
     # the scenario's own values, not the FMU defaults: the target's centre and the plant's mode
     start = {v.name: v.start for v in md.modelVariables if v.causality == "parameter"}
     assert float(start["target.centre[2]"]) == -0.61 and int(start["plant.mode"]) == 0
