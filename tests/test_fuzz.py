@@ -7,13 +7,16 @@ log fuzzer: damaged and crafted logs through validate and plot give no traceback
 memory bound, and never pass validation without their run record. Each prints its counts.
 Slow (one to two minutes each on two cores): CI runs them in its slow pass."""
 
+import multiprocessing
 import shutil
 import sys
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent / "fuzz"))
+import clichild  # noqa: E402
 import fuzzing  # noqa: E402
 import log_fuzz  # noqa: E402
 import scenario_fuzz  # noqa: E402
@@ -56,7 +59,11 @@ def test_scenario_fuzzer_finds_nothing(fmu_dir, capsys):
 
 
 def test_log_fuzzer_finds_nothing(fmu_dir, capsys):
-    result = log_fuzz.fuzz(LOG_CASES, fmu_dir=fmu_dir, out=lambda line: None)
+    # In a fresh interpreter: a forked case's peak RSS counts the pages it shares with its parent until
+    # it execs, so forked from this session (grown by the slow tests before it: 248 MiB seen in CI
+    # against 156 standalone) it would measure the session as much as the case.
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        result = pool.submit(log_fuzz.fuzz, LOG_CASES, fmu_dir=fmu_dir, out=clichild.discard).result()
     with capsys.disabled():
         print("\n" + result.line())
     assert result.cases == LOG_CASES and sum(result.outcomes.values()) == LOG_CASES

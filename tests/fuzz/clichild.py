@@ -189,6 +189,10 @@ def snapshot(root: Path) -> dict[str, tuple]:
     return out
 
 
+def discard(line: str) -> None:
+    """An `out` for the fuzzers that prints nothing (a module function, so it pickles into a fresh process)."""
+
+
 def fuzz_main(fuzz, doc: str, default_seed: int, argv=None) -> int:
     """The command line both fuzzers share: run `fuzz(cases, seed, fmu_dir, case, verbose)` and print its
     result's one line; exit 1 if it found anything."""
