@@ -12,7 +12,6 @@ from importlib import resources
 import numpy as np
 import pytest
 
-from cosim.record.reader import read_log
 from cosim.system.scenario import load_scenario, shipped_scenarios
 
 TRANSIENT_S = 0.2
@@ -30,7 +29,7 @@ def _velocity_plot():
 def _velocity_error(paper_logs, name):
     """(t in s, q'~ of the joints the plot draws in rad/s) of a shipped scenario's full-length log."""
     cfg = _velocity_plot()
-    log = read_log(paper_logs[name].summary.log_path)
+    log = paper_logs[name].log   # read once per session, shared with the other modules
     joints = [int(re.fullmatch(r"/compensator\.q_dot_err\[(\d)\]", p["value"]).group(1)) for p in cfg["paths"]]
     return log.times_s("compensator"), log.channel("compensator").array("q_dot_err")[:, joints]
 
@@ -55,6 +54,8 @@ def test_the_velocity_error_plot_holds_the_motion_after_the_transient(paper_logs
 def test_the_velocity_error_scale_is_not_loose(paper_logs):
     """Some scenario's motion after the transient uses at least half of the scale (not lost in it)."""
     high = _velocity_plot()["maxYValue"]
-    largest = max(np.abs(_velocity_error(paper_logs, n)[1][_velocity_error(paper_logs, n)[0] >= TRANSIENT_S]).max()
-                  for n in COMPENSATED)
+    largest = 0.0
+    for name in COMPENSATED:
+        t, err = _velocity_error(paper_logs, name)
+        largest = max(largest, np.abs(err[t >= TRANSIENT_S]).max())
     assert largest > high / 2, largest
