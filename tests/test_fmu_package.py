@@ -273,3 +273,29 @@ def test_fmi3_build_is_byte_identical(fmi3_fmu_paths, tmp_path):
     again = build.build_component("camera", tmp_path, force=True, fmi_version=3)
     assert again.rebuilt and again.path == tmp_path / "fmi3" / "Camera.fmu"
     assert again.path.read_bytes() == fmi3_fmu_paths["Camera"].read_bytes()
+
+
+
+def _write_same_archive(path, barrier, rounds=60):
+    barrier.wait()   # start together: the race is in the last rename, a few ms per round
+    for _ in range(rounds):
+        build.write_zip(path, {"a.bin": os.urandom(1) * 200_000, "modelDescription.xml": b"<x/>"})
+
+
+def test_two_processes_writing_one_fmu_at_once_both_succeed(tmp_path):
+    """Parallel test workers and two terminals build the same FMU at the same time: each writes its
+    own temporary file, so neither finds its temporary renamed away by the other, and what is left
+    is a whole archive."""
+    import multiprocessing
+    target = tmp_path / "Plant.fmu"
+    ctx = multiprocessing.get_context("spawn")
+    barrier = ctx.Barrier(2)
+    writers = [ctx.Process(target=_write_same_archive, args=(target, barrier)) for _ in range(2)]
+    for w in writers:
+        w.start()
+    for w in writers:
+        w.join(120)
+    assert [w.exitcode for w in writers] == [0, 0]
+    with zipfile.ZipFile(target) as z:
+        assert z.testzip() is None and sorted(z.namelist()) == ["a.bin", "modelDescription.xml"]
+    assert [p.name for p in tmp_path.iterdir()] == ["Plant.fmu"]

@@ -12,10 +12,12 @@ from importlib import resources
 import numpy as np
 import pytest
 
-from cosim.system.scenario import load_scenario, shipped_scenarios
+from cosim.system.scenario import read_scenario_file, shipped_scenarios
 
 TRANSIENT_S = 0.2
-WITH_COMPENSATOR = [n for n in shipped_scenarios() if "compensator" in load_scenario(n).data["instances"]]
+# read, not loaded: loading builds the FMUs, and collection runs in every xdist worker at once
+WITH_COMPENSATOR = [n for n, path in shipped_scenarios().items()
+                    if "compensator" in read_scenario_file(path)["instances"]]
 SENSOR_FAULTS = ["realistic-faults"]
 COMPENSATED = [n for n in WITH_COMPENSATOR if n not in SENSOR_FAULTS]
 STARTS_ON_THE_PATH = ["tracking-compensated-converging"]   # no start-up transient to keep off the scale

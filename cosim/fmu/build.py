@@ -131,15 +131,21 @@ def _compiler() -> list[str]:
 
 def write_zip(path: Path, entries: dict[str, bytes]) -> None:
     """Write `entries` (archive name -> bytes) as a zip with sorted names and fixed timestamps, so the
-    same content gives the same bytes; through a temporary file, so a reader never sees half an archive."""
-    tmp = path.with_suffix(".fmu.tmp")
-    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
-        for name in sorted(entries):
-            info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
-            info.compress_type = zipfile.ZIP_DEFLATED
-            info.external_attr = 0o644 << 16
-            z.writestr(info, entries[name])
-    os.replace(tmp, path)
+    same content gives the same bytes; through a temporary file, so a reader never sees half an archive.
+    The temporary name is this process's own: two runs that build the same FMU at once (parallel test
+    workers, two terminals) each write a whole archive and the last rename wins."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+            for name in sorted(entries):
+                info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
+                info.compress_type = zipfile.ZIP_DEFLATED
+                info.external_attr = 0o644 << 16
+                z.writestr(info, entries[name])
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def build_component(folder: str | Path, fmu_dir: Path | None = None, force: bool = False,
