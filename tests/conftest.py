@@ -1,7 +1,10 @@
 """Shared fixtures: the component FMUs are built once per test session, and so are the shipped scenarios'
 full-length runs (`paper_logs`), in two other processes while the tests that do not need them run:
-the modules that use them are run last."""
+the modules that use them are run last. Under pytest-xdist the workers of one session share both
+(one build, each run made once): see `_session_folder`."""
 
+import contextlib
+import fcntl
 import functools
 import os
 from concurrent.futures import ThreadPoolExecutor
@@ -17,11 +20,30 @@ from cosim.system.scenario import load_scenario
 from paperruns import PaperRuns
 
 
+def _session_folder(tmp_path_factory, name: str) -> Path:
+    """Folder `name` of this test session, the same for all its xdist workers: their base folders
+    (``popen-gw0``, ...) have one parent, fresh for each session."""
+    base = tmp_path_factory.getbasetemp()
+    folder = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / name
+    folder.mkdir(exist_ok=True)
+    return folder
+
+
+@contextlib.contextmanager
+def _locked(folder: Path):
+    """Hold `folder`'s lock (an flock on ``<folder>.lock``) across the session's workers."""
+    with open(folder.with_name(folder.name + ".lock"), "w") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        yield
+
+
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory) -> Path:
-    """A folder holding freshly built FMI 2.0 FMUs of every component."""
-    out = tmp_path_factory.mktemp("fmus")
-    build.build_all(out)
+    """A folder holding freshly built FMI 2.0 FMUs of every component: the first worker builds them,
+    the others find them up to date."""
+    out = _session_folder(tmp_path_factory, "fmus")
+    with _locked(out):
+        build.build_all(out)
     return out
 
 
@@ -71,9 +93,9 @@ def _paper_runs_ahead(request, tmp_path_factory):
     if not request.config.stash.get(_WANTED, False):
         yield None
         return
-    # under pytest-xdist every worker runs its own (they share no files): one process each, not two
+    # under pytest-xdist the workers split the runs: one process each, not two
     workers = 1 if os.environ.get("PYTEST_XDIST_WORKER") else 2
-    runs = PaperRuns(request.getfixturevalue("fmu_dir"), tmp_path_factory.mktemp("logs"), workers=workers)
+    runs = PaperRuns(request.getfixturevalue("fmu_dir"), _session_folder(tmp_path_factory, "logs"), workers=workers)
     yield runs
     runs.close()
 
@@ -89,7 +111,7 @@ def paper_logs(fmu_dir, _paper_runs_ahead) -> dict[str, PaperRun]:
 def fmi3_fmu_paths(fmu_dir) -> dict[str, Path]:
     """Model name -> FMI 3.0 FMU path (built into fmu_dir/fmi3 from the same sources). Two
     compilers at a time (each runs in a subprocess) halve the ~10 s this adds to a session."""
-    with ThreadPoolExecutor(max_workers=2) as pool:
+    with _locked(fmu_dir), ThreadPoolExecutor(max_workers=2) as pool:
         built = list(pool.map(lambda f: build.build_component(f, fmu_dir, fmi_version=3), COMPONENT_FOLDERS))
     return {b.name: b.path for b in built}
 

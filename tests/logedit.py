@@ -15,11 +15,11 @@ from orjson import dumps
 from cosim.record.reader import Channel, Log
 
 
-def _edited_messages(topic, ch, edit, decode):
-    """(log_times, messages) of channel `ch` through `edit`, messages of `decode` topics copied first."""
+def _edited_messages(topic, ch, edit):
+    """(log_times, messages) of channel `ch` through `edit`."""
     times, messages = [], []
     for k, (log_time, msg) in enumerate(zip(ch.log_times, ch.messages)):
-        out = edit(topic, k, log_time, copy.deepcopy(msg) if topic in decode else msg)
+        out = edit(topic, k, log_time, msg)
         if out is not None:
             times.append(out[0])
             messages.append(out[1])
@@ -30,30 +30,26 @@ def edited(log: Log, edit=None, metadata=None) -> Log:
     """A copy of `log` as if written through `edit(topic, index, log_time, message) -> (log_time, message) | None`
     and read back: what `rewrite` then `read_log` give, without the file.
 
-    `index` counts the topic's messages from 0; returning None drops the message. The edit sees the
-    messages of every topic, but gets copies only of those in `edit.topics` (set by `on` and `chain`),
-    and may change only those. A topic it leaves alone keeps its channel (and the channel's cached arrays);
-    `log` itself is never changed. `metadata(records)` may change a copy of the metadata.
+    `index` counts the topic's messages from 0; returning None drops the message; an edit changing a
+    message returns a changed copy, never changes the one it is given. The edit sees the messages of
+    the topics in `edit.topics` (every edit here says which: `on`, `drop`, `retime`, `chain`), and only those: the other topics keep their channels unread (and their cached arrays), so a
+    case costs what its edit costs, not the decoding of every image. `log` itself is never changed.
+    `metadata(records)` may change a copy of the metadata.
     """
-    decode = getattr(edit, "topics", set())
     records = copy.deepcopy(log.metadata)
     if metadata:
         metadata(records)
-    channels = {}
-    for topic, ch in log.channels.items():
-        times, messages = ch.log_times, ch.messages
-        if edit is not None:
-            times, messages = _edited_messages(topic, ch, edit, decode)
-        unchanged = times == ch.log_times and all(a is b for a, b in zip(messages, ch.messages)) \
-            and len(messages) == len(ch.messages)
-        channels[topic] = ch if unchanged else Channel(topic, ch.schema, ch.schema_name, times, messages)
+    channels = dict(log.channels)
+    for topic in (edit.topics if edit is not None else ()):
+        ch = log.channels[topic]
+        channels[topic] = Channel(topic, ch.schema, ch.schema_name, *_edited_messages(topic, ch, edit))
     # a rewritten file's summary counts what was written; the re-encoded file is undamaged
     return Log(log.path, channels, records, {t: len(c) for t, c in channels.items()}, [])
 
 
 def rewrite(log: Log, dst: Path, edit=None, metadata=None) -> Path:
     """Write `log` (as read by cosim.record.reader) to `dst` through `edit` (see `edited`)."""
-    decode = getattr(edit, "topics", set())
+    touched = edit.topics if edit is not None else set()
     records = copy.deepcopy(log.metadata)
     if metadata:
         metadata(records)
@@ -64,9 +60,9 @@ def rewrite(log: Log, dst: Path, edit=None, metadata=None) -> Path:
             sid = w.register_schema(name=ch.schema_name, encoding="jsonschema", data=json.dumps(ch.schema).encode())
             cid = w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
             for k, (log_time, msg) in enumerate(zip(ch.log_times, ch.messages)):
-                out = (log_time, copy.deepcopy(msg) if topic in decode else msg)
-                if edit is not None:
-                    out = edit(topic, k, log_time, out[1])
+                out = (log_time, msg)
+                if topic in touched:
+                    out = edit(topic, k, log_time, msg)
                 if out is None:
                     continue
                 w.add_message(cid, log_time=out[0], publish_time=out[0], data=dumps(out[1]),
@@ -78,12 +74,30 @@ def rewrite(log: Log, dst: Path, edit=None, metadata=None) -> Path:
 
 
 def on(topic: str, index, change):
-    """An edit applying `change(message)` (in place) to message(s) `index` (an int, range or callable) of `topic`."""
+    """An edit applying `change(message)` (in place, to a copy) to message(s) `index` (an int, range or
+    callable) of `topic`."""
     def edit(t, k, log_time, msg):
         hit = index(k) if callable(index) else (k in index if isinstance(index, range) else k == index)
         if t == topic and hit:
+            msg = copy.deepcopy(msg)
             change(msg)
         return log_time, msg
+    edit.topics = {topic}
+    return edit
+
+
+def drop(topic: str, index: int):
+    """An edit leaving out message `index` of `topic`."""
+    def edit(t, k, log_time, msg):
+        return None if (t, k) == (topic, index) else (log_time, msg)
+    edit.topics = {topic}
+    return edit
+
+
+def retime(topic: str, index: int, delta_ns: int):
+    """An edit moving message `index` of `topic` by `delta_ns` in log time."""
+    def edit(t, k, log_time, msg):
+        return (log_time + delta_ns, msg) if (t, k) == (topic, index) else (log_time, msg)
     edit.topics = {topic}
     return edit
 
@@ -97,5 +111,5 @@ def chain(*edits):
                 return None
             log_time, msg = out
         return log_time, msg
-    edit.topics = set().union(*(getattr(e, "topics", set()) for e in edits))
+    edit.topics = set().union(*(e.topics for e in edits))
     return edit

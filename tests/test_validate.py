@@ -24,7 +24,7 @@ from cosim.config import read_toml
 from cosim.errors import RuleError, ScenarioError
 from cosim.run import RunOptions, prepare_scenario, run_scenario
 from cosim.system.scenario import load_scenario, shipped_scenarios
-from logedit import chain, edited, on
+from logedit import chain, drop, edited, on, retime
 
 REPO = Path(__file__).resolve().parent.parent
 COMPARED = ("tracking-dynamic", "tracking-kinematic")
@@ -108,7 +108,7 @@ def shift_one_frame(field):
         if topic in ("/camera", "/visual_controller"):
             current = msg[field]
             if k:
-                msg[field] = prev.get(topic, current)
+                msg = {**msg, field: prev.get(topic, current)}
             prev[topic] = current
         return log_time, msg
     edit.topics = {"/camera", "/visual_controller"}
@@ -124,11 +124,8 @@ def add(field, index, delta):
 
 BROKEN = {
     # name: (source scenario, edit, metadata edit, rules that must fail)
-    "dropped message": ("positioning-kinematic", lambda t, k, lt, m: None if (t, k) == ("/camera", 500) else (lt, m),
-                        None, {"message_counts", "step_rate", "held_inputs"}),
-    "dropped display message": ("positioning-kinematic",
-                                lambda t, k, lt, m: None if (t, k) == ("/tf", 5) else (lt, m), None,
-                                {"message_counts"}),
+    "dropped message": ("positioning-kinematic", drop("/camera", 500), None, {"message_counts", "step_rate", "held_inputs"}),
+    "dropped display message": ("positioning-kinematic", drop("/tf", 5), None, {"message_counts"}),
     "wrong delay": ("tracking-kinematic", shift_one_frame("s"), None, {"camera_delay"}),
     "delay recorded wrong": ("tracking-kinematic", None,
                              lambda r: r["parameters"].update(camera=json.dumps(
@@ -145,9 +142,7 @@ BROKEN = {
                                 {"forward_kinematics", "camera_delay", "held_inputs"}),
     "rate off the Jacobian": ("tracking-dynamic", on("/camera", 4000, add("s_dot", 1, 1e-3)), None,
                               {"image_jacobian", "held_inputs"}),
-    "time running backwards": ("positioning-kinematic",
-                               lambda t, k, lt, m: (lt - 2_000_000, m) if (t, k) == ("/plant", 300) else (lt, m),
-                               None, {"monotonic_time", "step_rate",
+    "time running backwards": ("positioning-kinematic", retime("/plant", 300, -2_000_000), None, {"monotonic_time", "step_rate",
                                       # the rules that sample by time are thrown off too
                                       "camera_delay", "held_inputs", "image_jacobian"}),
     "missing field": ("positioning-kinematic", on("/visual_controller", 10, lambda m: m.pop("rho")), None,
