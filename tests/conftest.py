@@ -42,8 +42,8 @@ def fmu_dir(tmp_path_factory) -> Path:
     """A folder holding freshly built FMI 2.0 FMUs of every component: the first worker builds them,
     the others find them up to date."""
     out = _session_folder(tmp_path_factory, "fmus")
-    with _locked(out):
-        build.build_all(out)
+    with _locked(out), ThreadPoolExecutor(max_workers=2) as pool:   # two compilers: both cores busy
+        list(pool.map(lambda f: build.build_component(f, out), COMPONENT_FOLDERS))
     return out
 
 
