@@ -62,7 +62,11 @@ class PaperRun:
 
     @functools.cached_property
     def log(self):
-        return log_reader.read_log(self.summary.log_path)
+        log = log_reader.read_log(self.summary.log_path)
+        # every instance's channel decoded in the first pass: each channel asked for later would
+        # cost a pass of its own over the file (its images decompressed again)
+        log.load([inst.name for inst in self.scenario.system.instances])
+        return log
 
     def __getitem__(self, i):
         return (self.scenario, self.summary)[i] if i in (0, 1) else self.log

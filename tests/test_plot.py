@@ -19,9 +19,9 @@ from cosim.system.scenario import load_scenario, shipped_scenarios
 REPO = Path(__file__).resolve().parent.parent
 BASIC = {"features.png", "error.png", "vision_estimates.png", "image_plane.png", "tool_path.png", "joints.png"}
 WITH_COMPENSATOR = BASIC | {"velocity_error.png", "robot_estimates.png"}
-# the default run draws the tracking logs (the other tests here read them anyway): with and without the
+# the default run draws two tracking logs (the other tests here read them anyway): with and without the
 # compensator's figures; every other shipped log's figures are a slow test
-QUICK = {"tracking-kinematic", "tracking-dynamic", "tracking-compensated"}
+QUICK = {"tracking-dynamic", "tracking-compensated"}
 
 
 @pytest.fixture(scope="module")
@@ -53,10 +53,12 @@ def test_every_shipped_log_gives_its_figures(paper_logs, figures, name):
 
 
 def test_figures_change_with_the_data(figures):
-    a, b = figures("tracking-kinematic"), figures("tracking-dynamic")
-    for pa, pb in zip(a, b):
-        ia, ib = imread(pa), imread(pb)
-        assert ia.shape != ib.shape or np.abs(ia - ib).mean() > 1e-3, pa.name
+    a = {p.name: p for p in figures("tracking-dynamic")}
+    b = {p.name: p for p in figures("tracking-compensated")}
+    assert set(a) == BASIC
+    for name in BASIC:
+        ia, ib = imread(a[name]), imread(b[name])
+        assert ia.shape != ib.shape or np.abs(ia - ib).mean() > 1e-3, name
 
 
 def test_compare_overlays_several_logs(paper_logs, tmp_path):
@@ -116,6 +118,7 @@ def short_log(fmu_dir, tmp_path_factory):
                                  RunOptions(output=out / "short.mcap")).log_path)
 
 
+@pytest.mark.slow   # another full set of figures; the default run draws two
 def test_figures_from_the_columns_are_those_of_the_messages(short_log, tmp_path):
     """The columnar reader feeds the figures exactly what message-by-message JSON decoding gives: the
     same log held in memory as decoded messages draws byte-identical PNGs. Only the channels drawn
@@ -135,6 +138,7 @@ def test_figures_from_the_columns_are_those_of_the_messages(short_log, tmp_path)
     assert decoded == {"/visual_controller", "/plant", "/target", "/compensator"}
 
 
+@pytest.mark.slow   # another full set of figures; the default run draws two
 def test_pdf_figures_render(short_log, tmp_path):
     if shutil.which("pdftoppm") is None:
         if os.environ.get("SCARA_COSIM_CI") == "1":
@@ -149,6 +153,7 @@ def test_pdf_figures_render(short_log, tmp_path):
         assert _is_picture(png.with_suffix(".png")), p
 
 
+@pytest.mark.slow   # another full set of figures; the default run draws two
 def test_svg_figures_parse(short_log, tmp_path):
     paths = log_figures(short_log, tmp_path, FigureOptions(fmt="svg"))
     assert {p.name for p in paths} == {n.replace(".png", ".svg") for n in WITH_COMPENSATOR}

@@ -35,19 +35,22 @@ def test_shipped_scenario_completes_with_a_full_log(paper_logs, name):
         topic = f"/{inst.name}"
         expected = (system.stop_ns - system.start_ns) // inst.step_ns + 1
         assert log.summary_counts[topic] == expected, topic
-        times = log.channels[topic].log_times
+        channel = log.channels[topic]
+        times = channel.times_ns
         assert len(times) == expected
-        assert all(b > a for a, b in zip(times, times[1:])), f"{topic}: log times not increasing"
+        assert (np.diff(times) > 0).all(), f"{topic}: log times not increasing"
         assert times[0] == 0 and times[-1] == (expected - 1) * inst.step_ns
-        # every output, input and local of the FMU appears in every message
+        # every output, input and local of the FMU appears in every message (a column is had only
+        # if every message holds its field)
         md = scenario.model_descriptions[inst.name]
-        fields = log.channels[topic].messages[-1]
         for v in md.modelVariables:
             if v.causality in ("output", "input", "local"):
                 key, _, idx = v.name.partition("[")
-                assert key in fields, f"{topic} lacks {v.name}"
+                assert key in channel.fields, f"{topic} lacks {v.name}"
+                column = channel.array(key)
+                assert len(column) == expected
                 if idx:
-                    assert len(fields[key]) >= int(idx[:-1])
+                    assert column.ndim == 2 and column.shape[1] >= int(idx[:-1])
     assert log.metadata["outcome"]["outcome"] == "complete"
     for record in ("scenario", "parameters", "fmus", "run", "foxglove"):
         assert record in log.metadata
@@ -70,7 +73,7 @@ def test_metadata_records_the_run(paper_logs):
 
 def test_summary_error_matches_the_logged_error(paper_logs):
     _, summary, log = paper_logs["tracking-kinematic"]
-    e = np.array([m["e"] for m in log.channels["/visual_controller"].messages])
+    e = log.channels["/visual_controller"].array("e")
     norms = np.linalg.norm(e, axis=1)
     assert summary.final_error_px == pytest.approx(norms[-1], rel=1e-12)
     assert summary.rms_error_px == pytest.approx(math.sqrt(np.mean(norms ** 2)), rel=1e-9)
