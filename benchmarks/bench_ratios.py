@@ -16,6 +16,11 @@ per-repetition ratios and the median times.
   log      tracking-compensated with the default log (Foxglove topics and the 50 fps image) / without
            log (target <= 1.5); the same without the image / without log, and the default log /
            --no-image (the image's share): reported.
+  floor    what any JSON log of this volume costs at least, whoever writes it: from the default log
+           of tracking-compensated, (a) compressing its chunks' records again with the writer's
+           zstd settings and (b) turning the instance channels' numbers into JSON text in one
+           orjson call per channel (no per-message work at all), each against the run without
+           log; the best "log / no log" and "NumPy / cosim" those two floors leave (reported).
   tools    `scara-cosim validate` and `plot` of the 60 s positioning-dynamic log, each in a child
            process: wall time and peak memory (ru_maxrss of that child). Targets <= 3 s, <= 150 MB.
            The CPU time of the child (user + system, all its threads) is reported beside the wall
@@ -40,13 +45,15 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from cosim.run import RunOptions, run_scenario          # noqa: E402
 from cosim.system.scenario import load_scenario         # noqa: E402
 
-SECTIONS = ("numpy", "engines", "log", "tools", "startup")
+SECTIONS = ("numpy", "engines", "log", "floor", "tools", "startup")
 
 
 def _yardstick():
@@ -190,6 +197,78 @@ def bench_log(args, table, tmp):
     table.add("default log / --no-image", f"{r:.2f}x", "(reported)", None,
               f"the 50 fps image's share; "
               f"log {(tmp / 'log0.mcap').stat().st_size / 1e6:.1f} MB vs {(tmp / 'noimage0.mcap').stat().st_size / 1e6:.1f} MB")
+
+
+# ---------------------------------------------------------------- 3b. the floor of a JSON log
+def _chunk_records(path: Path) -> list[bytes]:
+    """The uncompressed records of every chunk of the log at `path`."""
+    from mcap.reader import make_reader
+    from cosim.record import mcap_scan as scan
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+        units = scan.units_from_index(str(path), summary.chunk_indexes, path.stat().st_size)
+        return [scan.load_unit(f.fileno(), u, False)[0] for u in units]
+
+
+def _instance_blocks(path: Path, instances) -> list[np.ndarray]:
+    """Per instance channel: every message's numbers as one float64 array (n x width)."""
+    from cosim.record.reader import read_log
+    log = read_log(path)
+    log.load(instances)
+    blocks = []
+    for name in instances:
+        ch = log.channel(name)
+        cols = [ch.array(f).reshape(len(ch), -1) for f in ch.fields]
+        blocks.append(np.ascontiguousarray(np.hstack(cols), dtype=np.float64))
+    return blocks
+
+
+def bench_floor(args, table, tmp):
+    import orjson
+    from cosim.record.mcap_writer import chunk_compressor
+    y = _yardstick()
+    stop = args.stop
+    scenario = load_scenario("tracking-compensated", [f"stop_time={stop}"])
+    instances = [i.name for i in scenario.system.instances]
+    run_scenario(scenario, RunOptions(output=tmp / "floor.mcap"))
+    chunks = _chunk_records(tmp / "floor.mcap")
+    blocks = _instance_blocks(tmp / "floor.mcap", instances)
+    compressor = chunk_compressor()
+
+    def compress():
+        start = time.perf_counter()
+        for records in chunks:
+            compressor.compress(records)
+        return time.perf_counter() - start
+
+    def digits():
+        start = time.perf_counter()
+        for block in blocks:
+            orjson.dumps(block, option=orjson.OPT_SERIALIZE_NUMPY)
+        return time.perf_counter() - start
+    t = {"nolog": [], "compress": [], "digits": [], "numpy": []}
+    for k in range(args.repeat):
+        t["nolog"].append(run_scenario(scenario, RunOptions(log=False)).wall_time_s)
+        t["compress"].append(compress())
+        t["digits"].append(digits())
+        t["numpy"].append(y.run(scenario).wall_s)
+        print("  floor rep %d: " % k + ", ".join(f"{a} {v[-1]:.3f} s" for a, v in t.items()), flush=True)
+    megabytes = sum(map(len, chunks)) / 1e6
+    values = sum(b.size for b in blocks)
+    r = _ratio(t["compress"], t["nolog"])
+    table.add("floor: zstd of the log / no log", f"{r:.2f}x", "(reported)", None,
+              f"{megabytes:.0f} MB of chunk records in {1e3 * _median(t['compress']):.0f} ms "
+              f"(no log {1e3 * _median(t['nolog']):.0f} ms)")
+    r = _ratio(t["digits"], t["nolog"])
+    table.add("floor: JSON digits / no log", f"{r:.2f}x", "(reported)", None,
+              f"{values / 1e6:.2f} M instance values in {1e3 * _median(t['digits']):.0f} ms, one orjson call per channel")
+    best = [(n + c + d) / n for n, c, d in zip(t["nolog"], t["compress"], t["digits"])]
+    table.add("floor: best log / no log", f"{_median(best):.2f}x", "(<= 1.5x)", None,
+              "no log + the two floors, nothing else" + (": the target lies below the floor"
+                                                        if _median(best) > 1.5 else ""))
+    best_numpy = [m / (n + c + d) for m, n, c, d in zip(t["numpy"], t["nolog"], t["compress"], t["digits"])]
+    table.add("floor: best NumPy / cosim", f"{_median(best_numpy):.1f}x", "(>= 50x)", None,
+              "the NumPy yardstick over (no log + the two floors)")
 
 
 # ---------------------------------------------------------------- 4. validate and plot

@@ -30,7 +30,7 @@ from mcap.records import (Channel, ChunkIndex, DataEnd, Footer, Header, Metadata
 
 from .batch_json import Pieces
 
-__all__ = ["ChunkWriter", "MAGIC"]
+__all__ = ["ChunkWriter", "MAGIC", "chunk_compressor"]
 
 MAGIC = b"\x89MCAP0\r\n"
 COMPRESSION = "zstd"
@@ -52,6 +52,12 @@ def _positions(items: list, value) -> list[int]:
         return out
 
 
+def chunk_compressor() -> zstandard.ZstdCompressor:
+    """The zstd compressor of a chunk (level 1, 128 kB window, 4096-entry table: see `ChunkWriter`)."""
+    return zstandard.ZstdCompressor(compression_params=zstandard.ZstdCompressionParameters.from_level(
+        1, window_log=17, hash_log=12, write_checksum=True, write_content_size=True))
+
+
 class ChunkWriter:
     """Writes an MCAP file to `stream` (binary, writable), its chunks compressed with zstd.
 
@@ -63,8 +69,7 @@ class ChunkWriter:
     def __init__(self, stream: BinaryIO, profile: str, library: str):
         self._stream = stream
         self._offset = 0
-        self._compressor = zstandard.ZstdCompressor(compression_params=zstandard.ZstdCompressionParameters.from_level(
-            1, window_log=17, hash_log=12, write_checksum=True, write_content_size=True))
+        self._compressor = chunk_compressor()
         # a chunk's records are assembled here, in memory that stays the process's: a fresh 2 MB buffer
         # per chunk costs more in page faults than copying into it
         self._records = io.BytesIO()

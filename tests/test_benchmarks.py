@@ -1,0 +1,25 @@
+"""The benchmark script runs end to end and prints every row of its table (numbers are not checked
+here: short runs say nothing about the targets; docs/performance.md holds the measured ones)."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+ROWS = ["NumPy / cosim (full log)", "master (no log) / ecos", "default log / no log",
+        "floor: zstd of the log / no log", "floor: JSON digits / no log", "floor: best log / no log",
+        "floor: best NumPy / cosim", "validate 2 s log: peak RSS", "plot 2 s log: time", "start-up to first tick"]
+
+
+@pytest.mark.slow
+def test_bench_ratios_quick_prints_every_row():
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    r = subprocess.run([sys.executable, str(REPO / "benchmarks" / "bench_ratios.py"), "--quick"],
+                       capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    table = r.stdout[r.stdout.index("ratio / measure"):]
+    for row in ROWS:
+        assert any(line.startswith(row) for line in table.splitlines()), row
