@@ -285,3 +285,36 @@ def test_resuming_with_logs_reruns_a_row_whose_earlier_attempt_left_a_partial_lo
     again = run_study(study, StudyOptions(out=tmp_path / "out", in_process=True, logs=True))
     assert again.computed == 1 and again.table.iloc[0]["outcome"] == "complete" and log.is_file()
     assert not log.with_name(log.name + ".partial").exists()
+
+
+def test_the_boundary_of_the_lifted_loop_is_the_closed_form_at_one_rate_and_lower_with_a_slow_camera():
+    from cosim.analysis.loop import max_stable_gain
+    from cosim.analysis.loop_lifted import LoopTiming
+    from cosim.study.plot import predicted_boundary
+    # every instance every 5 ms on a 1 ms base step: the single-rate loop with T = 5 ms
+    uniform = LoopTiming(base_s=0.001, camera_every=5, delay_frames=0, controller_every=5, plant_every=5)
+    d, lam = predicted_boundary([0, 3], timing=uniform)
+    assert list(d) == [0, 1, 2, 3]
+    assert lam == pytest.approx([max_stable_gain(0.005, int(k)) for k in d], rel=1e-6)
+    # a 5 ms camera behind a 1 ms controller and plant: the controller acts on a held frame five
+    # times, the same as one 5 ms step, so the frame period sets the limit; the single-rate loop at
+    # the base step (what --boundary drew before it took the study's sampling) is far above it
+    slow_camera = LoopTiming(base_s=0.001, camera_every=5, delay_frames=0, controller_every=1, plant_every=1)
+    _, lam_slow = predicted_boundary([0, 3], timing=slow_camera)
+    _, lam_fast = predicted_boundary([0, 3], period_s=0.001)
+    assert lam_slow == pytest.approx(lam, rel=1e-6) and (lam_slow < 0.3 * lam_fast).all()
+
+
+def test_sweep_plot_models_the_loop_of_the_study_that_wrote_the_table(in_process_table, tmp_path, capsys):
+    from cosim.analysis.loop import loop_timing
+    from cosim.study import cli as study_cli
+    from cosim.system.scenario import load_scenario
+    table = in_process_table.out / "table.parquet"
+    parser_args = lambda *more: type("A", (), {"scenario": None, **dict(more)})()   # noqa: E731
+    expected = loop_timing(load_scenario("positioning-kinematic", ["stop_time=0.3", "log.foxglove=false"]))   # SMALL
+    assert study_cli._boundary_timing(parser_args(), table) == expected
+    multi = study_cli._boundary_timing(parser_args(("scenario", "realistic-200fps")), table)
+    assert (multi.camera_every, multi.controller_every) == (5, 5) and multi != expected
+    assert main(["sweep-plot", str(table), "--x", "camera.delay_frames", "--y", "lambda", "--boundary",
+                 "--scenario", "no-such-scenario", "--out", str(tmp_path / "f")]) == 2
+    assert "no-such-scenario" in capsys.readouterr().err

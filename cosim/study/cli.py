@@ -77,6 +77,30 @@ def sweep(args) -> int:
     return 0
 
 
+def _boundary_timing(args, table_path: Path):
+    """The sampling of the loop whose limit --boundary draws: of --scenario, else of the scenario (with
+    the base overrides) of the study that wrote the table, as its metadata records; None (the ideal
+    single-rate loop) if the table records no study file that is still there."""
+    from ..analysis.loop import loop_timing
+    from ..errors import UserError
+    from ..system.scenario import load_scenario
+
+    ref, base = args.scenario, []
+    if ref is None:
+        import pyarrow.parquet as pq
+
+        from .spec import read_study
+        recorded = (pq.read_schema(table_path).metadata or {}).get(b"scara-cosim.study")
+        if recorded is None or not Path(recorded.decode()).is_file():
+            return None
+        study = read_study(recorded.decode())
+        ref, base = study.scenario_ref, study.base
+    try:
+        return loop_timing(load_scenario(ref, base))
+    except (UserError, KeyError, ValueError) as exc:
+        raise UserError(f"sweep-plot --boundary: the loop of {ref} cannot be modelled: {exc}") from None
+
+
 def sweep_plot(args) -> int:
     import pandas as pd
 
@@ -89,11 +113,12 @@ def sweep_plot(args) -> int:
     except (OSError, ValueError) as exc:
         raise UserError(f"{path}: not a readable study table: {exc}") from None
     out = args.out or path.with_name(path.stem + "-figures")
+    timing = _boundary_timing(args, path) if args.boundary and args.period is None else None
     paths = []
     try:
         if args.x and args.y:
             paths.append(stability_map(table, args.x, args.y, args.color, out, boundary=args.boundary,
-                                       period_s=args.period))
+                                       period_s=args.period or 0.001, timing=timing))
         for metric in args.hist or []:
             paths.append(histogram(table, metric, out))
     except KeyError as exc:
@@ -137,10 +162,14 @@ def add_parsers(sub) -> None:
     p.add_argument("--y", metavar="KEY", help="factor on the y axis (e.g. lambda)")
     p.add_argument("--color", metavar="METRIC", default="rms_e_px", help="metric for the colour (default rms_e_px)")
     p.add_argument("--boundary", action="store_true",
-                   help="draw the loop analysis's largest stable lambda (cosim.analysis.loop.max_stable_gain) "
-                        "against frame delay: needs x a delay in frames and y lambda")
-    p.add_argument("--period", type=float, default=0.001, metavar="SECONDS",
-                   help="controller and camera period for --boundary (default 0.001)")
+                   help="draw the loop analysis's largest stable lambda against frame delay, for the loop as "
+                        "the study's scenario samples it (cosim.analysis.loop_lifted: camera, controller and "
+                        "plant periods, compensator, Jacobi): needs x a delay in frames and y lambda")
+    p.add_argument("--scenario", metavar="REF",
+                   help="the scenario whose loop --boundary models (default: the study's, as the table records it)")
+    p.add_argument("--period", type=float, default=None, metavar="SECONDS",
+                   help="--boundary for the ideal single-rate loop with this controller and camera period "
+                        "instead (also used when the table records no study file)")
     p.add_argument("--hist", action="append", metavar="METRIC", help="a histogram of this metric; repeatable")
     p.add_argument("--out", type=Path, metavar="DIR", help="folder for the PNGs (default: <table>-figures/)")
     p.set_defaults(func=sweep_plot)

@@ -1,12 +1,15 @@
 """Figures of a study table: a stability map over two factors, histograms of a metric (PNG files).
 
 Drawing only: the table (`cosim.study.run_study`) has every number. The
-stability map can carry the loop analysis's predicted limit,
-`cosim.analysis.loop.max_stable_gain(T, d)` for a delay of d frames.
+stability map can carry the loop analysis's predicted limit for a delay of d
+frames: of the study scenario's loop as the co-simulation samples it
+(`cosim.analysis.loop_lifted`), or of the ideal single-rate loop with period T
+(`cosim.analysis.loop.max_stable_gain(T, d)`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -31,17 +34,32 @@ def _figure():
     return plt
 
 
-def predicted_boundary(delays, period_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """(delay in frames, largest stable lambda 1/s) of the ideal loop, for each whole delay in range."""
-    from ..analysis.loop import max_stable_gain
+def predicted_boundary(delays, period_s: float = 0.001, timing=None) -> tuple[np.ndarray, np.ndarray]:
+    """(delay in frames, largest stable lambda 1/s) for each whole delay in range: of the loop sampled
+    as `timing` says (a `loop_lifted.LoopTiming`, e.g. `loop.loop_timing` of the study's scenario:
+    camera, controller and plant periods, compensator, Jacobi), its delay set to each; without
+    `timing`, of the ideal single-rate loop with period `period_s` (`loop.max_stable_gain`)."""
     d = np.arange(int(math.floor(min(delays))), int(math.ceil(max(delays))) + 1)
-    return d, np.array([max_stable_gain(period_s, int(k)) for k in d])
+    if timing is None:
+        from ..analysis.loop import max_stable_gain
+        return d, np.array([max_stable_gain(period_s, int(k)) for k in d])
+    from ..analysis.loop_lifted import max_stable_scale
+    return d, np.array([max_stable_scale([1.0], dataclasses.replace(timing, delay_frames=int(k))) for k in d])
+
+
+def _timing_label(timing, period_s: float) -> str:
+    if timing is None:
+        return f"predicted limit (single rate, T = {period_s:g} s)"
+    h = timing.base_s
+    periods = f"camera {timing.camera_every * h * 1e3:g} ms, controller {timing.controller_every * h * 1e3:g} ms"
+    return f"predicted limit ({periods}{', Jacobi' if timing.jacobi else ''})"
 
 
 def stability_map(table, x: str, y: str, color: str, out: Path, boundary: bool = False,
-                  period_s: float = 0.001) -> Path:
+                  period_s: float = 0.001, timing=None) -> Path:
     """Each (x, y) cell coloured by the mean of `color` over its replicates (log scale); a cell where
-    any replicate diverged is marked with a cross. Returns the PNG's path."""
+    any replicate diverged is marked with a cross; with `boundary`, the predicted limit over x
+    (`predicted_boundary` with `period_s` or `timing`). Returns the PNG's path."""
     xc, yc, cc = column(table, x), column(table, y), column(table, color)
     groups = table.groupby([xc, yc], sort=True)
     cells = groups[cc].mean().reset_index()
@@ -61,8 +79,8 @@ def stability_map(table, x: str, y: str, color: str, out: Path, boundary: bool =
     if bad.any():
         ax.scatter(diverged[xc][bad], diverged[yc][bad], marker="x", c="red", s=80, label="diverged")
     if boundary:
-        d, lam = predicted_boundary(table[xc].to_numpy(float), period_s)
-        ax.step(d, lam, where="mid", color="black", lw=1.5, label=f"predicted limit (T = {period_s:g} s)")
+        d, lam = predicted_boundary(table[xc].to_numpy(float), period_s, timing)
+        ax.step(d, lam, where="mid", color="black", lw=1.5, label=_timing_label(timing, period_s))
     yv = table[yc].to_numpy(float)
     if np.all(yv > 0) and yv.max() / yv.min() > 20:
         ax.set_yscale("log")
