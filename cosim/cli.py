@@ -9,6 +9,7 @@ first, as a ``.partial`` file marked interrupted), 130 too for Ctrl-C elsewhere.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import signal
 import sys
@@ -72,12 +73,15 @@ def _cmd_run(args) -> int:
                          realtime=args.realtime, engine=args.engine)
     if args.realtime is not None and not args.realtime > 0:
         return _error(f"--realtime {args.realtime}: the factor must be positive", EXIT_CONFIG)
+    if not (math.isfinite(args.live_image_step) and args.live_image_step >= 0):
+        return _error(f"--live-image-step {args.live_image_step}: give 0 (every frame) or a positive number of "
+                      f"seconds", EXIT_CONFIG)
     if args.live is not None:
         if args.no_log:
             return _error("--live serves the log's topics: it cannot go with --no-log", EXIT_CONFIG)
         from .record.live import LiveError, LiveServer
         try:   # before anything runs: a taken port is one line, not a simulation thrown away
-            options.live = LiveServer(args.live)
+            options.live = LiveServer(args.live, image_step_ns=round(args.live_image_step * 1e9))
         except LiveError as exc:
             return _error(str(exc), EXIT_CONFIG)
         print(f"live view on {options.live.url} (Foxglove WebSocket)", file=sys.stderr, flush=True)
@@ -318,6 +322,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--live", type=int, nargs="?", const=8765, metavar="PORT",
                    help="also serve the log's topics live over the Foxglove WebSocket protocol on 127.0.0.1:PORT "
                         "(default 8765; needs the 'live' extra; see docs/foxglove.md#live-view)")
+    r.add_argument("--live-image-step", type=float, default=0.2, metavar="SECONDS",
+                   help="with --live: serve the camera image and its marks at most every SECONDS of simulated "
+                        "time (default 0.2; 0: every frame the log gets); the log keeps every frame")
     r.add_argument("--realtime", type=float, nargs="?", const=1.0, metavar="FACTOR",
                    help="pace the run to wall time: FACTOR 1 (the default) real time, 0.5 half speed")
     r.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -166,6 +166,18 @@ def test_live_serves_what_the_log_holds(fmu_dir, tmp_path):
     got = [log_time for cid, log_time, _, _ in received if channels[cid]["topic"] == "/plant"]
     wrote = sorted(t for (topic, t), v in logged.items() if topic == "/plant")
     assert got == wrote[wrote.index(got[0]):]
+    # the image and its marks are thinned to --live-image-step (default 0.2 s) of log time, on the same
+    # times, counted from the log's first frame whoever listens; the log keeps all 50 a second
+    for topic in ("/camera/image", "/camera/annotations"):
+        frames = sorted(t for (tp, t) in logged if tp == topic)
+        assert len(frames) == 101, (topic, len(frames))      # 2 s at 20 ms, both ends
+        served, due = [], None
+        for t in frames:
+            if due is None or t >= due:
+                served.append(t)
+                due = t + 200_000_000
+        live = [log_time for cid, log_time, _, _ in received if channels[cid]["topic"] == topic]
+        assert live and live == served[served.index(live[0]):], (topic, live, served)
 
 
 def _untimed(entity: dict) -> dict:

@@ -211,3 +211,14 @@ def test_parameter_the_fmu_rejects_fails_cleanly_at_initialization(fmu_dir, tmp_
     assert "setting parameter alpha" in summary.result.error
     assert any("alpha" in m and "must be >" in m for m in summary.result.messages)
     assert summary.result.end_ns == 0
+
+
+@pytest.mark.parametrize("step", ["-0.1", "nan", "inf"])
+def test_a_live_image_step_that_is_not_a_duration_is_one_line_before_anything_runs(step, capsys, tmp_path):
+    from cosim import cli
+    out = tmp_path / "x.mcap"
+    assert cli.main(["run", "positioning-kinematic", "--live-image-step", step, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith(f"scara-cosim: error: --live-image-step {float(step)}") and \
+        "positive number of seconds" in err[0]
+    assert not out.exists() and not out.with_name("x.mcap.partial").exists()

@@ -116,7 +116,9 @@ class FoxgloveView:
         for topic, (schema, step_ns, source, encoder) in plan.items():
             data = (json.dumps(fx.IMAGE_ERROR_SCHEMA).encode() if schema == "scara_cosim.ImageError"
                     else fx.schema_bytes(schema))
-            topics[topic] = self.log.add_topic(topic, schema, data, encoder)
+            # live, the image and its marks at a rate a browser keeps up with (the file: every frame)
+            thinned = topic in ("/camera/image", "/camera/annotations")
+            topics[topic] = self.log.add_topic(topic, schema, data, encoder, live_thinned=thinned)
             record[topic] = json.dumps({"schema": schema, "step_ns": step_ns, "first_ns": self.system.start_ns,
                                         "expected_count": span // step_ns + 1, "source": source or ""})
         record["image_source"] = (f"{self.roles.camera}.s (as delivered: delay and noise included) and "

@@ -21,6 +21,13 @@ when it arrives, not with its log time, so the clock's step is the resolution
 of their live plots' time axis: 1 ms, the shipped scenarios' step (at 10 ms
 the plots were staircases).
 
+The camera image is the exception to "every message": 1.2 MB of JSON a frame, 50
+frames a second at real time, is more than a browser decodes and draws, and Lichtblick
+stops painting under it. A channel added as `thinned` (the image and its
+annotations) is served at most every `image_step_ns` of log time (`--live-image-step`,
+default 0.2 s), on the same times for both, whether or not anyone listens; the file
+keeps every frame.
+
 No client, no cost beyond one check per message: a channel nobody subscribed to has
 no sink, and the message is not handed to the SDK at all. A slow client does not
 slow the run either: the SDK keeps a bounded backlog per client and drops the oldest
@@ -31,11 +38,12 @@ from __future__ import annotations
 
 import socket
 
-__all__ = ["LiveServer", "LiveError", "DEFAULT_PORT", "DEFAULT_HOST"]
+__all__ = ["LiveServer", "LiveError", "DEFAULT_PORT", "DEFAULT_HOST", "DEFAULT_IMAGE_STEP_NS"]
 
 DEFAULT_PORT = 8765
 DEFAULT_HOST = "127.0.0.1"
 CLOCK_STEP_NS = 1_000_000
+DEFAULT_IMAGE_STEP_NS = 200_000_000   # the live image: 5 frames a second of log time
 
 
 class LiveError(Exception):
@@ -43,9 +51,11 @@ class LiveError(Exception):
 
 
 class LiveServer:
-    """A Foxglove WebSocket server on `host`:`port` (0: any free port; see `port`)."""
+    """A Foxglove WebSocket server on `host`:`port` (0: any free port; see `port`); its thinned channels
+    at most every `image_step_ns` (0: every message)."""
 
-    def __init__(self, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST, name: str = "scara-cosim"):
+    def __init__(self, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST, name: str = "scara-cosim",
+                 image_step_ns: int = DEFAULT_IMAGE_STEP_NS):
         try:
             import foxglove
         except ImportError as exc:
@@ -56,24 +66,35 @@ class LiveServer:
         self.port = _free_port(host, port)
         self._server = None      # started at the first message: see `publish`
         self._channels: list = []
+        self._steps: list[int] = []          # per channel: its least log time between two messages served
+        self._next_ns: list[int] = []        # per channel: the log time its next message must reach
+        self.image_step_ns = image_step_ns
         self._clock_ns = -CLOCK_STEP_NS      # the last time sent as the server's clock
 
     @property
     def url(self) -> str:
         return f"ws://{self.host}:{self.port}"
 
-    def add_channel(self, topic: str, schema_name: str, schema: bytes) -> int:
-        """Advertise a JSON channel with its jsonschema; returns the handle for `publish`."""
+    def add_channel(self, topic: str, schema_name: str, schema: bytes, thinned: bool = False) -> int:
+        """Advertise a JSON channel with its jsonschema; returns the handle for `publish`. A `thinned`
+        channel is served at most every `image_step_ns` of log time."""
         fx = self._foxglove
         self._channels.append(fx.Channel(topic, message_encoding="json",
                                          schema=fx.Schema(name=schema_name, encoding="jsonschema", data=schema),
                                          context=self._context))
+        self._steps.append(self.image_step_ns if thinned else 0)
+        self._next_ns.append(-(1 << 62))
         return len(self._channels) - 1
 
     def publish(self, handle: int, log_time_ns: int, payload: bytes) -> None:
         """One message, already JSON-encoded, if anyone listens on its channel."""
         if self._server is None:
             self._start()
+        step = self._steps[handle]
+        if step:   # thinned on log time alone, so every client and the file's reader can tell which
+            if log_time_ns < self._next_ns[handle]:
+                return
+            self._next_ns[handle] = log_time_ns + step
         channel = self._channels[handle]
         if channel.has_sinks():
             if log_time_ns >= self._clock_ns + CLOCK_STEP_NS:

@@ -16,9 +16,10 @@ encoding each message's dict gives); the batch becomes one chunk
 
 Live view: given a `live.LiveServer` (``run --live``), the log tees into it every
 channel it registers (same topic, schema name and JSON schema) and every message
-it writes (same bytes, same log time), so a client sees what the file gets; an
-observer can `preview` a message the file gets only later, at a time the clients
-are past (the /scene), and write that one to the file alone. With a live server
+it writes (same bytes, same log time; the camera image thinned, see `live`), so a
+client sees what the file gets; an observer can `preview` a message the file gets
+only later, at a time the clients are past (the /scene), and write that one to
+the file alone. With a live server
 the queue is encoded (and published) at every new tick rather than at every
 flush, so a client lags one tick behind, not a flush.
 
@@ -208,16 +209,18 @@ class McapLog:
         """Messages per topic given to the log so far (written or queued)."""
         return {topic: self._written[c] + len(self._items[c]) for c, topic in enumerate(self._topic) if topic}
 
-    def add_topic(self, topic: str, schema_name: str, schema: bytes, encoder: Encoder | None = None) -> int:
+    def add_topic(self, topic: str, schema_name: str, schema: bytes, encoder: Encoder | None = None,
+                  live_thinned: bool = False) -> int:
         """Register one more JSON channel (e.g. a Foxglove topic) with its jsonschema; returns its handle
         for `write`. Its messages are counted in ``outcome.message_counts`` like every other topic.
         Without `encoder` a message is written as its payload; with one, `write` queues any item and
-        ``encoder(times_ns, items)`` turns a batch of them into payloads when the log flushes."""
+        ``encoder(times_ns, items)`` turns a batch of them into payloads when the log flushes.
+        `live_thinned`: a live server serves it at its image rate, not every message (`live.LiveServer`)."""
         if topic in self._topic:
             raise ValueError(f"topic {topic} is already registered")
-        return self._register(topic, schema_name, schema, encoder or _ready)
+        return self._register(topic, schema_name, schema, encoder or _ready, live_thinned)
 
-    def _register(self, topic: str, schema_name: str, schema: bytes, encoder: Encoder) -> int:
+    def _register(self, topic: str, schema_name: str, schema: bytes, encoder: Encoder, live_thinned: bool = False) -> int:
         """A JSON channel in the file and, with a live server, the same topic and schema there."""
         sid = self._writer.register_schema(name=schema_name, encoding="jsonschema", data=schema)
         channel = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
@@ -226,7 +229,7 @@ class McapLog:
                              (self._times, []), (self._items, [])):
             table.append(value)
         if self._live is not None:
-            self._live_handles[channel] = self._live.add_channel(topic, schema_name, schema)
+            self._live_handles[channel] = self._live.add_channel(topic, schema_name, schema, thinned=live_thinned)
         return channel
 
     def write(self, channel: int, t_ns: int, item, live: bool = True) -> None:
