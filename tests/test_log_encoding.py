@@ -236,10 +236,12 @@ class _Live:
     """A stand-in for `live.LiveServer`: records what it is given."""
 
     def __init__(self):
-        self.channels, self.published = [], []
+        self.channels, self.published, self.thinned = [], [], set()
 
-    def add_channel(self, topic, schema_name, schema):
+    def add_channel(self, topic, schema_name, schema, thinned=False):
         self.channels.append(topic)
+        if thinned:
+            self.thinned.add(topic)
         return len(self.channels) - 1
 
     def publish(self, handle, log_time_ns, payload):
@@ -251,6 +253,8 @@ def test_with_a_live_server_each_tick_goes_out_at_the_next_and_the_flush_rule_ho
     log = McapLog(tmp_path / "x.mcap", [_component("a", ["u"]), _component("b", ["v"])], {}, flush_every=5,
                   live=live)
     image = log.add_topic("/image", "I", b"{}")
+    log.add_topic("/thin", "T", b"{}", live_thinned=True)
+    assert live.thinned == {"/thin"}      # the server thins what it is told to (live.LiveServer.publish)
     for tick in range(3):
         t = tick * 1_000_000
         log.on_values(0, t, np.array([float(tick)]))
@@ -282,3 +286,38 @@ def test_a_preview_goes_to_the_live_server_only_and_a_quiet_message_to_the_file_
     with open(log.final_path, "rb") as f:
         assert [m.data for _, _, m in make_reader(f).iter_messages(log_time_order=False)] == [
             b'{"t":0.0,"u":1.0}', b'"whole"', b'{"t":0.001,"u":2.0}', live.published[-1][2]]
+
+
+def test_the_live_server_thins_a_thinned_channel_on_log_time_alone():
+    pytest.importorskip("foxglove")
+    from cosim.record.live import LiveServer
+
+    class Sink:          # stands for the SDK's channel with a client subscribed
+        def __init__(self):
+            self.times = []
+
+        def has_sinks(self):
+            return True
+
+        def log(self, payload, log_time):
+            self.times.append(log_time)
+
+    class Server:        # the SDK's running server, for the clock it is sent
+        def broadcast_time(self, t):
+            pass
+
+    server = LiveServer(port=0, image_step_ns=200_000_000)
+    try:
+        image = server.add_channel("/camera/image", "I", b"{}", thinned=True)
+        plant = server.add_channel("/plant", "P", b"{}")
+        server._server = Server()
+        server._channels = [Sink(), Sink()]
+        for t in range(0, 1_000_000_001, 20_000_000):      # 50 frames a second for 1 s
+            server.publish(image, t, b"{}")
+            server.publish(plant, t, b"{}")
+        assert server._channels[0].times == [0, 200_000_000, 400_000_000, 600_000_000, 800_000_000, 1_000_000_000]
+        assert len(server._channels[1].times) == 51
+    finally:
+        server._server = None
+        server._channels = []
+        server.close()
