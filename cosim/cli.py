@@ -73,7 +73,8 @@ def _cmd_run(args) -> int:
                          realtime=args.realtime, engine=args.engine)
     if args.realtime is not None and not args.realtime > 0:
         return _error(f"--realtime {args.realtime}: the factor must be positive", EXIT_CONFIG)
-    if not (math.isfinite(args.live_image_step) and args.live_image_step >= 0):
+    step = args.live_image_step
+    if step is not None and not (math.isfinite(step) and step >= 0):
         return _error(f"--live-image-step {args.live_image_step}: give 0 (every frame) or a positive number of "
                       f"seconds", EXIT_CONFIG)
     if args.live is not None:
@@ -81,7 +82,8 @@ def _cmd_run(args) -> int:
             return _error("--live serves the log's topics: it cannot go with --no-log", EXIT_CONFIG)
         from .record.live import LiveError, LiveServer
         try:   # before anything runs: a taken port is one line, not a simulation thrown away
-            options.live = LiveServer(args.live, image_step_ns=round(args.live_image_step * 1e9))
+            thinning = {} if step is None else {"image_step_ns": round(step * 1e9)}
+            options.live = LiveServer(args.live, **thinning)
         except LiveError as exc:
             return _error(str(exc), EXIT_CONFIG)
         print(f"live view on {options.live.url} (Foxglove WebSocket)", file=sys.stderr, flush=True)
@@ -322,9 +324,10 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--live", type=int, nargs="?", const=8765, metavar="PORT",
                    help="also serve the log's topics live over the Foxglove WebSocket protocol on 127.0.0.1:PORT "
                         "(default 8765; needs the 'live' extra; see docs/foxglove.md#live-view)")
-    r.add_argument("--live-image-step", type=float, default=0.2, metavar="SECONDS",
+    r.add_argument("--live-image-step", type=float, metavar="SECONDS",
                    help="with --live: serve the camera image and its marks at most every SECONDS of simulated "
-                        "time (default 0.2; 0: every frame the log gets); the log keeps every frame")
+                        "time (default 0.2: cosim.record.live.DEFAULT_IMAGE_STEP_NS; 0: every frame the log "
+                        "gets); the log keeps every frame")
     r.add_argument("--realtime", type=float, nargs="?", const=1.0, metavar="FACTOR",
                    help="pace the run to wall time: FACTOR 1 (the default) real time, 0.5 half speed")
     r.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -222,3 +222,20 @@ def test_a_live_image_step_that_is_not_a_duration_is_one_line_before_anything_ru
     assert len(err) == 1 and err[0].startswith(f"scara-cosim: error: --live-image-step {float(step)}") and \
         "positive number of seconds" in err[0]
     assert not out.exists() and not out.with_name("x.mcap.partial").exists()
+
+
+@pytest.mark.parametrize("given, expected", [([], {}), (["--live-image-step", "0.5"], {"image_step_ns": 500_000_000}),
+                                             (["--live-image-step", "0"], {"image_step_ns": 0})])
+def test_the_live_image_step_reaches_the_live_server(given, expected, monkeypatch, capsys, tmp_path):
+    """The server is given what the option says (nothing: its own default); it refuses here, so nothing runs."""
+    from cosim import cli
+    from cosim.record import live
+    seen = []
+
+    class Refusing:
+        def __init__(self, port, **kwargs):
+            seen.append((port, kwargs))
+            raise live.LiveError("stand-in: not serving")
+    monkeypatch.setattr(live, "LiveServer", Refusing)
+    assert cli.main(["run", "positioning-kinematic", "--live", "0", *given, "--out", str(tmp_path / "x.mcap")]) == 2
+    assert seen == [(0, expected)] and "stand-in: not serving" in capsys.readouterr().err
