@@ -192,7 +192,9 @@ def _cmd_build(args) -> int:
     from .fmu import build
 
     versions = (args.fmi,) if args.fmi else build.FMI_VERSIONS
-    for b in build.build_all(args.fmu_dir, force=args.force, fmi_versions=versions):
+    # and the tick executor, which a run of these FMUs loads from the same folder
+    for b in [*build.build_all(args.fmu_dir, force=args.force, fmi_versions=versions),
+              build.build_executor(args.fmu_dir, force=args.force)]:
         print(f"{'built  ' if b.rebuilt else 'current'} {b.path}")
     return EXIT_OK
 
@@ -386,8 +388,9 @@ def _parser() -> argparse.ArgumentParser:
     s = sub.add_parser("list", help="list the shipped scenarios")
     s.set_defaults(func=_cmd_list)
 
-    b = sub.add_parser("build", help="build the component FMUs (only what changed)",
-                       description="Build FMI 2.0 FMUs into fmus/ and FMI 3.0 FMUs into fmus/fmi3/.")
+    b = sub.add_parser("build", help="build the component FMUs and the tick executor (only what changed)",
+                       description="Build FMI 2.0 FMUs into fmus/, FMI 3.0 FMUs into fmus/fmi3/ and the tick "
+                                   "executor a run of them loads into fmus/lib/.")
     b.add_argument("--force", action="store_true", help="rebuild everything")
     b.add_argument("--fmi", type=int, choices=(2, 3), help="build only this FMI version (default: both)")
     b.add_argument("--fmu-dir", type=Path, help="output folder (default: fmus/ in a source checkout, else a per-user cache; see docs/fmus.md)")

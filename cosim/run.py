@@ -241,7 +241,8 @@ def _run(scenario: Scenario, options: RunOptions, progress, stop) -> RunSummary:
         components = [FMUSlave(i.name, scenario.model_descriptions[i.name], unzipped[scenario.fmu_paths[i.name]],
                                scenario.parameters[i.name], debug_logging=options.debug_logging)
                       for i in system.instances]
-        engine = engine_for(options.engine, components)   # before a log is made: a refusal leaves no file
+        # before a log is made: a refusal leaves no file
+        engine = engine_for(options.engine, components, scenario.fmu_dir)
         stats = ImageErrorStats(components, system.roles.visual_controller)
         observers = [stats] + [make(components, system) for make in options.observers]
         if options.realtime:
@@ -257,7 +258,7 @@ def _run(scenario: Scenario, options: RunOptions, progress, stop) -> RunSummary:
                 parameters = {name: json.loads(v) for name, v in metadata["parameters"].items()}
                 observers.append(FoxgloveView(log, system, components, roles, parameters, scenario.log))
             observers.append(log)
-        master = make_master(engine, system, components, observers)
+        master = make_master(engine, system, components, observers, scenario.fmu_dir)
         start = time.perf_counter()
         result = master.run(progress=progress, stop_requested=stop)
         wall = time.perf_counter() - start

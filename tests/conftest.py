@@ -39,11 +39,13 @@ def _locked(folder: Path):
 
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory) -> Path:
-    """A folder holding freshly built FMI 2.0 FMUs of every component: the first worker builds them,
-    the others find them up to date."""
+    """A folder holding freshly built FMI 2.0 FMUs of every component and the tick executor (which a
+    run with this folder loads from it): the first worker builds them, the others find them up to date."""
     out = _session_folder(tmp_path_factory, "fmus")
     with _locked(out), ThreadPoolExecutor(max_workers=2) as pool:   # two compilers: both cores busy
+        executor = pool.submit(build.build_executor, out)
         list(pool.map(lambda f: build.build_component(f, out), COMPONENT_FOLDERS))
+        executor.result()
     return out
 
 

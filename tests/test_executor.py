@@ -415,6 +415,22 @@ def test_auto_picks_the_executor_for_fmus_and_the_python_master_otherwise(fmu_di
         run_scenario(scenario, RunOptions(log=False, engine="compiled"))
 
 
+def test_a_run_loads_the_executor_from_its_scenarios_fmu_folder(fmu_dir, monkeypatch):
+    """The folder the FMUs were built in (--fmu-dir) holds the executor the run loads, as `build` puts
+    it there; the default folder is not touched."""
+    asked = []
+    real = executor.load_library
+
+    def recording(folder=None):
+        asked.append(folder)
+        return real(folder)
+    monkeypatch.setattr(executor, "load_library", recording)
+    scenario = load_scenario("positioning-kinematic", ["stop_time=0.01"], fmu_dir=fmu_dir)
+    assert scenario.fmu_dir == fmu_dir
+    assert run_scenario(scenario, RunOptions(log=False)).engine == "compiled"
+    assert asked and set(asked) == {fmu_dir} and (fmu_dir / "lib" / "tick_executor.so").is_file()
+
+
 def test_the_cli_reports_an_engine_it_cannot_have_in_one_line(fmu_dir, monkeypatch, capsys):
     monkeypatch.setattr(executor, "load_library", lambda fmu_dir=None: (_ for _ in ()).throw(BuildError("no cc")))
     code = cli.main(["run", "positioning-kinematic", "--engine", "compiled", "--no-log", "--quiet",

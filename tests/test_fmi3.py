@@ -250,12 +250,14 @@ def test_cli_rejects_an_unknown_fmi_version(capsys):
 
 def test_cli_build_covers_both_versions(fmu_dir, fmi3_fmu_paths, capsys):
     """`build` (both versions) and `build --fmi 3` on the session's up-to-date folder: nothing is
-    recompiled, and each FMU is reported where its version lives."""
+    recompiled, and each FMU is reported where its version lives, the tick executor in lib/."""
     from cosim import cli
     capsys.readouterr()
+    executor = f"current {fmu_dir / 'lib' / 'tick_executor.so'}"
     assert cli.main(["build", "--fmu-dir", str(fmu_dir)]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert sorted(lines) == sorted([f"current {fmu_dir / f'{n}.fmu'}" for n in NAMES] +
-                                   [f"current {fmu_dir / 'fmi3' / f'{n}.fmu'}" for n in NAMES])
+                                   [f"current {fmu_dir / 'fmi3' / f'{n}.fmu'}" for n in NAMES] + [executor])
     assert cli.main(["build", "--fmu-dir", str(fmu_dir), "--fmi", "3"]) == 0
-    assert sorted(capsys.readouterr().out.splitlines()) == sorted(f"current {p}" for p in fmi3_fmu_paths.values())
+    assert sorted(capsys.readouterr().out.splitlines()) == \
+        sorted([f"current {p}" for p in fmi3_fmu_paths.values()] + [executor])

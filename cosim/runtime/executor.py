@@ -325,10 +325,11 @@ class CompiledMaster(Master):
                     raise
 
 
-def engine_for(engine: str, components: Sequence[Component]) -> str:
+def engine_for(engine: str, components: Sequence[Component], fmu_dir=None) -> str:
     """The engine that will run `components` for the choice `engine` (one of ENGINES): "compiled"
-    when every component is an `FMUSlave` and the executor compiles, "python" otherwise, unless
-    "compiled" was asked for: then a ConfigError naming why it cannot be had."""
+    when every component is an `FMUSlave` and the executor compiles (into `fmu_dir`/lib, None: the
+    default folder), "python" otherwise, unless "compiled" was asked for: then a ConfigError naming
+    why it cannot be had."""
     if engine not in ENGINES:
         raise ConfigError(f"engine {engine!r}: choose one of {', '.join(ENGINES)}")
     if engine == "python":
@@ -337,7 +338,7 @@ def engine_for(engine: str, components: Sequence[Component]) -> str:
     reason = f"instance {others[0]} is not an FMU" if others else None
     if reason is None:
         try:
-            load_library()
+            load_library(fmu_dir)
         except (BuildError, OSError) as exc:
             reason = f"the tick executor is not available: {exc}"
     if reason is None:
@@ -348,8 +349,8 @@ def engine_for(engine: str, components: Sequence[Component]) -> str:
 
 
 def make_master(engine: str, system: System, components: Sequence[Component],
-                observers: Sequence[Observer] = ()) -> Master:
-    """The master `engine_for(engine, components)` names, on `system` with `observers`."""
-    if engine_for(engine, components) == "compiled":
-        return CompiledMaster(system, components, observers)
+                observers: Sequence[Observer] = (), fmu_dir=None) -> Master:
+    """The master `engine_for(engine, components, fmu_dir)` names, on `system` with `observers`."""
+    if engine_for(engine, components, fmu_dir) == "compiled":
+        return CompiledMaster(system, components, observers, library=load_library(fmu_dir))
     return Master(system, components, observers)

@@ -105,6 +105,8 @@ class Scenario:
     parameters: dict[str, dict]                  # instance -> scalar parameter values set
     overrides: list[str] = field(default_factory=list)
     log: LogSettings = field(default_factory=LogSettings)   # the checked [log] table
+    fmu_dir: Path | None = None                  # the build folder it was loaded with (None: the default);
+                                                 # a run compiles and loads the tick executor there too
 
     @property
     def output(self) -> str:
@@ -461,7 +463,8 @@ def load_scenario(ref: str | Path, overrides: list[str] = (), fmu_dir: Path | No
     except ConfigError as exc:
         raise ScenarioError(path, "connections", str(exc)) from None
     return Scenario(name=data["name"], path=path, data=data, system=system, fmu_paths=fmu_paths,
-                    model_descriptions=mds, parameters=parameters, overrides=list(overrides), log=log)
+                    model_descriptions=mds, parameters=parameters, overrides=list(overrides), log=log,
+                    fmu_dir=Path(fmu_dir) if fmu_dir is not None else None)
 
 
 def instance_parameters(scenario: Scenario, instance: str) -> dict:
