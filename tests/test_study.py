@@ -201,7 +201,8 @@ def test_killing_a_worker_mid_study_loses_no_row(tmp_path):
                                                                  progress=progress))
     t = result.table
     assert len(seen_before_kill) == 2 and set(seen_before_kill) <= set(t["key"])
-    assert len(t) == 16 and (t["outcome"] == "complete").all() and t["error"].isna().all()
+    assert len(t) == 16 and (t["outcome"] == "complete").all() and t["error"].isna().all(), \
+        t.loc[t["outcome"] != "complete", ["index", "error"]].to_string()
 
 
 def _default_stop_signals():
@@ -318,3 +319,51 @@ def test_sweep_plot_models_the_loop_of_the_study_that_wrote_the_table(in_process
     assert main(["sweep-plot", str(table), "--x", "camera.delay_frames", "--y", "lambda", "--boundary",
                  "--scenario", "no-such-scenario", "--out", str(tmp_path / "f")]) == 2
     assert "no-such-scenario" in capsys.readouterr().err
+
+
+def test_a_row_whose_worker_was_lost_is_run_again_before_it_counts_as_an_error(tmp_path, monkeypatch):
+    """run_row never raises, so a task without a result lost its worker: `_each_on_dask` submits it
+    again (a new key), and records an error row only after `RESUBMITS` more losses. With a stand-in
+    client and as_completed: row 1 is lost once, row 2 every time."""
+    import dask.distributed
+
+    study = read_study(write(tmp_path, SMALL))
+    rows = design_rows(study)[:3]
+    submitted = []
+
+    class Future:
+        def __init__(self, key, row):
+            self.key, self.row = key, row
+
+        def result(self):
+            tries = sum(1 for k, _ in submitted if k.startswith(f"row-{self.row.key}"))
+            if self.row.index == 2 or (self.row.index == 1 and tries == 1):
+                raise RuntimeError(f"KilledWorker stand-in for {self.key}")
+            return {"index": self.row.index, "key": self.row.key, "outcome": "complete"}
+
+        def cancel(self):
+            pass
+
+    class Client:
+        def submit(self, fn, scenario_ref, row, metrics, fmu_dir, log, key, pure, retries):
+            assert fn is execute.run_row and pure is False and key not in [k for k, _ in submitted]
+            submitted.append((key, row.index))
+            return Future(key, row)
+
+    class AsCompleted:
+        def __init__(self, futures):
+            self.queue = list(futures)
+
+        def add(self, fut):
+            self.queue.append(fut)
+
+        def __iter__(self):
+            while self.queue:
+                yield self.queue.pop(0)
+    monkeypatch.setattr(dask.distributed, "as_completed", AsCompleted)
+    records = list(execute._each_on_dask(Client(), study, [(r, None) for r in rows], StudyOptions(), None))
+    by_index = {r["index"]: r for r in records}
+    assert len(records) == 3 and by_index[0]["outcome"] == by_index[1]["outcome"] == "complete"
+    assert by_index[2]["outcome"] == "error" and "KilledWorker stand-in" in by_index[2]["error"]
+    tries = [index for _, index in submitted]
+    assert tries.count(0) == 1 and tries.count(1) == 2 and tries.count(2) == 1 + execute.RESUBMITS

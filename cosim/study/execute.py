@@ -37,6 +37,9 @@ __all__ = ["StudyOptions", "StudyResult", "check_study", "run_row", "run_study",
 TABLE, PARTS = "table.parquet", "parts"
 
 
+RESUBMITS = 3   # a row whose task lost its worker is run again this many times before it is an error row
+
+
 @dataclass
 class StudyOptions:
     out: Path | None = None            # the study's folder (default: studies/<study name>)
@@ -210,23 +213,37 @@ def _each_in_process(study, todo, options, fmu_dir):
 
 
 def _each_on_dask(client, study, todo, options, fmu_dir):
+    """Each row's record as its task completes. `run_row` never raises (a row says its own error), so
+    a task whose result cannot be had lost its worker or its connection (KilledWorker, a closed comm, a
+    cancellation): it is submitted again, under a new key, up to `RESUBMITS` times, and only then
+    recorded as an error row, so that a worker killed at a bad moment costs a rerun, not a row."""
     from dask.distributed import as_completed
 
-    futures = [client.submit(run_row, study.scenario_ref, row, study.metrics, fmu_dir, log,
-                             key=f"row-{row.key}", pure=False, retries=options.retries)
-               for row, log in todo]
+    placed = {}     # future -> (row, log, attempt)
+
+    def submit(row, log, attempt):
+        key = f"row-{row.key}" if attempt == 0 else f"row-{row.key}-again{attempt}"
+        fut = client.submit(run_row, study.scenario_ref, row, study.metrics, fmu_dir, log,
+                            key=key, pure=False, retries=options.retries)
+        placed[fut] = (row, log, attempt)
+        return fut
+
+    pending = as_completed([submit(row, log, 0) for row, log in todo])
     try:
-        for fut in as_completed(futures):
+        for fut in pending:
+            row, log, attempt = placed.pop(fut)
             try:
                 yield fut.result()
-            except Exception as exc:     # lost more often than Dask allows (KilledWorker): still a row
-                row, log = next((r, lg) for (r, lg), f in zip(todo, futures) if f is fut)
+            except Exception as exc:
+                if attempt < RESUBMITS:
+                    pending.add(submit(row, log, attempt + 1))
+                    continue
                 record = {"index": row.index, "key": row.key, "seed": row.seed, "overrides": list(row.overrides),
                           "outcome": "error", "error": f"{type(exc).__name__}: {exc}", "diverged": True}
                 record.update({f"factor:{k}": v for k, v in row.values.items()})
                 yield record
     finally:
-        for f in futures:
+        for f in placed:
             f.cancel()
 
 
