@@ -344,9 +344,8 @@ class _Store:
                     return
                 for cid in ids & set(found):
                     where = found[cid]
-                    for s, e in zip(where.starts.tolist(), where.ends.tolist()):
-                        messages, _ = decode_batch([records[s:e]])
-                        yield from messages
+                    parts = [records[s:e] for s, e in zip(where.starts.tolist(), where.ends.tolist())]
+                    yield from decode_batch(parts, where.objects)[0]     # a chunk's at once, as `_pass`
         finally:
             os.close(fd)
 
