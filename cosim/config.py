@@ -19,7 +19,7 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-__all__ = ["read_toml", "merge", "parse_override", "parse_toml_value", "is_file", "MAX_DEPTH"]
+__all__ = ["read_toml", "merge", "parse_override", "parse_toml_value", "is_file", "shorten", "MAX_DEPTH"]
 
 MAX_DEPTH = 32
 """Tables and arrays nested deeper than this are refused: no scenario needs more than four, and the
@@ -59,7 +59,8 @@ def _too_deep(value) -> str | None:
     return None
 
 
-def _short(text: str, n: int = 60) -> str:
+def shorten(text: str, n: int = 60) -> str:
+    """`text` cut to its first `n` characters and "..." if it is longer: a user's value quoted in a message."""
     return text if len(text) <= n else text[:n] + "..."
 
 
@@ -86,14 +87,14 @@ def _read(path: Path, resolve: Resolver, chain: tuple = ()) -> dict:
         raise ScenarioError(path, "file", f"not UTF-8 text (byte {exc.start}: {exc.reason})") from None
     deep = _too_deep(data)
     if deep is not None:
-        raise ScenarioError(path, _short(deep), f"nested more than {MAX_DEPTH} levels deep")
+        raise ScenarioError(path, shorten(deep), f"nested more than {MAX_DEPTH} levels deep")
     if "extends" in data:
         if not isinstance(data["extends"], str):
             raise ScenarioError(path, "extends", "must be a scenario name or file")
         try:
             found = resolve(data["extends"], path.parent)
         except ScenarioError as exc:   # named by the file that says extends, not by the missing one
-            raise ScenarioError(path, "extends", f"{_short(data['extends'])!r}: {exc.reason}") from None
+            raise ScenarioError(path, "extends", f"{shorten(data['extends'])!r}: {exc.reason}") from None
         base = _read(found, resolve, chain + (path,))
         base.pop("name", None)
         data = merge(base, {k: v for k, v in data.items() if k != "extends"})
@@ -108,7 +109,7 @@ def read_toml(path: str | Path, resolve: Resolver = _next_to) -> dict:
 def parse_toml_value(raw: str):
     """``2`` -> 2, ``[1, 2]`` -> [1, 2], ``true`` -> True; anything that is not TOML stays a string.
     ValueError for arrays or tables nested more than MAX_DEPTH levels deep."""
-    deep = ValueError(f"{_short(raw)!r}: arrays or tables nested more than {MAX_DEPTH} levels deep")
+    deep = ValueError(f"{shorten(raw)!r}: arrays or tables nested more than {MAX_DEPTH} levels deep")
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:

@@ -129,8 +129,8 @@ def resolve_scenario(ref: str, relative_to: Path | None = None) -> Path:
         if config.is_file(c):
             return c.resolve()
     names = ", ".join(shipped_scenarios())
-    shown = ref if len(ref) <= 200 else ref[:200] + "..."
-    raise ScenarioError(shown, "scenario", f"no such file or shipped scenario (shipped: {names})")
+    raise ScenarioError(config.shorten(ref, 200), "scenario",
+                        f"no such file or shipped scenario (shipped: {names})")
 
 
 def read_scenario_file(path: str | Path) -> dict:
