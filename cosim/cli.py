@@ -75,8 +75,8 @@ def _cmd_run(args) -> int:
         return _error(f"--realtime {args.realtime}: the factor must be positive", EXIT_CONFIG)
     step = args.live_image_step
     if step is not None and not (math.isfinite(step) and step >= 0):
-        return _error(f"--live-image-step {args.live_image_step}: give 0 (every frame) or a positive number of "
-                      f"seconds", EXIT_CONFIG)
+        return _error(f"--live-image-step {step}: give 0 (every frame) or a positive number of seconds",
+                      EXIT_CONFIG)
     if args.live is not None:
         if args.no_log:
             return _error("--live serves the log's topics: it cannot go with --no-log", EXIT_CONFIG)

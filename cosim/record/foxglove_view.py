@@ -45,6 +45,8 @@ from .mcap_log import McapLog, dumps
 __all__ = ["FoxgloveView"]
 
 _MAX_PATH_POINTS = 2000
+# the camera's topics, at the image rate; live, at most every --live-image-step (the file: every frame)
+_IMAGE_TOPICS = {"/camera/image": "foxglove.RawImage", "/camera/annotations": "foxglove.ImageAnnotations"}
 
 
 def _picker(names, key: str, size: int) -> np.ndarray:
@@ -103,8 +105,7 @@ class FoxgloveView:
         plan = {"/tf": ("foxglove.FrameTransforms", self.tf_step, self.roles.plant, self._encode_tf),
                 "/scene": ("foxglove.SceneUpdate", self.scene_step, None, None)}
         if self.image:
-            for topic, schema in (("/camera/image", "foxglove.RawImage"),
-                                  ("/camera/annotations", "foxglove.ImageAnnotations")):
+            for topic, schema in _IMAGE_TOPICS.items():
                 plan[topic] = (schema, self.image_step, self.roles.camera, None)
         if self.camera is not None:
             plan["/camera/calibration"] = ("foxglove.CameraCalibration", self.scene_step, self.roles.camera, None)
@@ -116,9 +117,7 @@ class FoxgloveView:
         for topic, (schema, step_ns, source, encoder) in plan.items():
             data = (json.dumps(fx.IMAGE_ERROR_SCHEMA).encode() if schema == "scara_cosim.ImageError"
                     else fx.schema_bytes(schema))
-            # live, the image and its marks at a rate a browser keeps up with (the file: every frame)
-            thinned = topic in ("/camera/image", "/camera/annotations")
-            topics[topic] = self.log.add_topic(topic, schema, data, encoder, live_thinned=thinned)
+            topics[topic] = self.log.add_topic(topic, schema, data, encoder, live_thinned=topic in _IMAGE_TOPICS)
             record[topic] = json.dumps({"schema": schema, "step_ns": step_ns, "first_ns": self.system.start_ns,
                                         "expected_count": span // step_ns + 1, "source": source or ""})
         record["image_source"] = (f"{self.roles.camera}.s (as delivered: delay and noise included) and "

@@ -220,7 +220,8 @@ class McapLog:
             raise ValueError(f"topic {topic} is already registered")
         return self._register(topic, schema_name, schema, encoder or _ready, live_thinned)
 
-    def _register(self, topic: str, schema_name: str, schema: bytes, encoder: Encoder, live_thinned: bool = False) -> int:
+    def _register(self, topic: str, schema_name: str, schema: bytes, encoder: Encoder,
+                  live_thinned: bool = False) -> int:
         """A JSON channel in the file and, with a live server, the same topic and schema there."""
         sid = self._writer.register_schema(name=schema_name, encoding="jsonschema", data=schema)
         channel = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)

@@ -97,7 +97,7 @@ def _boundary_timing(args, table_path: Path):
         ref, base = study.scenario_ref, study.base
     try:
         return loop_timing(load_scenario(ref, base))
-    except (UserError, KeyError, ValueError) as exc:
+    except (KeyError, ValueError) as exc:     # a UserError (a scenario that does not load) is a ValueError
         raise UserError(f"sweep-plot --boundary: the loop of {ref} cannot be modelled: {exc}") from None
 
 
