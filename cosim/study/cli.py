@@ -49,7 +49,7 @@ def _clock(seconds: float) -> str:
 
 
 def sweep(args) -> int:
-    from .execute import StudyOptions, run_study
+    from .execute import TABLE, StudyOptions, run_study
     from .spec import read_study
 
     study = read_study(args.study, args.set or [])
@@ -69,7 +69,7 @@ def sweep(args) -> int:
     print(f"study      {study.name} ({study.scenario}, design {study.design})")
     print(f"rows       {result.rows} ({result.computed} run now, {result.skipped} already in the table)")
     print(f"diverged   {diverged} (runs failed: {failed})")
-    print(f"table      {out / 'table.parquet'}")
+    print(f"table      {out / TABLE}")
     if args.plot:
         from .plot import study_figures
         for p in study_figures(t, out / "figures"):
@@ -107,6 +107,7 @@ def sweep_plot(args) -> int:
     from ..errors import UserError
     from .plot import histogram, stability_map
 
+    # execute.TABLE's name, spelt out: importing execute (the runner, fmpy) would slow every plot
     path = args.table / "table.parquet" if args.table.is_dir() else args.table
     try:
         table = pd.read_parquet(path)
