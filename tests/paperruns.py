@@ -16,16 +16,11 @@ import traceback
 from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
 
+from cosim.record.files import write_new
 from cosim.run import RunOptions, RunSummary, run_scenario
 from cosim.system.scenario import load_scenario, shipped_scenarios
 
 WAIT_S = 1200   # longest wait for a run another worker claimed (the longest run takes ~20 s)
-
-
-def _write_atomically(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
 
 
 def run_shipped(name: str, fmu_dir: Path, out: Path) -> RunSummary | None:
@@ -38,9 +33,9 @@ def run_shipped(name: str, fmu_dir: Path, out: Path) -> RunSummary | None:
     try:
         summary = run_scenario(load_scenario(name, fmu_dir=fmu_dir), RunOptions(output=out))
     except BaseException:
-        _write_atomically(out.with_suffix(".failed"), traceback.format_exc().encode())
+        write_new(out.with_suffix(".failed"), traceback.format_exc().encode())
         raise
-    _write_atomically(out.with_suffix(".summary"), pickle.dumps(summary))
+    write_new(out.with_suffix(".summary"), pickle.dumps(summary))
     return summary
 
 
