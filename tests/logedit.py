@@ -54,7 +54,7 @@ def rewrite(log: Log, dst: Path, edit=None, metadata=None) -> Path:
     if metadata:
         metadata(records)
     with open(dst, "wb") as f:
-        w = Writer(f, compression=CompressionType.ZSTD)
+        w = Writer(f, compression=CompressionType.ZSTD, enable_data_crcs=True)
         w.start(profile="scara-cosim", library="test logedit")
         for topic, ch in log.channels.items():
             sid = w.register_schema(name=ch.schema_name, encoding="jsonschema", data=json.dumps(ch.schema).encode())

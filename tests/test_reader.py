@@ -1,20 +1,26 @@
 """The log reader (cosim.record.reader) gives, as columns, what mcap's own reader and json give message by
-message; decodes only the channels asked for; reads a damaged file up to its first damaged chunk; and
-refuses a chunk declaring more than the cap without allocating it."""
+message; decodes only the channels asked for; reads a damaged file up to its first damaged chunk; sees
+one flipped bit anywhere in the file (the writer's section CRCs); and refuses a chunk declaring more
+than the cap without allocating it."""
 
 import json
 import os
 import subprocess
 import sys
+import zlib
 from pathlib import Path
 
 import numpy as np
 import pytest
 import zstandard
 from mcap.reader import make_reader
+from mcap.records import DataEnd, Footer
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 import cosim.record.reader as reader
+from cosim.analysis.checks import CHECKS
+from cosim.errors import LogError
 from cosim.record import mcap_scan
 from cosim.run import RunOptions, run_scenario
 from cosim.system.scenario import load_scenario
@@ -189,6 +195,52 @@ def test_a_torn_file_is_read_record_by_record_as_far_as_it_goes(small_log, tmp_p
     assert 0 < len(plant) < len(whole.channel("plant"))
     assert np.array_equal(plant.array("q"), whole.channel("plant").array("q")[:len(plant)])
     assert plant.schema == whole.channel("plant").schema
+
+
+# -- the section CRCs ---------------------------------------------------------------------------------
+
+def test_the_writer_seals_its_data_and_summary_sections(small_log):
+    raw = small_log.read_bytes()
+    with open(small_log, "rb") as f:      # mcap's reader checks the data section's CRC itself
+        records = list(StreamReader(f, skip_magic=False, validate_crcs=True).records)
+    data_end = next(r for r in records if isinstance(r, DataEnd))
+    footer = next(r for r in records if isinstance(r, Footer))
+    # the spec's ranges: every byte before the data end record; the summary and the footer up to its CRC
+    assert data_end.data_section_crc == zlib.crc32(raw[:footer.summary_start - 13]) != 0
+    assert footer.summary_crc == zlib.crc32(raw[footer.summary_start:len(raw) - 8 - 4]) != 0
+    log = reader.read_log(small_log)
+    assert log.problems == [] and log.crcs_absent == []
+
+
+def test_one_flipped_bit_anywhere_in_the_file_is_a_problem(fmu_dir, tmp_path):
+    # a log without the camera image (a few chunks of 37 messages, ~30 kB) keeps the 300 reads short
+    out = tmp_path / "tiny.mcap"
+    run_scenario(load_scenario("tracking-compensated", ["stop_time=0.03", "log.image=false"], fmu_dir=fmu_dir),
+                 RunOptions(output=out, flush_every=37))
+    raw = out.read_bytes()
+    run = raw.find(b"\x03\x00\x00\x00run") - 9       # the run metadata record: what system ran
+    assert raw[run] == 0x0C
+    run_end = run + 9 + int.from_bytes(raw[run + 1:run + 9], "little")
+    positions = sorted(set(range(0, len(raw), len(raw) // 120)) | set(range(run, run_end, 11))
+                       | set(range(len(raw) - 200, len(raw))))
+    damaged, unseen = tmp_path / "flipped.mcap", []
+    for pos in positions:
+        data = bytearray(raw)
+        data[pos] ^= 1 << (pos % 8)
+        damaged.write_bytes(data)
+        try:
+            if not reader.read_log(damaged).problems:
+                unseen.append(pos)
+        except LogError:       # the magic, or a size beyond the cap: refused outright
+            pass
+    assert len(positions) > 250 and not unseen, f"flips at {unseen} went unseen"
+
+
+def test_a_log_written_without_a_data_section_crc_fails_the_readable_rule(tmp_path):
+    log = reader.read_log(_write_small_mcap(tmp_path / "plain.mcap", [b'{"t": 0}']))   # mcap's default writer
+    assert log.problems == [] and log.crcs_absent == ["data section"]
+    result = CHECKS["readable"].func(log, {}, {})
+    assert result.measurements[0].value == 1 and "data section has no CRC" in result.detail
 
 
 def _write_small_mcap(path, messages, chunk_size=1024, metadata=None):

@@ -149,6 +149,18 @@ BROKEN = {
                       {"fields"}),
     "not a number": ("positioning-kinematic", on("/target", 10, lambda m: m.update(x_d=[0.31, "NaN", 0.45])),
                      None, {"fields"}),
+    # the run record: what system ran (raw damage to it is the data section CRC's: test_reader)
+    "connection to nowhere": ("positioning-kinematic", None,
+                              lambda r: r["run"].update(connections=r["run"]["connections"].replace(
+                                  "-> visual_controller.q[2]", "-> visual_controler.q[2]")), {"run_record"}),
+    "connection to no field": ("positioning-kinematic", None,
+                               lambda r: r["run"].update(connections=r["run"]["connections"].replace(
+                                   "-> visual_controller.q[2]", "-> visual_controller.q[4]")),
+                               {"run_record", "held_inputs"}),
+    "run record lost a key": ("positioning-kinematic", None, lambda r: r["run"].pop("epoch_ns"), {"run_record"}),
+    "model renamed": ("positioning-kinematic", None,
+                      lambda r: r["run"].update(instances=r["run"]["instances"].replace('"Camera"', '"Cameva"')),
+                      {"run_record"}),
     "run did not finish": ("positioning-kinematic", None,
                            lambda r: r["outcome"].update(outcome="failed", end_ns="5000000000"), {"complete"}),
     "error not converged": ("positioning-kinematic", on("/visual_controller", 9000, add("e", 0, 0.5)), None,
@@ -204,8 +216,7 @@ def test_every_check_has_a_log_broken_for_it(paper_logs):
 def test_damaged_bytes_fail_the_readable_rule(short_logs, tmp_path):
     path = short_logs["positioning-kinematic"]
     data = bytearray(path.read_bytes())
-    # inside a chunk's compressed records (the CRC covers them; a message index, say, has no CRC
-    # and the reader does not need it, so damage there is no damage to the log)
+    # inside a chunk's compressed records (zstd's checksum covers them, and the data section's CRC)
     with open(path, "rb") as f:
         chunk = make_reader(f).get_summary().chunk_indexes[1]
     k = chunk.chunk_start_offset + chunk.chunk_length // 2

@@ -5,6 +5,7 @@ the file record by record when it has no summary) and, for a file written withou
 of messages outside any chunk. `load_unit` reads one unit's records (decompressed, its CRC
 checked if asked); `locate_messages` finds the messages of each channel in them, through the
 chunk's message index when that index provably covers every record, else by walking the records.
+`section_crcs` checks the CRC-32s of the data section (metadata records included) and the summary.
 
 Every length read from the file is checked before anything is allocated from it: a record may not
 run past the end of the file, and a chunk may not declare more than `MAX_CHUNK_BYTES`
@@ -28,7 +29,8 @@ import zstandard
 from ..errors import LogError
 
 __all__ = ["MAGIC", "MAX_CHUNK_BYTES", "Damage", "ChunkTooLarge", "Bounded", "Unit", "Found", "Skim",
-           "units_from_index", "skim", "load_unit", "locate_messages", "walk_records", "parse_string_map"]
+           "SectionCrcs", "section_crcs", "units_from_index", "skim", "load_unit", "locate_messages", "walk_records",
+           "parse_string_map"]
 
 MAGIC = b"\x89MCAP0\r\n"
 MAX_CHUNK_BYTES = 64 << 20
@@ -113,6 +115,56 @@ class Skim:
     schemas: dict[int, tuple[str, str, bytes]] = field(default_factory=dict)   # id -> name, encoding, data
     channels: dict[int, tuple[str, int]] = field(default_factory=dict)         # id -> topic, schema id
     damage: str | None = None
+
+
+@dataclass
+class SectionCrcs:
+    """What the file's own CRC-32s say of its data section and its summary section."""
+
+    problems: list[str] = field(default_factory=list)   # a CRC that does not match, a footer not found
+    absent: list[str] = field(default_factory=list)     # sections whose CRC field is 0 ("not computed")
+
+
+_FOOTER = struct.Struct("<BQQQI")          # opcode, length (20), summary start, summary offset start, summary CRC
+_DATA_END = struct.Struct("<BQI")          # opcode, length (4), data section CRC
+_CRC_BLOCK = 4 << 20
+
+
+def _crc_of(fd: int, start: int, end: int, crc: int = 0) -> int:
+    for at in range(start, end, _CRC_BLOCK):
+        crc = zlib.crc32(os.pread(fd, min(_CRC_BLOCK, end - at), at), crc)
+    return crc
+
+
+def section_crcs(fd: int, file_size: int) -> SectionCrcs:
+    """Check the data section's CRC (in the data end record: every byte of the file before it) and
+    the summary's (in the footer: the summary section and the footer's fields up to the CRC).
+    Reads the whole file once, in blocks; a file that does not end in a footer is a problem (a
+    torn file: its other problems say more)."""
+    out = SectionCrcs()
+    footer_at = file_size - len(MAGIC) - _FOOTER.size
+    if footer_at < len(MAGIC) or os.pread(fd, len(MAGIC), file_size - len(MAGIC)) != MAGIC:
+        out.problems.append("the file does not end in the MCAP magic")
+        return out
+    opcode, length, summary_start, _, summary_crc = _FOOTER.unpack(os.pread(fd, _FOOTER.size, footer_at))
+    if opcode != OP_FOOTER or length != _FOOTER.size - 9 or summary_start > footer_at:
+        out.problems.append(f"no footer record at offset {footer_at}")
+        return out
+    data_end_at = (summary_start or footer_at) - _DATA_END.size
+    head = os.pread(fd, _DATA_END.size, data_end_at) if data_end_at >= len(MAGIC) else b""
+    if len(head) != _DATA_END.size or _DATA_END.unpack(head)[:2] != (OP_DATA_END, 4):
+        out.problems.append(f"no data end record at offset {data_end_at}")
+    elif (data_crc := _DATA_END.unpack(head)[2]) == 0:
+        out.absent.append("data section")
+    elif _crc_of(fd, 0, data_end_at) != data_crc:
+        out.problems.append("data section CRC mismatch: the file changed after it was written")
+    if not summary_start:
+        return out
+    if summary_crc == 0:
+        out.absent.append("summary section")
+    elif _crc_of(fd, summary_start, footer_at + _FOOTER.size - 4) != summary_crc:
+        out.problems.append("summary section CRC mismatch: the file changed after it was written")
+    return out
 
 
 def _check_size(path, offset: int, size: int) -> None:

@@ -12,6 +12,9 @@ Integrity: each chunk's zstd frame carries zstd's content checksum (XXH64 of the
 reader verifies when it decompresses the chunk, so a damaged chunk fails to read; the chunk record's
 own CRC-32 field is 0 ("not computed", as the spec allows): computing it too would read every chunk
 once more, and the camera images (0.4 MB a frame) make that about as costly as compressing them.
+The data end record carries the CRC-32 of every byte before it (computed as the bytes are
+written, compressed: ~1 ms per MB), so damage to what no chunk checksum covers (the metadata
+records above all: what system ran) is seen too; the footer carries the summary's CRC-32.
 """
 
 from __future__ import annotations
@@ -69,6 +72,7 @@ class ChunkWriter:
     def __init__(self, stream: BinaryIO, profile: str, library: str):
         self._stream = stream
         self._offset = 0
+        self._crc = 0                     # CRC-32 of every byte written so far: the data section's, at its end
         self._compressor = chunk_compressor()
         # a chunk's records are assembled here, in memory that stays the process's: a fresh 2 MB buffer
         # per chunk costs more in page faults than copying into it
@@ -89,6 +93,7 @@ class ChunkWriter:
     def _write(self, data) -> None:
         self._stream.write(data)
         self._offset += len(data)
+        self._crc = zlib.crc32(data, self._crc)
 
     def _write_records(self, *records) -> int:
         builder = RecordBuilder()
@@ -191,7 +196,7 @@ class ChunkWriter:
     def finish(self) -> None:
         """The data end, the summary (schemas, channels, statistics, chunk and metadata indexes, their
         offsets), the footer and the closing magic. Does not close the stream."""
-        self._write_records(DataEnd(data_section_crc=0))
+        self._write_records(DataEnd(data_section_crc=self._crc))
         summary_start = self._offset
         builder = RecordBuilder()
         offsets = []

@@ -17,6 +17,8 @@ pass; a channel asked for later costs a pass over the chunks that hold it.
 The channels of a file are read up to its first damaged chunk (a record that is not
 what it claims, data that cannot be decompressed to its declared size, a CRC
 mismatch): that chunk and the later ones are left out, and the damage is a problem.
+When the problems are asked for, the data section's CRC (which covers the metadata
+records) and the summary's are checked too.
 """
 
 from __future__ import annotations
@@ -206,6 +208,7 @@ class _Store:
         self.extent = len(units)           # units before the first damaged one
         self.scanned = False
         self.crc_checked = False
+        self.sections: scan.SectionCrcs | None = None   # the data and summary sections' CRCs, once checked
         self.wanted: set[str] = set()
         self.want_crc = True
         self.keep: frozenset | None = None   # the fields Log.load asked for (None: all)
@@ -230,6 +233,10 @@ class _Store:
         self.scan()
         if not self.crc_checked:
             self._pass(set(), True, first=False)
+        if self.sections is None:
+            with open(self.path, "rb") as f:
+                self.sections = scan.section_crcs(f.fileno(), os.fstat(f.fileno()).st_size)
+            self.problems += self.sections.problems
 
     # ------------------------------------------------------------------ definitions
     def _channel(self, cid: int) -> StoredChannel | None:
@@ -391,11 +398,20 @@ class Log:
 
     @property
     def problems(self) -> list[str]:
-        """Damage found while reading (CRCs checked)."""
+        """Damage found while reading (the chunks' checksums and the data and summary sections' CRCs checked)."""
         if self._store is None:
             return self._problems
         self._store.check_crcs()
         return self._problems + self._store.problems
+
+    @property
+    def crcs_absent(self) -> list[str]:
+        """The sections ("data section", "summary section") whose CRC the writer did not compute (0):
+        damage to them cannot be seen. Checks the CRCs, as `problems` does."""
+        if self._store is None:
+            return []
+        self._store.check_crcs()
+        return list(self._store.sections.absent)
 
     def load(self, instances, check_crcs: bool = True, fields=None) -> None:
         """Decode the channels of `instances` (names, or topics starting with "/") in the first pass over

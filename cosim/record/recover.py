@@ -87,7 +87,7 @@ def recover_log(log: str | Path, out: str | Path | None = None) -> Recovered:
     fh = create_exclusive(tmp, "output")
     try:
         with fh:
-            writer = Writer(fh, compression=CompressionType.ZSTD)
+            writer = Writer(fh, compression=CompressionType.ZSTD, enable_data_crcs=True)
             writer.start(profile=PROFILE, library=f"scara-cosim {__version__} (recover)")
             schema_ids: dict[int, int] = {}
             channel_ids: dict[int, int] = {}

@@ -87,9 +87,10 @@ def _chunk_index(offset: int, body: bytes) -> bytes:
 
 
 def layout(data_records: list[tuple[int, bytes]], summary_records: list[tuple[int, bytes]]) -> bytes:
-    """A file of `data_records`, a data end, then a summary rebuilt to match them: `summary_records`
-    (schemas, channels, statistics) and a fresh chunk and metadata index per chunk and metadata
-    record, and a footer pointing at it: damage written as a writer would have written it."""
+    """A file of `data_records`, a data end with their CRC, then a summary rebuilt to match them:
+    `summary_records` (schemas, channels, statistics) and a fresh chunk and metadata index per chunk
+    and metadata record, and a footer pointing at it with the summary's CRC: damage written as a
+    writer would have written it."""
     out = bytearray(MAGIC)
     indexes = []
     for opcode, body in data_records:
@@ -103,14 +104,15 @@ def layout(data_records: list[tuple[int, bytes]], summary_records: list[tuple[in
         elif opcode == METADATA:
             name = _read_string(body, 0)[0] if len(body) >= 4 else b""
             indexes.append(_record(METADATA_INDEX, struct.pack("<QQ", offset, 9 + len(body)) + _string(name)))
-    out += _record(DATA_END, struct.pack("<I", 0))
+    out += _record(DATA_END, struct.pack("<I", zlib.crc32(out)))
     summary_start = len(out)
     for opcode, body in summary_records:
         if opcode in (SCHEMA, CHANNEL, STATISTICS):
             out += _record(opcode, body)
     for r in indexes:
         out += r
-    out += _record(FOOTER, struct.pack("<QQI", summary_start, 0, 0))
+    footer = _record(FOOTER, struct.pack("<QQI", summary_start, 0, 0))[:-4]
+    out += footer + struct.pack("<I", zlib.crc32(footer, zlib.crc32(out[summary_start:])))
     return bytes(out + MAGIC)
 
 

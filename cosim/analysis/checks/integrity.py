@@ -7,20 +7,105 @@ import math
 
 import numpy as np
 
+from ...config import shorten
 from ...record.reader import Log
 from ...system.system import NS_PER_S
 from ..report import Measurement, Result
 from .base import Skip, check
 
-__all__ = ["check_readable", "check_complete", "check_message_counts", "check_monotonic_time", "check_fields"]
+__all__ = ["check_readable", "check_run_record", "check_complete", "check_message_counts", "check_monotonic_time",
+           "check_fields", "RUN_SYSTEM"]
+
+RUN_SYSTEM = ("algorithm", "base_step_ns", "start_ns", "stop_ns", "epoch_ns", "instances", "connections")
+"""The run record's keys that say what system ran (cosim.record.metadata writes them)."""
 
 
 @check("readable")
 def check_readable(log: Log, p: dict, ctx: dict) -> Result:
-    """CRCs valid and summary present: the file is a finished, undamaged MCAP."""
+    """CRCs present and valid, summary present: the file is a finished, undamaged MCAP.
+
+    A CRC the writer left out (0) is a problem too: every log this package writes has both, and
+    without the data section's nothing would see a changed metadata record (the run's system)."""
     problems = list(log.problems)
     if log.summary_counts is None and not problems:
         problems.append("no summary statistics")
+    problems += [f"the {section} has no CRC (0): damage to it cannot be seen" for section in log.crcs_absent]
+    return Result([Measurement(len(problems), "problems", 0, "==")], "; ".join(problems))
+
+
+def _run_record_problems(log: Log) -> list[str]:
+    run = log.metadata.get("run", {})
+    missing = [k for k in RUN_SYSTEM if k not in run]
+    if missing:
+        return [f"no {', '.join(missing)}"]
+    out = []
+    try:
+        base, start, stop, epoch = (int(run[k]) for k in ("base_step_ns", "start_ns", "stop_ns", "epoch_ns"))
+    except ValueError as exc:
+        return [f"a time that is not a whole number of ns ({exc})"]
+    if base <= 0 or start < 0 or epoch < 0 or stop <= start:
+        out.append(f"times out of order: base step {base}, start {start}, stop {stop}, epoch {epoch} ns")
+    if run["algorithm"] not in ("gauss-seidel", "jacobi"):
+        out.append(f"algorithm {shorten(repr(run['algorithm']))} is not gauss-seidel or jacobi")
+    instances, connections = json.loads(run["instances"]), json.loads(run["connections"])
+    if not isinstance(instances, list) or not isinstance(connections, list):
+        return out + ["instances and connections are not lists"]
+    names = set()
+    scenario_instances = log.scenario.get("instances", {}) if isinstance(log.scenario, dict) else {}
+    for inst in instances:
+        if not (isinstance(inst, dict) and isinstance(inst.get("name"), str) and isinstance(inst.get("fmu"), str)
+                and type(inst.get("step_ns")) is int and isinstance(inst.get("feedthrough"), bool)):
+            out.append(f"an instance that is not {{name, fmu, step_ns, feedthrough}}: {shorten(repr(inst))}")
+            continue
+        if inst["name"] in names:
+            out.append(f"instance {inst['name']} recorded twice")
+        names.add(inst["name"])
+        ref = scenario_instances.get(inst["name"], {}).get("fmu") if isinstance(scenario_instances, dict) else None
+        if isinstance(ref, str) and not ref.endswith(".fmu") and ref != inst["fmu"]:
+            # a shipped component is named by its model: the two records must agree (the roles come from it)
+            out.append(f"{inst['name']}: model {inst['fmu']!r}, but the scenario as run names {ref!r}")
+        if base > 0 and (inst["step_ns"] <= 0 or inst["step_ns"] % base):
+            out.append(f"{inst['name']}: step {inst['step_ns']} ns is not a positive multiple of {base} ns")
+    for text in connections:
+        why = _connection_problem(log, text, names)
+        if why:
+            out.append(f"connection {shorten(repr(text))}: {why}")
+    return out
+
+
+def _connection_problem(log: Log, text, names: set[str]) -> str | None:
+    """Why `text` is not "instance.variable -> instance.variable" between recorded instances, each
+    variable a field of its instance's channel (an array's index within its length), or None."""
+    if not isinstance(text, str) or text.count("->") != 1:
+        return "not 'source -> target'"
+    for end in text.split("->"):
+        name, dot, var = end.strip().partition(".")
+        if name not in names or not dot:
+            return f"{name!r} is not a recorded instance"
+        ch = log.channel(name)
+        props = (ch.schema or {}).get("properties", {}) if ch is not None else None
+        if props is None:
+            continue   # no messages: message_counts reports it
+        key, bracket, index = var.partition("[")
+        spec = props.get(key)
+        if spec is None:
+            return f"{name} has no field {key!r}"
+        if bracket:
+            if spec.get("type") != "array" or not index.endswith("]") or not index[:-1].isdigit() \
+                    or not 1 <= int(index[:-1]) <= spec.get("maxItems", 0):
+                return f"{var!r} is not an element of {name}.{key}"
+        elif spec.get("type") == "array":
+            return f"{var!r} names an array without an index"
+    return None
+
+
+@check("run_record")
+def check_run_record(log: Log, p: dict, ctx: dict) -> Result:
+    """The run record names one consistent system: every key there, times in whole ns with start < stop,
+    each instance once on a positive multiple of the base step and of the model the scenario record names,
+    each connection between two recorded instances and naming a field of each one's channel (other
+    checks read these without questioning them)."""
+    problems = _run_record_problems(log)
     return Result([Measurement(len(problems), "problems", 0, "==")], "; ".join(problems))
 
 
