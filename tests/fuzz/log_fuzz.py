@@ -206,6 +206,26 @@ def run_records(content: bytes) -> list[dict[str, str]]:
     return out
 
 
+PLACE_AND_TIME = {("scenario", "file"): lambda v: Path(v).name, ("run", "created_utc"): lambda v: "2026-01-01T00:00:00Z",
+                  ("run", "git_commit"): lambda v: "0" * 40}
+"""What a log records of where and when it was written (the checkout's path differs between machines)."""
+
+
+def same_everywhere(base: bytes) -> bytes:
+    """`base` with `PLACE_AND_TIME` made the same on every machine and the file laid out afresh (as
+    every case is): so that a seed damages the same bytes in CI as on a desk, and a finding there
+    is one here too."""
+    data, summary = split(base)
+    for i, (op, body) in enumerate(data):
+        if op == METADATA:
+            name, values = read_metadata(body)
+            for (record, key), fixed in PLACE_AND_TIME.items():
+                if record == name and key in values:
+                    values[key] = fixed(values[key])
+            data[i] = (METADATA, metadata_body(name, values))
+    return layout(data, summary)
+
+
 # ---- cases ----
 
 @dataclass
@@ -518,7 +538,7 @@ def fuzz(cases: int, seed: int = DEFAULT_SEED, fmu_dir: Path | None = None, only
     with tempfile.TemporaryDirectory(prefix="log-fuzz-") as top:
         top = Path(top)
         logs = make_logs(top, fmu_dir)
-        bases = [p.read_bytes() for p in logs]
+        bases = [same_everywhere(p.read_bytes()) for p in logs]
         clichild.preload(*(["validate", str(p)] for p in logs[:1]),
                          ["plot", str(logs[0]), "--out", str(top / "figures"), "--dpi", "30", "--max-points", "200"])
         for number in ([only] if only is not None else range(cases)):
