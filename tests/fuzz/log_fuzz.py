@@ -206,7 +206,8 @@ def run_records(content: bytes) -> list[dict[str, str]]:
     return out
 
 
-PLACE_AND_TIME = {("scenario", "file"): lambda v: Path(v).name, ("run", "created_utc"): lambda v: "2026-01-01T00:00:00Z",
+PLACE_AND_TIME = {("scenario", "file"): lambda v: Path(v).name,
+                  ("run", "created_utc"): lambda v: "2026-01-01T00:00:00Z",
                   ("run", "git_commit"): lambda v: "0" * 40}
 """What a log records of where and when it was written (the checkout's path differs between machines)."""
 
