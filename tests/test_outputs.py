@@ -232,3 +232,6 @@ def test_sigkill_loses_less_than_0_1_s_and_recover_makes_a_log(fmu_dir, tmp_path
     assert again.returncode == 2 and "exists already" in again.stderr
     v = _cli(fmu_dir, "validate", str(recovered))
     assert v.returncode == 1 and "killed at t = " in v.stdout, v.stdout + v.stderr
+    # the recovered file is whole: written with both section CRCs, every one valid
+    readable = next(line for line in v.stdout.splitlines() if line.startswith("readable "))
+    assert readable.endswith("PASS"), v.stdout
