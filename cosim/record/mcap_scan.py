@@ -130,7 +130,8 @@ _DATA_END = struct.Struct("<BQI")          # opcode, length (4), data section CR
 _CRC_BLOCK = 4 << 20
 
 
-def _crc_of(fd: int, start: int, end: int, crc: int = 0) -> int:
+def _crc_of(fd: int, start: int, end: int) -> int:
+    crc = 0
     for at in range(start, end, _CRC_BLOCK):
         crc = zlib.crc32(os.pread(fd, min(_CRC_BLOCK, end - at), at), crc)
     return crc
@@ -152,9 +153,10 @@ def section_crcs(fd: int, file_size: int) -> SectionCrcs:
         return out
     data_end_at = (summary_start or footer_at) - _DATA_END.size
     head = os.pread(fd, _DATA_END.size, data_end_at) if data_end_at >= len(MAGIC) else b""
-    if len(head) != _DATA_END.size or _DATA_END.unpack(head)[:2] != (OP_DATA_END, 4):
+    opcode, length, data_crc = _DATA_END.unpack(head) if len(head) == _DATA_END.size else (None, None, None)
+    if (opcode, length) != (OP_DATA_END, 4):
         out.problems.append(f"no data end record at offset {data_end_at}")
-    elif (data_crc := _DATA_END.unpack(head)[2]) == 0:
+    elif data_crc == 0:
         out.absent.append("data section")
     elif _crc_of(fd, 0, data_end_at) != data_crc:
         out.problems.append("data section CRC mismatch: the file changed after it was written")

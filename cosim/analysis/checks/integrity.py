@@ -51,7 +51,9 @@ def _run_record_problems(log: Log) -> list[str]:
     if not isinstance(instances, list) or not isinstance(connections, list):
         return out + ["instances and connections are not lists"]
     names = set()
-    scenario_instances = log.scenario.get("instances", {}) if isinstance(log.scenario, dict) else {}
+    scenario_instances = log.scenario.get("instances") if isinstance(log.scenario, dict) else None
+    if not isinstance(scenario_instances, dict):
+        scenario_instances = {}
     for inst in instances:
         if not (isinstance(inst, dict) and isinstance(inst.get("name"), str) and isinstance(inst.get("fmu"), str)
                 and type(inst.get("step_ns")) is int and isinstance(inst.get("feedthrough"), bool)):
@@ -60,7 +62,7 @@ def _run_record_problems(log: Log) -> list[str]:
         if inst["name"] in names:
             out.append(f"instance {inst['name']} recorded twice")
         names.add(inst["name"])
-        ref = scenario_instances.get(inst["name"], {}).get("fmu") if isinstance(scenario_instances, dict) else None
+        ref = scenario_instances.get(inst["name"], {}).get("fmu")
         if isinstance(ref, str) and not ref.endswith(".fmu") and ref != inst["fmu"]:
             # a shipped component is named by its model: the two records must agree (the roles come from it)
             out.append(f"{inst['name']}: model {inst['fmu']!r}, but the scenario as run names {ref!r}")
