@@ -20,6 +20,7 @@ from pathlib import Path
 import fmpy.fmi1
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 
 from cosim import cli
 from cosim.errors import BuildError, ConfigError
@@ -51,10 +52,22 @@ def cli_run(fmu_dir, out: Path, engine: str, name: str, *args: str) -> Path:
     return path
 
 
+def chunk_layout(path: Path) -> list[tuple[int, int, int, list[int]]]:
+    """Where the log's writer cut its chunks: per chunk, its first and last message times, its
+    uncompressed size and its channels (the digest covers the messages, not how they are chunked)."""
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    return [(c.message_start_time, c.message_end_time, c.uncompressed_size, sorted(c.message_index_offsets))
+            for c in summary.chunk_indexes]
+
+
 def same_log(fmu_dir, tmp_path, name, *args) -> tuple[str, int]:
-    python = digest(cli_run(fmu_dir, tmp_path / "python.mcap", "python", name, *args))
-    compiled = digest(cli_run(fmu_dir, tmp_path / "compiled.mcap", "compiled", name, *args))
-    assert compiled == python
+    """Both engines' logs of one run: the same digest and the same chunks."""
+    python_log = cli_run(fmu_dir, tmp_path / "python.mcap", "python", name, *args)
+    compiled_log = cli_run(fmu_dir, tmp_path / "compiled.mcap", "compiled", name, *args)
+    python = digest(python_log)
+    assert digest(compiled_log) == python
+    assert chunk_layout(compiled_log) == chunk_layout(python_log)
     return python
 
 
@@ -109,6 +122,66 @@ FULL_LENGTH = [(name, "gauss-seidel", "2") for name in sorted(SHORT)] + [
 def test_a_full_length_shipped_scenario_gives_the_python_masters_log(fmu_dir, fmi3_fmu_paths, tmp_path, name,
                                                                      algorithm, fmi):
     same_log(fmu_dir, tmp_path, name, "--fmi", fmi, "--set", f"algorithm={algorithm}")
+
+
+class CountingLog:
+    """Counts the calls the log and the view get from a master: rows or blocks."""
+
+    def __init__(self, monkeypatch):
+        from cosim.record.foxglove_view import FoxgloveView
+        from cosim.record.mcap_log import McapLog
+        self.calls = {}
+        for cls in (McapLog, FoxgloveView):
+            for method in ("on_values", "on_values_block"):
+                original = getattr(cls, method)
+
+                def counted(obj, *a, _original=original, _key=(cls.__name__, method)):
+                    self.calls[_key] = self.calls.get(_key, 0) + 1
+                    return _original(obj, *a)
+                monkeypatch.setattr(cls, method, counted)
+
+
+@pytest.mark.parametrize("flush_every", [7, 1000])
+def test_the_log_and_the_view_take_blocks_and_cut_the_python_masters_chunks(fmu_dir, tmp_path, monkeypatch,
+                                                                            short_chunks, flush_every):
+    """Under the executor the log and the Foxglove view take every chunk as blocks (no row at all
+    here: no FMU message, no value that is not finite), and the log still cuts its chunks after the
+    messages the Python master's log does, whatever the flush count: 7 messages, or 1000 (then the
+    0.3 s are cut every 50 ms by the 4 MB of ready payloads, the camera frames every 5 ms)."""
+    counting = CountingLog(monkeypatch)
+    scenario = load_scenario("tracking-compensated", ["stop_time=0.3", "log.image_step=0.005"], fmu_dir=fmu_dir)
+    logs = {}
+    for engine in ("python", "compiled"):
+        counting.calls.clear()
+        summary = run_scenario(scenario, RunOptions(output=tmp_path / f"{engine}.mcap", engine=engine,
+                                                    flush_every=flush_every))
+        assert summary.outcome == "complete" and summary.sim_time_s == 0.3
+        logs[engine] = summary.log_path
+        if engine == "compiled":
+            assert set(counting.calls) == {("McapLog", "on_values_block"), ("FoxgloveView", "on_values_block")}
+        else:
+            assert set(counting.calls) == {("McapLog", "on_values"), ("FoxgloveView", "on_values")}
+    assert digest(logs["compiled"]) == digest(logs["python"])
+    layout = chunk_layout(logs["compiled"])
+    assert layout == chunk_layout(logs["python"]) and len(layout) > 5
+
+
+def test_a_chunk_with_a_value_that_is_not_finite_comes_row_by_row(fmu_dir, tmp_path, monkeypatch, short_chunks):
+    """tracking-compensated under Jacobi turns NaN at 11 ms: that chunk comes in rows, so the log
+    refuses the value where the Python master's does; the chunk before it came in blocks."""
+    counting = CountingLog(monkeypatch)
+    path = cli_run(fmu_dir, tmp_path / "nan.mcap", "compiled", "tracking-compensated", "--set", "algorithm=jacobi",
+                   "--set", "stop_time=0.2")
+    assert counting.calls[("McapLog", "on_values")] > 0 and ("McapLog", "on_values_block") not in counting.calls
+    assert "not finite" in outcome_record(path)["error"]
+
+
+def test_a_complete_run_without_row_observers_ends_at_the_stop_time(fmu_dir, short_chunks):
+    """Only block observers (no log): the run's end is the last tick, not the start of the last chunk."""
+    scenario = load_scenario("positioning-kinematic", ["stop_time=0.1"], fmu_dir=fmu_dir)
+    for engine in ("python", "compiled"):
+        summary = run_scenario(scenario, RunOptions(log=False, engine=engine))
+        assert (summary.engine, summary.outcome, summary.result.end_ns) == (engine, "complete", 100_000_000)
 
 
 def test_a_failed_run_is_partial_with_every_tick_before_the_failure(fmu_dir, tmp_path, short_chunks):
@@ -449,8 +522,8 @@ def test_the_structures_match_the_c_source(fmu_dir):
 @pytest.mark.parametrize("log", [True, False], ids=["log", "no-log"])
 def test_sigterm_mid_run_finishes_the_log_as_interrupted_within_one_chunk(fmu_dir, tmp_path, log):
     """SIGTERM arrives (from the progress report at 0.5 s, so at a known point) while the compiled
-    master runs: with the log, a row observer, the run ends at the next tick as the Python master's;
-    without, at the next chunk."""
+    master runs: the run ends at the next chunk (the log and the view take blocks), the Python
+    master's at the next tick; the log holds every tick before the end, whichever it is."""
     scenario = load_scenario("positioning-dynamic", ["stop_time=3"], fmu_dir=fmu_dir)
     ends = {}
     for engine in ("python", "compiled"):
@@ -466,9 +539,26 @@ def test_sigterm_mid_run_finishes_the_log_as_interrupted_within_one_chunk(fmu_di
             partial = out.with_name(out.name + ".partial")
             outcome = outcome_record(partial)
             assert outcome["outcome"] == "interrupted" and not out.exists()
-            assert counted_messages(partial) == {t: n for t, n in json.loads(outcome["message_counts"]).items() if n}
+            counts = counted_messages(partial)
+            assert counts == {t: n for t, n in json.loads(outcome["message_counts"]).items() if n}
+            assert counts["/plant"] == summary.result.end_ns // 1_000_000     # ticks 0 .. end - 1 ms
     assert ends["python"] == 501_000_000
-    if log:
-        assert ends["compiled"] == ends["python"]
-    else:
-        assert 501_000_000 <= ends["compiled"] <= 500_000_000 + executor.CHUNK_TICKS * 1_000_000
+    assert 501_000_000 <= ends["compiled"] <= 500_000_000 + executor.CHUNK_TICKS * 1_000_000
+
+
+def test_messages_keep_their_row_by_row_places_around_an_instance_the_view_does_not_watch(fmu_dir, tmp_path,
+                                                                                          short_chunks):
+    """The compensator (logged, not drawn) listed first and the target every 2 ms: at each tick the
+    compensator's message precedes the view's topics of the tick before, which the first instance
+    the view watches and that is due (the target or, between its steps, the target camera) brings."""
+    scenario = load_scenario("tracking-compensated", ["stop_time=0.2", "target.step=0.002"], fmu_dir=fmu_dir)
+    instances = scenario.system.instances
+    compensator = scenario.system.instance("compensator")
+    instances[:] = [compensator] + [i for i in instances if i is not compensator]
+    logs = {engine: run_scenario(scenario, RunOptions(output=tmp_path / f"{engine}.mcap", engine=engine)).log_path
+            for engine in ("python", "compiled")}
+    assert digest(logs["compiled"]) == digest(logs["python"])
+    with open(logs["python"], "rb") as f:
+        topics = [c.topic for _, c, _ in make_reader(f).iter_messages(log_time_order=False)][:20]
+    assert topics[:3] == ["/compensator", "/target", "/target_camera"]
+    assert topics.index("/tf") > topics.index("/compensator", 1)    # the /tf of 0 ms comes after 1 ms's first

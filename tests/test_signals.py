@@ -21,6 +21,8 @@ import pytest
 from cosim.record.mcap_log import McapLog
 from cosim.record.mcap_writer import ChunkWriter
 from cosim.run import STOP_SIGNALS, RunOptions, StopSignals, run_scenario
+from cosim.runtime import executor
+from cosim.runtime.executor import CompiledMaster
 from cosim.system.scenario import load_scenario
 from logread import counted_messages, outcome_record, streamed_counts
 
@@ -69,6 +71,8 @@ class Trigger:
     def __init__(self, signum, at, where, again_in_finish):
         self.signum, self.at, self.where, self.again = signum, at, where, again_in_finish
         self.calls, self.sent, self.hit = 0, 0, False   # hit: the at-th call came (and fired)
+        self.final = False    # whether it fired while the master delivered the run's last ticks
+        self.delivering_final = False
 
     def maybe_fire(self):
         self.calls += 1
@@ -78,15 +82,28 @@ class Trigger:
 
     def fire(self):
         self.sent += 1
+        self.final = self.final or self.delivering_final
         os.kill(os.getpid(), self.signum)   # the handler runs right here, inside the wrapped code
 
 
-def install(monkeypatch, trigger: Trigger):
+def install(monkeypatch, trigger: Trigger, total_ticks: int):
     write_chunk = ChunkWriter.write_chunk
     compress = ChunkWriter.compress
     write = ChunkWriter._write
     add = McapLog._add
+    add_many = McapLog._add_many
     finish = ChunkWriter.finish
+    deliver = CompiledMaster._deliver
+
+    # the compiled master reads the stop flag before each chunk it delivers in blocks: a signal while
+    # it hands over the last one finds no tick left to stop
+    def delivering(self, bound, first, reached, *a):
+        trigger.delivering_final = reached == total_ticks
+        try:
+            return deliver(self, bound, first, reached, *a)
+        finally:
+            trigger.delivering_final = False
+    monkeypatch.setattr(CompiledMaster, "_deliver", delivering)
 
     if trigger.where == "chunk-start":
         def wrapped(self, *a):
@@ -105,11 +122,17 @@ def install(monkeypatch, trigger: Trigger):
                 trigger.maybe_fire()
             return n
         monkeypatch.setattr(ChunkWriter, "_write", wrapped)
-    elif trigger.where == "message":   # inside the log observer, any topic
+    elif trigger.where == "message":   # inside the log observer, any topic, one by one or a chunk's
         def wrapped(self, *a):
             trigger.maybe_fire()
             return add(self, *a)
+
+        def wrapped_many(self, channels, times, items, sizes):
+            for _ in items:
+                trigger.maybe_fire()
+            return add_many(self, channels, times, items, sizes)
         monkeypatch.setattr(McapLog, "_add", wrapped)
+        monkeypatch.setattr(McapLog, "_add_many", wrapped_many)
     if trigger.again:
         def finish_with_signal(self):
             trigger.fire()
@@ -119,8 +142,11 @@ def install(monkeypatch, trigger: Trigger):
 
 def test_signals_at_random_moments_never_lose_a_logged_message(fmu_dir, tmp_path, monkeypatch, stray_signals):
     rng = random.Random(SEED)
-    # short runs and small chunks, so that a delivery hits a chunk being written often
+    # short runs and small chunks (of the log and of the compiled master), so that a delivery hits a
+    # chunk being written often
     scenario = load_scenario("positioning-dynamic", ["stop_time=0.4"], fmu_dir=fmu_dir)
+    monkeypatch.setattr(executor, "CHUNK_TICKS", 37)
+    total_ticks = 401
 
     # a reference run: how many messages and seconds a whole run takes
     start = time.perf_counter()
@@ -140,7 +166,7 @@ def test_signals_at_random_moments_never_lose_a_logged_message(fmu_dir, tmp_path
         trigger = Trigger(signum, at=rng.randint(1, calls), where=where, again_in_finish=again)
         out = tmp_path / f"run{k}.mcap"
         with monkeypatch.context() as m:
-            install(m, trigger)
+            install(m, trigger, total_ticks)
             timer = None
             if where == "timer":
                 def fire():
@@ -162,15 +188,16 @@ def test_signals_at_random_moments_never_lose_a_logged_message(fmu_dir, tmp_path
             assert summary.outcome == "complete" and path == out, (where, summary.result.error)
             assert counts == ref_counts
         results.append((where, signal.Signals(signum).name, trigger.hit, trigger.sent, summary.outcome,
-                        counts.get("/plant", 0)))
+                        counts.get("/plant", 0), trigger.final))
     interrupted = [r for r in results if r[4] == "interrupted"]
     print(f"\n{len(results)} runs (seed {SEED}), {sum(r[3] for r in results)} signals delivered, "
           f"{len(interrupted)} runs interrupted, {len(stray_signals)} signals after a run ended; "
           "counts equal in every log")
     for r in results:
-        print("  %-14s %-7s hit=%-5s sent=%d %-11s /plant %d" % r)
-    # the deliveries inside the writer and the log observer all stop their run
-    assert all(r[4] == "interrupted" for r in results if r[0] != "timer" and r[2]), results
+        print("  %-14s %-7s hit=%-5s sent=%d %-11s /plant %d  last ticks=%s" % r)
+    # the deliveries inside the writer and the log observer all stop their run, but for those that came
+    # while the compiled master delivered the last ticks, after which there is nothing to stop
+    assert all(r[4] == "interrupted" for r in results if r[0] != "timer" and r[2] and not r[6]), results
     assert len(interrupted) >= DELIVERIES * 3 // 5
 
 
@@ -181,7 +208,8 @@ def test_without_the_handlers_a_signal_inside_a_chunk_loses_messages(fmu_dir, tm
     scenario = load_scenario("positioning-dynamic", ["stop_time=0.4"], fmu_dir=fmu_dir)
     trigger = Trigger(signal.SIGINT, at=3, where="chunk-compress", again_in_finish=False)
     monkeypatch.setattr(StopSignals, "__enter__", lambda self: self)   # no handlers: Python's default
-    install(monkeypatch, trigger)
+    monkeypatch.setattr(executor, "CHUNK_TICKS", 37)
+    install(monkeypatch, trigger, total_ticks=401)
     summary = run_scenario(scenario, RunOptions(output=tmp_path / "old.mcap", flush_every=40))
     assert summary.outcome == "interrupted"
     in_file = streamed_counts(summary.log_path)

@@ -40,7 +40,7 @@ from ..system.scenario import DEFAULT_IMAGE_STEP_NS, LogSettings
 from ..system.system import System
 from . import messages as fx
 from .image import ImageEncoder
-from .mcap_log import McapLog, dumps
+from .mcap_log import McapLog, dumps, row_bytes
 
 __all__ = ["FoxgloveView"]
 
@@ -60,7 +60,9 @@ class FoxgloveView:
 
     Per tick it only keeps the raw values of the instances it watches; /tf and /cosim/image_error,
     written every tick, are queued in the log as those values and encoded a batch at a time
-    (`messages.FrameTransformsBatch`, `messages.image_errors`) when the log flushes."""
+    (`messages.FrameTransformsBatch`, `messages.image_errors`) when the log flushes. Under the
+    compiled executor it takes a chunk's values as blocks and stages the chunk's topics in the log
+    at once (`on_blocks_end`), each with the place `on_values` would have written it at."""
 
     def __init__(self, log: McapLog, system: System, components, roles: Roles,
                  parameters: dict[str, dict], options: LogSettings = LogSettings()):
@@ -98,6 +100,9 @@ class FoxgloveView:
         self._transforms = fx.FrameTransformsBatch(self.plant, self._static)
         self._encoder = ImageEncoder(self.camera.width, self.camera.height) if self.image else None
         self._topics = self._register()
+        self._blocks: list[tuple[int, np.ndarray, np.ndarray]] = []   # a chunk's (instance, times, rows)
+        if log.live:
+            self.on_values_block = None     # the log takes rows then, and so must the view
 
     def _register(self) -> dict[str, int]:
         """Register the topics and record them in the ``foxglove`` metadata record."""
@@ -137,10 +142,51 @@ class FoxgloveView:
         self._previous[role] = latest.get(role)
         latest[role] = (t_ns, values.tobytes())
         if role == "target":
-            # every n-th position (at most about 2000 points); repeats are dropped in `_desired_path`
-            if self._path_seen % self._path_every == 0:
-                self._path_rows.append(latest[role][1])
-            self._path_seen += 1
+            self._keep_path([latest[role][1]])
+
+    def _keep_path(self, rows: list[bytes]) -> None:
+        """Keep every n-th of the target's positions (at most about 2000 points; repeats are dropped
+        in `_desired_path`), counting from the run's first."""
+        skip = -self._path_seen % self._path_every
+        self._path_rows += rows[skip::self._path_every]
+        self._path_seen += len(rows)
+
+    def on_values_block(self, instance: int, t_ns: np.ndarray, values: np.ndarray) -> None:
+        """`runtime.protocols.BlockObserver`: kept until the chunk's blocks are all in."""
+        self._blocks.append((instance, t_ns.copy(), values.copy()))
+
+    def on_blocks_end(self) -> None:
+        """The topics of the chunk's completed ticks, staged in the log (`McapLog.stage`) at the
+        points where `on_values` would have written them; then the state `on_values` would have left."""
+        blocks, self._blocks = self._blocks, []
+        if not blocks:
+            return
+        # the chunk's ticks, each with the first instance this view watches that is due there: where
+        # the tick before it is written
+        t_all = np.concatenate([t for _, t, _ in blocks])
+        i_all = np.concatenate([np.full(len(t), i) for i, t, _ in blocks])
+        order = np.lexsort((i_all, t_all))
+        t_all, i_all = t_all[order], i_all[order]
+        first = np.concatenate(([True], t_all[1:] != t_all[:-1]))
+        ticks, at_instance = t_all[first], i_all[first]
+        if self._tick is None:
+            done, at_ns, at_instance = ticks[:-1], ticks[1:], at_instance[1:]
+        else:
+            done, at_ns = np.concatenate(([self._tick], ticks[:-1])), ticks
+        self._tick = int(ticks[-1])
+        # per role: its points up to the chunk's end (its last one before, then the chunk's), raw rows
+        history = {role: (np.array([t], dtype=np.int64), [raw]) for role, (t, raw) in self._latest.items()}
+        for instance, t_ns, values in blocks:
+            role = self._role[instance]
+            rows = row_bytes(values)
+            times, raws = history.get(role, (np.empty(0, dtype=np.int64), []))
+            history[role] = (np.concatenate((times, t_ns)), raws + rows)
+            if role == "target":
+                self._keep_path(rows)
+        self._stage(done, at_ns, at_instance, history)
+        for role, (times, raws) in history.items():
+            self._previous[role] = (int(times[-2]), raws[-2]) if len(raws) > 1 else self._previous.get(role)
+            self._latest[role] = (int(times[-1]), raws[-1])
 
     def on_status(self, t_ns: int, level: str, message: str) -> None:
         pass
@@ -205,6 +251,45 @@ class FoxgloveView:
         if self.roles.visual_controller and self._due("visual_controller", t_ns):
             self.log.write(self._topics["/cosim/image_error"], t_ns, latest["visual_controller"][1])
 
+    def _stage(self, done: np.ndarray, at_ns: np.ndarray, at_instance: np.ndarray, history: dict) -> None:
+        """`_emit` of every tick in `done` (ns) at once, into `McapLog.stage`: tick k's messages as
+        made where `on_values` of instance ``at_instance[k]`` at ``at_ns[k]`` would have made them,
+        from `history` (per role: times and raw rows up to the chunk's end)."""
+        if not len(done):
+            return
+        found = {}    # per role: the index of its latest point at each tick, and whether it is due there
+        for role, (times, _) in history.items():
+            k = np.searchsorted(times, done, side="right") - 1
+            found[role] = (k, (k >= 0) & (times[np.maximum(k, 0)] == done))
+        none = (np.full(len(done), -1), np.zeros(len(done), dtype=bool))
+        since = done - self._start
+
+        def stage(topic: str, rank: int, which: np.ndarray, items: list) -> None:
+            self.log.stage(self._topics[topic], done[which], items, at_ns[which], at_instance[which], rank)
+
+        def raws(role: str, k: np.ndarray) -> list:
+            rows = history[role][1] if role in history else []
+            return [rows[j] if j >= 0 else None for j in k.tolist()]
+
+        plant_k, plant_due = found.get("plant", none)
+        which = plant_due & (since % self.tf_step == 0)
+        stage("/tf", 0, which, list(zip(raws("plant", plant_k[which]), raws("target", found.get("target", none)[0][which]))))
+        if self.camera is not None:
+            which = since % self.scene_step == 0
+            stage("/camera/calibration", 1, which,
+                  [dumps(fx.camera_calibration(t, self.camera)) for t in done[which].tolist()])
+        if self.image:
+            camera_k, camera_due = found.get("camera", none)
+            which = camera_due & (since % self.image_step == 0)
+            frames = [self._camera_messages(t, camera, target) for t, camera, target in
+                      zip(done[which].tolist(), raws("camera", camera_k[which]),
+                          raws("target_camera", found.get("target_camera", none)[0][which]))]
+            stage("/camera/image", 2, which, [image for image, _ in frames])
+            stage("/camera/annotations", 3, which, [notes for _, notes in frames])
+        if self.roles.visual_controller:
+            error_k, error_due = found.get("visual_controller", none)
+            stage("/cosim/image_error", 4, error_due, raws("visual_controller", error_k[error_due]))
+
     def _encode_tf(self, times_ns: list[int], items: list[tuple[bytes, bytes | None]]) -> list[bytes]:
         """/tf payloads from queued (plant values, target values or None)."""
         plant, target = zip(*items)
@@ -222,25 +307,30 @@ class FoxgloveView:
     def _write(self, topic: str, t_ns: int, payload: bytes) -> None:
         self.log.write(self._topics[topic], t_ns, payload)
 
-    def _values(self, role: str) -> list[float] | None:
+    def _raw(self, role: str) -> bytes | None:
         latest = self._latest.get(role)
-        return None if latest is None else self._picked(latest[1], role)
+        return None if latest is None else latest[1]
 
-    def _marks(self, role: str) -> list[tuple[float, float]]:
-        """Both marks' image points (px) from a camera's delivered features."""
-        s = self._values(role)
+    def _marks(self, s: list[float] | None) -> list[tuple[float, float]]:
+        """Both marks' image points (px) from a camera's delivered features (None: no marks)."""
         if s is None:
             return []
         return [(float(s[0]), float(s[1])), self.camera.second_mark(s)]
 
-    def _write_camera(self, t_ns: int) -> None:
-        measured, desired = self._marks("camera"), self._marks("target_camera")
+    def _camera_messages(self, t_ns: int, camera: bytes, target_camera: bytes | None) -> tuple:
+        """The /camera/image and /camera/annotations payloads from the two cameras' raw rows."""
+        s = self._picked(camera, "camera")
+        s_d = None if target_camera is None else self._picked(target_camera, "target_camera")
+        measured, desired = self._marks(s), self._marks(s_d)
         enc = self._encoder
-        self._write("/camera/image", t_ns, fx.raw_image(t_ns, enc.width, enc.height, enc.encoding, enc.step,
-                                                          enc.pieces(measured, desired)))
-        target_camera = self._values("target_camera")
-        error = math.dist(self._values("camera"), target_camera) if target_camera is not None else None
-        self._write("/camera/annotations", t_ns, dumps(fx.image_annotations(t_ns, measured, desired, error)))
+        image = fx.raw_image(t_ns, enc.width, enc.height, enc.encoding, enc.step, enc.pieces(measured, desired))
+        error = math.dist(s, s_d) if s_d is not None else None
+        return image, dumps(fx.image_annotations(t_ns, measured, desired, error))
+
+    def _write_camera(self, t_ns: int) -> None:
+        image, annotations = self._camera_messages(t_ns, self._raw("camera"), self._raw("target_camera"))
+        self._write("/camera/image", t_ns, image)
+        self._write("/camera/annotations", t_ns, annotations)
 
     def _write_scene(self, end_ns: int) -> None:
         """The /scene messages from the start to `end_ns`, each with the whole scene (so any seek shows it)."""

@@ -8,8 +8,9 @@ publish_time = simulation time in integer ns (plus `epoch_ns`, recorded in the
 metadata).
 
 Cost: a message is queued as it comes (an instance's values as raw bytes, or
-whatever its channel's encoder takes) and encoded with the others of its
-channel when the log flushes (`batch_json`: one template per channel, the
+whatever its channel's encoder takes; under the compiled executor a chunk's
+messages at once, `on_values_block` and `on_blocks_end`) and encoded with the
+others of its channel when the log flushes (`batch_json`: one template per channel, the
 numbers of the whole batch turned into text at once, byte for byte what
 encoding each message's dict gives); the batch becomes one chunk
 (`mcap_writer.ChunkWriter`), its messages in the order they came.
@@ -125,6 +126,12 @@ class InstanceEncoder:
         return self._template.fill(n, columns)
 
 
+def row_bytes(values: np.ndarray) -> list[bytes]:
+    """Each row of a 2-D float64 array as its bytes (what `values.tobytes()` of the row gives)."""
+    raw, width = values.tobytes(), values.shape[1] * 8
+    return [raw[k:k + width] for k in range(0, len(raw), width)] if width else [b""] * len(values)
+
+
 def _ready(times_ns: list[int], items: list[bytes]) -> list[bytes]:
     """The encoder of a channel whose messages arrive encoded."""
     return items
@@ -199,8 +206,10 @@ class McapLog:
                          "required": ["t", "level", "message"], "additionalProperties": False}
         self._status = self._register(STATUS_TOPIC, "scara_cosim.Status", json.dumps(status_schema).encode(), _ready)
         self._last_status_ns = 0
+        self._staged: list[tuple] = []       # a chunk's messages from blocks, not yet queued (see `on_blocks_end`)
         if live is not None:
             self.on_values = self._on_values_live
+            self.on_values_block = None          # a live client gets every tick as it completes: rows
         for name, record in metadata.items():
             self.add_metadata(name, record)
 
@@ -318,6 +327,78 @@ class McapLog:
         if not math.isfinite(values.dot(self._zeros[instance])):
             self._refuse(instance, t_ns, values)
         self._add(self._channels[instance], t_ns, values.tobytes())
+
+    # -- blocks (the compiled executor's chunks; see docs/engines.md) ----------------------------
+    #
+    # The file must hold the messages in the order row-by-row delivery makes them. So a block's
+    # messages, and those the Foxglove view stages for the same chunk, wait in `_staged` with the
+    # place each would have had: the communication point (time, instance) whose `on_values` call
+    # would have made it, who made it there (the view, listed before the log, or the log itself)
+    # and its rank among that one's messages. `on_blocks_end` sorts them by place and queues them
+    # as `_add` and `write` would have, flushing after the same messages.
+
+    def on_values_block(self, instance: int, t_ns: np.ndarray, values: np.ndarray) -> None:
+        """An instance's messages of one chunk (`runtime.protocols.BlockObserver`), staged."""
+        finite = np.isfinite(values).all(axis=1)
+        if not finite.all():   # the executor delivers such a chunk row by row: this is a safeguard
+            k = int(np.argmin(finite))
+            self._refuse(instance, int(t_ns[k]), values[k])
+        self._staged.append((self._channels[instance], t_ns.copy(), row_bytes(values), t_ns.copy(), instance, 1, 0,
+                             None))
+
+    def stage(self, channel: int, t_ns: np.ndarray, items: list, at_ns: np.ndarray, at_instance: np.ndarray,
+              rank: int) -> None:
+        """`write` for messages an observer listed before the log makes from a chunk's blocks: each
+        message k at time ``t_ns[k]``, made where `on_values` of instance ``at_instance[k]`` at
+        ``at_ns[k]`` would have made it, `rank`-th of those made there."""
+        sizes = [len(item) for item in items] if self._encoder[channel] is _ready else None
+        self._staged.append((channel, t_ns, items, at_ns, at_instance, 0, rank, sizes))
+
+    def on_blocks_end(self) -> None:
+        """Queue the chunk's staged messages in their row-by-row order (see above)."""
+        staged, self._staged = self._staged, []
+        staged = [s for s in staged if len(s[1])]
+        if not staged:
+            return
+        counts = [len(s[1]) for s in staged]
+
+        def column(k, dtype=np.int64):
+            return np.concatenate([np.broadcast_to(np.asarray(s[k], dtype=dtype), (n,))
+                                   for s, n in zip(staged, counts)])
+        order = np.lexsort((column(6), column(5), column(4), column(3)))
+        channels, times = column(0)[order], column(1)[order]
+        sizes = np.concatenate([np.zeros(n, dtype=np.int64) if s[7] is None else np.asarray(s[7], dtype=np.int64)
+                                for s, n in zip(staged, counts)])[order]
+        items = [item for s in staged for item in s[2]]
+        self._add_many(channels, times, list(map(items.__getitem__, order.tolist())), sizes)
+
+    def _add_many(self, channels: np.ndarray, times: np.ndarray, items: list, sizes: np.ndarray) -> None:
+        """Queue messages as one `_add` (or `write`, for the `sizes` bytes of ready payloads) per
+        message would, flushing after the same ones: when the queue reaches `flush_every`, when a
+        message's time reaches the flush time, when the ready payloads since the last flush reach
+        CHUNK_BYTES."""
+        pos, m = 0, len(items)
+        while pos < m:
+            queued = len(self._order) + self._encoded_count
+            last = min(m - 1, pos + max(0, self.flush_every - queued - 1))    # by the count
+            late = np.flatnonzero(times[pos:last + 1] >= self._flush_at_ns)
+            if late.size:
+                last = pos + int(late[0])
+            full = np.flatnonzero(self._ready_bytes + np.cumsum(sizes[pos:last + 1]) >= CHUNK_BYTES)
+            if full.size:
+                last = pos + int(full[0])
+            segment = channels[pos:last + 1]
+            self._order.extend(segment.tolist())
+            for c in np.unique(segment).tolist():
+                where = (np.flatnonzero(segment == c) + pos).tolist()
+                self._times[c].extend(times[where].tolist())
+                self._items[c].extend(map(items.__getitem__, where))
+            self._ready_bytes += int(sizes[pos:last + 1].sum())
+            flush = (len(self._order) + self._encoded_count >= self.flush_every
+                     or times[last] >= self._flush_at_ns or self._ready_bytes >= CHUNK_BYTES)
+            pos = last + 1
+            if flush:
+                self._flush(int(times[last]))
 
     def _on_values_live(self, instance: int, t_ns: int, values: np.ndarray) -> None:
         """`on_values` with a live server: the completed ticks go out at a new tick, not at the next flush."""

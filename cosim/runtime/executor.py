@@ -174,6 +174,9 @@ class CompiledMaster(Master):
         in_blocks = [[callable(getattr(o, "on_values_block", None)) for _, o in w] for w in self.placed]
         self.row_watchers = [[w for w, b in zip(ws, bs) if not b] for ws, bs in zip(self.placed, in_blocks)]
         self.block_watchers = [[w for w, b in zip(ws, bs) if b] for ws, bs in zip(self.placed, in_blocks)]
+        # the block observers told when a chunk's blocks are all given, in observer order
+        self.block_enders = [o for o in self.observers if callable(getattr(o, "on_values_block", None))
+                             and callable(getattr(o, "on_blocks_end", None))]
         self.observed = [bool(w) for w in self.placed]
 
     def _time(self, tick: int) -> int:
@@ -250,14 +253,19 @@ class CompiledMaster(Master):
         """Give the observers ticks first .. reached - 1 and, after a failure at tick `reached`, the
         instances below `limit` there. False if a stop request ended the run on the way."""
         messages = any(c.has_messages for c in self.components)
-        if not messages and not any(self.row_watchers):
+        # a value that is not finite comes row by row too: an observer refusing it (the log: NaN is not
+        # JSON) then ends the run at that point, as under the Python master
+        rowwise = messages or not all(np.isfinite(rows[:inst.n_rows]).all()
+                                      for rows, inst, seen in zip(bound.rows, bound.instances, self.observed) if seen)
+        if not rowwise and not any(self.row_watchers):
             self._give_blocks(bound, first, None, result)
+            result.end_ns = self._time(reached - 1)   # as after the Python master's last tick of these
             if progress:
                 for tick in range(first + (-first % progress_every), reached, progress_every):
                     progress(self._time(tick))
             return True
         # row by row, as the Python master: every observer so if a message is to be relayed
-        watchers = self.placed if messages else self.row_watchers
+        watchers = self.placed if rowwise else self.row_watchers
         n = len(self.components)
         delivered = [0] * n
         cut = None   # (tick, instance, observer position) where delivery stopped
@@ -288,18 +296,26 @@ class CompiledMaster(Master):
                     progress(t)
         except BaseException:
             result.steps = self._steps_before(tick)
-            if not messages:
+            if not rowwise:
                 self._give_blocks(bound, first, cut, result)
             raise
         if cut is not None:
             result.steps = self._steps_before(cut[0])
-        if not messages:
+        if not rowwise:
             self._give_blocks(bound, first, cut, result)
         return cut is None
 
     def _give_blocks(self, bound: _Bound, first: int, cut, result: RunResult) -> None:
         """Each block observer's rows of the chunk from tick `first`: all of them, or those the
-        Python master would have delivered before `cut` (tick, instance, observer position)."""
+        Python master would have delivered before `cut` (tick, instance, observer position); then
+        `on_blocks_end` to those that have it, whatever happened."""
+        try:
+            self._give_each_block(bound, first, cut, result)
+        finally:
+            for obs in self.block_enders:
+                obs.on_blocks_end()
+
+    def _give_each_block(self, bound: _Bound, first: int, cut, result: RunResult) -> None:
         for i, watchers in enumerate(self.block_watchers):
             if not watchers:
                 continue

@@ -61,9 +61,11 @@ class BlockObserver(Observer, Protocol):
 
     The compiled executor (`runtime.executor`) runs ticks in chunks and then hands each observer
     with this method one block per instance it watches, in instance order, after the chunk's
-    row-by-row `on_values` calls to the observers without it. A chunk in which a component message
-    is relayed comes to every observer row by row instead, so that `on_status` keeps its place
-    among the values. The Python master always calls `on_values`. If the run ends inside a chunk
+    row-by-row `on_values` calls to the observers without it, and then calls `on_blocks_end` (if
+    the observer has it) once the chunk's blocks are all given. A chunk in which a component message
+    is relayed, or holding a value that is not finite, comes to every observer row by row instead,
+    so that `on_status` keeps its place among the values and a refusal of the value ends the run
+    where it would under the Python master. The Python master always calls `on_values`. If the run ends inside a chunk
     (a stop request, another observer's error) the blocks hold the points the Python master would
     have delivered by then. An error raised here ends the run at the block's first point.
     """
@@ -72,6 +74,10 @@ class BlockObserver(Observer, Protocol):
         """Instance `instance`'s logged values at its communication points `t_ns` (int64 ns, rising):
         ``values[k]`` is what `on_values` would get for ``t_ns[k]``. Both arrays are only valid
         during the call (the executor reuses them): copy what you keep."""
+
+    def on_blocks_end(self) -> None:
+        """Optional: every block of the chunk has been given (also when giving them failed), so an
+        observer that merges several instances' blocks (the log) can do so now."""
 
 
 @dataclass
