@@ -24,6 +24,7 @@ from mcap.reader import make_reader
 
 from cosim import cli
 from cosim.errors import BuildError, ConfigError
+from cosim.record import mcap_log
 from cosim.run import RunOptions, run_scenario
 from cosim.runtime import executor
 from cosim.runtime.executor import CompiledMaster, make_master
@@ -141,13 +142,14 @@ class CountingLog:
                 monkeypatch.setattr(cls, method, counted)
 
 
-@pytest.mark.parametrize("flush_every", [7, 1000])
+@pytest.mark.parametrize("flush_every,chunk_bytes", [(7, mcap_log.CHUNK_BYTES), (1000, 100_000)])
 def test_the_log_and_the_view_take_blocks_and_cut_the_python_masters_chunks(fmu_dir, tmp_path, monkeypatch,
-                                                                            short_chunks, flush_every):
+                                                                            short_chunks, flush_every, chunk_bytes):
     """Under the executor the log and the Foxglove view take every chunk as blocks (no row at all
     here: no FMU message, no value that is not finite), and the log still cuts its chunks after the
-    messages the Python master's log does, whatever the flush count: 7 messages, or 1000 (then the
-    0.3 s are cut every 50 ms by the 4 MB of ready payloads, the camera frames every 5 ms)."""
+    messages the Python master's log does, whatever the flush rule: 7 messages, or (with 1000) the
+    100 kB of ready payloads, the camera frames every 5 ms, reached every 8 frames or so."""
+    monkeypatch.setattr(mcap_log, "CHUNK_BYTES", chunk_bytes)
     counting = CountingLog(monkeypatch)
     scenario = load_scenario("tracking-compensated", ["stop_time=0.3", "log.image_step=0.005"], fmu_dir=fmu_dir)
     logs = {}

@@ -3,18 +3,22 @@ camera's features, counts read by the official TypeScript reader, the layout, th
 
 import base64
 import hashlib
+import io
 import json
 import math
 import os
 import re
 import shutil
+import struct
 import subprocess
+import zlib
 from importlib import resources
 from pathlib import Path
 
 import jsonschema
 import numpy as np
 import pytest
+from PIL import Image
 
 import oracle
 from cosim.record.image import ImageEncoder
@@ -29,7 +33,7 @@ REPO = Path(__file__).resolve().parent.parent
 NODE_DIR = REPO / "tests" / "node"
 SCHEMA_DIR = Path(str(resources.files("cosim.record") / "schemas"))
 FOXGLOVE_TOPICS = {"/tf": "foxglove.FrameTransforms", "/scene": "foxglove.SceneUpdate",
-                   "/camera/image": "foxglove.RawImage", "/camera/annotations": "foxglove.ImageAnnotations",
+                   "/camera/image": "foxglove.CompressedImage", "/camera/annotations": "foxglove.ImageAnnotations",
                    "/camera/calibration": "foxglove.CameraCalibration"}
 # a 200 fps camera that lags one frame and adds pixel noise, a 1 ms plant: the image must show what the
 # camera reports, not the truth, and each topic keeps its own instance's rate
@@ -109,10 +113,20 @@ def test_every_required_field_is_present_at_every_level(logs):
     assert {"robot/link1", "robot/link2", "robot/tool", "camera", "target", "desired_path"} <= ids
 
 
-def test_image_data_is_base64_of_a_640x480_mono8_frame(logs):
-    for _, msg in logs["log"]["messages"]["/camera/image"][::50]:
-        assert (msg["width"], msg["height"], msg["encoding"], msg["step"]) == (640, 480, "mono8", 640)
-        assert len(base64.b64decode(msg["data"], validate=True)) == 640 * 480
+def _frame(msg) -> np.ndarray:
+    """The pixels of a /camera/image message, decoded by Pillow (height x width uint8)."""
+    image = Image.open(io.BytesIO(base64.b64decode(msg["data"], validate=True)))
+    assert (image.format, image.mode) == ("PNG", "L")
+    return np.array(image)
+
+
+def test_image_data_is_base64_of_a_640x480_grey_png(logs):
+    for _, msg in logs["log"]["messages"]["/camera/image"][::10]:
+        assert msg["format"] == "png" and msg["frame_id"] == "camera"
+        assert _frame(msg).shape == (480, 640)
+        data = base64.b64decode(msg["data"])
+        assert len(data) < 20_000                                     # not 307 kB of raw pixels
+        zlib.decompress(data[33 + 8:-12 - 4])                         # the IDAT's zlib stream: its Adler-32 holds
 
 
 # -- counts and metadata ------------------------------------------------------------------------
@@ -277,7 +291,7 @@ def test_image_shows_the_tool_marks_where_the_camera_reports_them(logs):
     checked = 0
     assert len(images) == 61 and len(_by_time(log, "/plant")) == 301
     for t, msg in images[2::6]:
-        img = np.frombuffer(base64.b64decode(msg["data"]), dtype=np.uint8).reshape(480, 640)
+        img = _frame(msg)
         x1, y1, d_i = camera[t]["s"]
         marks = [(x1, y1), (x1 + d_i * math.sin(theta), y1 - d_i * math.cos(theta))]
         for mx, my in marks:
@@ -299,7 +313,7 @@ def test_image_shows_the_target_marks(logs):
     # early frames: the tool is still > 20 px from the target, so a ring (radius 9 px) and a disc
     # (5.5 px) do not touch
     for t, msg in log["messages"]["/camera/image"][:8:2]:
-        img = np.frombuffer(base64.b64decode(msg["data"]), dtype=np.uint8).reshape(480, 640)
+        img = _frame(msg)
         x1, y1, _ = target_camera[t]["s"]
         assert math.hypot(x1 - camera[t]["s"][0], y1 - camera[t]["s"][1]) > 20
         (cx, cy), _ = _centroid(img, x1, y1, threshold=45, reach=11)
@@ -321,15 +335,41 @@ def test_annotations_carry_the_reported_features_and_the_error(logs):
         assert msg["norm"] == pytest.approx(float(np.linalg.norm(vc[t]["e"])), rel=1e-12)
 
 
-def test_fast_encoding_equals_encoding_the_whole_frame():
-    """The re-encode-only-the-marks path gives the base64 of the full frame, also at the borders and
-    for sizes whose byte count is not a multiple of 3."""
-    for width, height in ((640, 480), (641, 479), (7, 5)):
+def _png_chunks(data: bytes) -> list[tuple[bytes, bytes]]:
+    """The (type, data) chunks of a PNG file, each chunk's CRC-32 checked."""
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    chunks, pos = [], 8
+    while pos < len(data):
+        (length,), kind = struct.unpack(">I", data[pos:pos + 4]), data[pos + 4:pos + 8]
+        body, (crc,) = data[pos + 8:pos + 8 + length], struct.unpack(">I", data[pos + 8 + length:pos + 12 + length])
+        assert crc == zlib.crc32(kind + body), kind
+        chunks.append((kind, body))
+        pos += 12 + length
+    return chunks
+
+
+def test_the_png_of_a_frame_is_the_frame_it_renders():
+    """Compressing only the rows under the marks (and correcting the background's Adler-32) gives a
+    PNG whose pixels are the whole frame's, also for marks at and beyond the borders, overlapping,
+    on one row, and for odd sizes; its checksums hold and Pillow reads it."""
+    rng = np.random.default_rng(7)
+    for width, height in ((640, 480), (641, 479), (7, 5), (1, 1)):
         enc = ImageEncoder(width, height)
-        for tool, target in (([(100.3, 200.7), (3.2, 1.1)], [(101.0, 205.0), (width - 0.5, height - 0.2)]),
-                             ([(-2.0, -2.0), (width + 1.0, height - 1.0)], [(width / 2, height / 2)]), ([], [])):
+        cases = [([(100.3, 200.7), (3.2, 1.1)], [(101.0, 205.0), (width - 0.5, height - 0.2)]),
+                 ([(-2.0, -2.0), (width + 1.0, height - 1.0)], [(width / 2, height / 2)]), ([], []),
+                 ([(width / 3, height / 2), (width / 3 + 4, height / 2)], [(width / 3 + 2, height / 2 + 1)])]
+        cases += [([tuple(rng.uniform(-10, [width + 10, height + 10])) for _ in range(2)],
+                   [tuple(rng.uniform(-10, [width + 10, height + 10])) for _ in range(2)]) for _ in range(20)]
+        for tool, target in cases:
+            data = enc.png(tool, target)
+            chunks = _png_chunks(data)
+            assert [kind for kind, _ in chunks] == [b"IHDR", b"IDAT", b"IEND"]
+            assert chunks[0][1] == struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)   # 8-bit grey
+            raw = zlib.decompress(chunks[1][1])          # checks the stream's Adler-32
+            scanlines = np.frombuffer(raw, dtype=np.uint8).reshape(height, width + 1)
             frame = enc.render(tool, target)
-            assert base64.b64encode(frame.tobytes()) == bytes(enc.encode(tool, target))
+            assert (scanlines[:, 0] == 0).all() and (scanlines[:, 1:] == frame).all()
+            assert (np.array(Image.open(io.BytesIO(data))) == frame).all()
         assert (enc.render([], []) == enc.render([], [])).all()
 
 

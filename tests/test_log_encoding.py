@@ -19,7 +19,7 @@ from mcap.records import Message
 
 from cosim.geometry import CameraModel, Transform
 from cosim.record import messages as fx
-from cosim.record.batch_json import Pieces, Template, numbers, rows
+from cosim.record.batch_json import Template, numbers, rows
 from cosim.record.mcap_log import InstanceEncoder, McapLog, field_layout
 from cosim.record.mcap_writer import ChunkWriter
 
@@ -135,12 +135,10 @@ def _written(batches, metadata=()):
 
 
 def test_chunks_read_back_in_order_through_the_index_and_the_stream():
-    pieces = Pieces([b"ab", memoryview(b"cdef")[1:3], b"", bytearray(b"g")])
-    batches = [([1, 2, 1, 3, 1], [b'{"k":1}', b"[]", b"x" * 5000, pieces, b""], [5, 5, 6, 6, 7]),
-               ([3, 3, 2], [b"1", pieces, b"3"], [9, 8, 10])]
+    batches = [([1, 2, 1, 3, 1], [b'{"k":1}', b"[]", b"x" * 5000, b"abdeg", b""], [5, 5, 6, 6, 7]),
+               ([3, 3, 2], [b"1", b"abdeg", b"3"], [9, 8, 10])]
     data = _written(batches, [("run", {"a": "b"})])
-    want = [(c, t, bytes(p)) for channels, payloads, times in batches for c, p, t in zip(channels, payloads, times)]
-    assert len(pieces) == 5 and bytes(pieces) == b"abdeg"
+    want = [(c, t, p) for channels, payloads, times in batches for c, p, t in zip(channels, payloads, times)]
 
     reader = make_reader(io.BytesIO(data), validate_crcs=True)
     got = [(ch.id, m.log_time, m.data) for _, ch, m in reader.iter_messages(log_time_order=False)]
@@ -259,7 +257,7 @@ def test_with_a_live_server_each_tick_goes_out_at_the_next_and_the_flush_rule_ho
         t = tick * 1_000_000
         log.on_values(0, t, np.array([float(tick)]))
         log.on_values(1, t, np.array([-1.0]))
-        log.write(image, t, Pieces([b'"img', b'%d"' % tick]))
+        log.write(image, t, b'"img%d"' % tick)
     # ticks 0 and 1 went out when tick 1 and 2 began; the 5th message flushed a chunk anyway
     assert [(topic, t) for topic, t, _ in live.published] == [("/a", 0), ("/b", 0), ("/image", 0),
                                                                ("/a", 1_000_000), ("/b", 1_000_000),

@@ -15,7 +15,7 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 import orjson
 
-__all__ = ["Template", "Pieces", "numbers", "rows"]
+__all__ = ["Template", "numbers", "rows"]
 
 _OPT = orjson.OPT_SERIALIZE_NUMPY
 _MARK = b"\x00"        # orjson escapes a NUL inside strings, so a raw one in its output is always ours
@@ -58,20 +58,3 @@ class Template:
             return [self.text.replace(b"%%", b"%")] * count
         return list(map(self.text.__mod__, zip(*[columns[name] for name in self.names])))
 
-
-class Pieces:
-    """One message's JSON text kept in pieces (bytes-like) until it is written, so that a large text
-    made mostly of a stored one (a camera frame: 0.4 MB of base64, a few kB of it new) is not copied
-    into a fresh buffer of its own first. ``len()`` is its length in bytes, ``bytes()`` the text."""
-
-    __slots__ = ("parts", "nbytes")
-
-    def __init__(self, parts):
-        self.parts = list(parts)
-        self.nbytes = sum(map(len, self.parts))
-
-    def __len__(self) -> int:
-        return self.nbytes
-
-    def __bytes__(self) -> bytes:
-        return b"".join(self.parts)

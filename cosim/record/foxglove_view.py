@@ -6,8 +6,9 @@ Topics (JSON, official Foxglove schemas; `cosim.record.messages` builds the mess
                                                     every `display_step` (default: the plant's step)
     /scene                foxglove.SceneUpdate      robot links, tool marks, camera body and frustum,
                                                     target marks, desired path; every `scene_step`
-    /camera/image         foxglove.RawImage         mono8, every `image_step` (default: 20 ms rounded up
-                                                    to whole camera frames); unless ``log.image = false``
+    /camera/image         foxglove.CompressedImage  8-bit grey PNG, every `image_step` (default: 20 ms
+                                                    rounded up to whole camera frames); unless
+                                                    ``log.image = false``
     /camera/annotations   foxglove.ImageAnnotations measured and desired marks, error vectors, |e|
     /camera/calibration   foxglove.CameraCalibration the true pinhole; every `scene_step`
     /cosim/image_error    scara_cosim.ImageError    |e| of the visual controller, at its step
@@ -46,7 +47,7 @@ __all__ = ["FoxgloveView"]
 
 _MAX_PATH_POINTS = 2000
 # the camera's topics, at the image rate; live, at most every --live-image-step (the file: every frame)
-_IMAGE_TOPICS = {"/camera/image": "foxglove.RawImage", "/camera/annotations": "foxglove.ImageAnnotations"}
+_IMAGE_TOPICS = {"/camera/image": "foxglove.CompressedImage", "/camera/annotations": "foxglove.ImageAnnotations"}
 
 
 def _picker(names, key: str, size: int) -> np.ndarray:
@@ -323,7 +324,7 @@ class FoxgloveView:
         s_d = None if target_camera is None else self._picked(target_camera, "target_camera")
         measured, desired = self._marks(s), self._marks(s_d)
         enc = self._encoder
-        image = fx.raw_image(t_ns, enc.width, enc.height, enc.encoding, enc.step, enc.pieces(measured, desired))
+        image = fx.compressed_image(t_ns, enc.png(measured, desired), enc.format)
         error = math.dist(s, s_d) if s_d is not None else None
         return image, dumps(fx.image_annotations(t_ns, measured, desired, error))
 

@@ -1,4 +1,4 @@
-"""The camera image for the log: what the camera reports, drawn as a mono8 picture.
+"""The camera image for the log: what the camera reports, drawn as an 8-bit grey picture, stored as PNG.
 
 A grey-scale industrial camera's view of the marks: tool marks are white
 filled discs (255), target marks mid-grey rings (at most 128) over a black
@@ -10,17 +10,24 @@ of a disc is its centre to well under a pixel. Pixel (i, j) covers
 the convention of the camera's features and of Foxglove's annotations, which
 colour the marks on top of this image.
 
-mono8 rather than rgb8: a frame is a third of the bytes to encode, compress
-and store (at 1000 frames per second the image dominates the log's cost), and
-colour adds nothing the annotations do not show. Base64 maps every 3 bytes to
-4 characters independently, so `ImageEncoder` keeps the encoded background
-and re-encodes only the byte runs under the marks.
+PNG (lossless, in ``foxglove.CompressedImage``) rather than raw pixels: a frame
+is about 9 kB instead of 307 kB, which the log would otherwise compress again
+at every frame (at 50 frames per second the raw image was four fifths of the
+log's bytes and a third of its cost). The frames differ from the background
+only in the few rows under the marks, so `ImageEncoder` compresses the
+background's rows once, each into a deflate segment of its own (ended by a
+full flush: byte-aligned and referring to nothing before it, so segments can
+be put together in any order), and per frame compresses only the rows the
+marks touch. The stream's Adler-32 is the background's, corrected by the
+pixels the marks changed: A = 1 + sum(d_i), B = n + sum((n - i) d_i) mod 65521
+over the n bytes d_i of the scanlines.
 """
 
 from __future__ import annotations
 
-import base64
 import math
+import struct
+import zlib
 from typing import Iterable
 
 import numpy as np
@@ -43,19 +50,41 @@ def _background(width: int, height: int) -> np.ndarray:
     return img
 
 
-class ImageEncoder:
-    """Renders frames of a `width` x `height` mono8 camera image and encodes them as base64."""
+def _deflate(data: bytes) -> bytes:
+    """`data` as one raw deflate segment ended by a full flush (not a final block)."""
+    compressor = zlib.compressobj(1, zlib.DEFLATED, -15)
+    return compressor.compress(data) + compressor.flush(zlib.Z_FULL_FLUSH)
 
-    encoding = "mono8"
+
+def _png_chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_ZLIB_HEADER = b"\x78\x01"                                     # deflate, 32 kB window, fastest
+_FINAL_BLOCK = zlib.compressobj(1, zlib.DEFLATED, -15).flush()   # an empty last block
+_ADLER = 65521
+
+
+class ImageEncoder:
+    """Renders frames of a `width` x `height` 8-bit grey camera image and encodes them as PNG."""
+
+    format = "png"
 
     def __init__(self, width: int, height: int):
         self.width, self.height = int(width), int(height)
-        self.step = self.width                           # bytes per row
         self._background = _background(self.width, self.height)
         self._work = self._background.copy()             # the background plus this frame's marks
-        self._encoded_background = base64.b64encode(self._background.tobytes())
         self._cols = np.arange(self.width, dtype=np.float64)    # pixel indices, for the distances
         self._rows = np.arange(self.height, dtype=np.float64)
+        # PNG scanlines: a filter byte (0: none) and the row's pixels
+        self._scanlines = np.zeros((self.height, self.width + 1), dtype=np.uint8)
+        self._scanlines[:, 1:] = self._background
+        self._row_segments = [_deflate(row.tobytes()) for row in self._scanlines]
+        n = self._scanlines.size
+        self._weights = (n - np.arange(n, dtype=np.int64)).reshape(self._scanlines.shape)[:, 1:]
+        self._sums = (int(self._scanlines.sum(dtype=np.int64)), int((self._weights * self._background).sum()))
+        self._ihdr = _png_chunk(b"IHDR", struct.pack(">IIBBBBB", self.width, self.height, 8, 0, 0, 0, 0))
 
     def _patch(self, cx: float, cy: float, reach: float):
         """The pixel box (rows, cols) that a mark centred at (cx, cy) px of radius `reach` can touch,
@@ -102,31 +131,29 @@ class ImageEncoder:
         self._restore(boxes)
         return img
 
-    def pieces(self, tool_marks, target_marks) -> list:
-        """The base64 text (ASCII) of the frame `render` draws, in pieces to be joined: the stored text of
-        the background where the marks changed nothing, re-encoded text where they did."""
+    def png(self, tool_marks, target_marks) -> bytes:
+        """The PNG file (8-bit grey) of the frame `render` draws: the background's compressed rows where
+        the marks changed nothing, rows compressed anew where they did (see the module's docstring)."""
         boxes = self._draw(tool_marks, target_marks)
-        flat = self._work.reshape(-1)
-        # the bytes from each box's first to its last pixel (whole rows between: one call is cheaper
-        # than one per row), widened to whole 3-byte groups of 4 base64 characters each; overlapping
-        # boxes (marks close together) are merged
-        spans = sorted(((y0 * self.width + x0) // 3 * 3, min(-(-((y1 - 1) * self.width + x1) // 3) * 3, flat.size))
-                       for y0, y1, x0, x1 in boxes)
-        merged: list[list[int]] = []
-        for first, last in spans:
-            if merged and first <= merged[-1][1]:
-                merged[-1][1] = max(merged[-1][1], last)
+        runs: list[list[int]] = []          # the rows the marks touch, as merged [first, end) runs
+        for y0, y1, _, _ in sorted(boxes):
+            if runs and y0 <= runs[-1][1]:
+                runs[-1][1] = max(runs[-1][1], y1)
             else:
-                merged.append([first, last])
-        background = memoryview(self._encoded_background)
-        out, done = [], 0
-        for first, last in merged:
-            out += [background[done:first // 3 * 4], base64.b64encode(flat[first:last].tobytes())]
-            done = -(-last // 3) * 4
-        out.append(background[done:])
+                runs.append([y0, y1])
+        total, weighted = self._sums
+        parts, done = [_ZLIB_HEADER], 0
+        for y0, y1 in runs:
+            scanlines = self._scanlines[y0:y1].copy()
+            scanlines[:, 1:] = self._work[y0:y1]
+            parts += self._row_segments[done:y0]
+            parts.append(_deflate(scanlines.tobytes()))
+            change = self._work[y0:y1].astype(np.int64) - self._background[y0:y1]
+            total += int(change.sum())
+            weighted += int((self._weights[y0:y1] * change).sum())
+            done = y1
         self._restore(boxes)
-        return out
-
-    def encode(self, tool_marks, target_marks) -> bytes:
-        """The base64 text (ASCII) of the frame `render` draws, re-encoding only what the marks changed."""
-        return b"".join(self.pieces(tool_marks, target_marks))
+        adler = (self._scanlines.size + weighted) % _ADLER << 16 | (1 + total) % _ADLER
+        parts += self._row_segments[done:]
+        parts += [_FINAL_BLOCK, struct.pack(">I", adler)]
+        return b"".join((_PNG_SIGNATURE, self._ihdr, _png_chunk(b"IDAT", b"".join(parts)), _png_chunk(b"IEND", b"")))

@@ -305,7 +305,7 @@ class McapLog:
             handles, quiet = self._live_handles, self._quiet
             for k, (c, stamp, payload) in enumerate(zip(order, stamps.tolist(), merged)):
                 if k not in quiet:
-                    self._live.publish(handles[c], stamp, payload if type(payload) is bytes else bytes(payload))
+                    self._live.publish(handles[c], stamp, payload)
             quiet.clear()
 
     def _flush(self, t_ns: int) -> None:

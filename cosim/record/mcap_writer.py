@@ -10,8 +10,8 @@ data section before the first chunk and again in the summary; metadata records a
 
 Integrity: each chunk's zstd frame carries zstd's content checksum (XXH64 of the records), which every
 reader verifies when it decompresses the chunk, so a damaged chunk fails to read; the chunk record's
-own CRC-32 field is 0 ("not computed", as the spec allows): computing it too would read every chunk
-once more, and the camera images (0.4 MB a frame) make that about as costly as compressing them.
+own CRC-32 field is 0 ("not computed", as the spec allows): computing it too would read every chunk's
+records once more, for what zstd's checksum already covers.
 The data end record carries the CRC-32 of every byte before it (computed as the bytes are
 written, compressed: ~1 ms per MB), so damage to what no chunk checksum covers (the metadata
 records above all: what system ran) is seen too; the footer carries the summary's CRC-32.
@@ -31,8 +31,6 @@ from mcap.opcode import Opcode
 from mcap.records import (Channel, ChunkIndex, DataEnd, Footer, Header, Metadata, MetadataIndex, Schema, Statistics,
                           SummaryOffset)
 
-from .batch_json import Pieces
-
 __all__ = ["ChunkWriter", "MAGIC", "chunk_compressor"]
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -43,16 +41,6 @@ _HEAD_BYTES = _MESSAGE_HEAD.itemsize
 _INDEX_ENTRY = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
 _CHUNK_HEAD = struct.Struct("<BQQQQI")   # opcode, length, start and end time, uncompressed size, CRC
 _INDEX_HEAD = struct.Struct("<BQHI")     # opcode, length, channel, length of the entries
-
-
-def _positions(items: list, value) -> list[int]:
-    """Where `value` stands in `items` (list.index finds each, in C: the hits are few)."""
-    out = []
-    try:
-        while True:
-            out.append(items.index(value, out[-1] + 1 if out else 0))
-    except ValueError:
-        return out
 
 
 def chunk_compressor() -> zstandard.ZstdCompressor:
@@ -66,8 +54,7 @@ class ChunkWriter:
 
     zstd level 1 with a 128 kB window and a 4096-entry match table rather than zstd's default
     level 3: measured on 2 s of tracking-compensated, the JSON compresses 3 times as fast to the
-    same size (5.1x) and the camera frames 1.2 times as fast and smaller (a frame's background
-    repeats within the frame; a small table stays in the processor's cache)."""
+    same size (5.1x; a small table stays in the processor's cache)."""
 
     def __init__(self, stream: BinaryIO, profile: str, library: str):
         self._stream = stream
@@ -132,7 +119,7 @@ class ChunkWriter:
     def write_chunk(self, channels: np.ndarray, sequences: np.ndarray, log_times: np.ndarray,
                     payloads: list) -> None:
         """One chunk holding these messages in this order (message k: channel id, sequence number,
-        log time = publish time in ns, payload: bytes or `batch_json.Pieces`), followed by its
+        log time = publish time in ns, payload: bytes), followed by its
         message indexes."""
         n = len(payloads)
         if n == 0:
@@ -148,8 +135,6 @@ class ChunkWriter:
         pieces = [b""] * (2 * n)
         pieces[0::2] = head.view(f"V{_HEAD_BYTES}").tolist()
         pieces[1::2] = payloads
-        for k in reversed(_positions(list(map(type, payloads)), Pieces)):
-            pieces[2 * k + 1:2 * k + 2] = payloads[k].parts
         buffer = self._records
         buffer.seek(0)
         buffer.writelines(pieces)

@@ -1,7 +1,7 @@
 """Foxglove messages: pure functions from logged values and the run's true parameters to message dicts.
 
 Each builder returns one message of a Foxglove well-known schema
-(``foxglove.FrameTransforms``, ``foxglove.SceneUpdate``, ``foxglove.RawImage``,
+(``foxglove.FrameTransforms``, ``foxglove.SceneUpdate``, ``foxglove.CompressedImage``,
 ``foxglove.ImageAnnotations``) in its JSON encoding, with every required field
 present (empty arrays where there is nothing): times are ``{sec, nsec}``,
 bytes are base64 text. The official JSON schemas ship in
@@ -11,8 +11,8 @@ Lengths in m, image coordinates in px, times in integer ns of simulation time.
 
 from __future__ import annotations
 
+import base64
 import dataclasses
-import json
 import math
 from dataclasses import dataclass
 from importlib import resources
@@ -22,14 +22,14 @@ import numpy as np
 import orjson
 
 from ..geometry import CameraModel, Transform, link_transforms
-from .batch_json import Pieces, Template, numbers
+from .batch_json import Template, numbers
 
 __all__ = ["SCHEMA_NAMES", "schema_bytes", "timestamp", "PlantGeometry", "frame_transforms",
-           "robot_transforms", "scene_update", "scene_entities", "camera_calibration", "raw_image",
+           "robot_transforms", "scene_update", "scene_entities", "camera_calibration", "compressed_image",
            "image_annotations",
            "image_error", "IMAGE_ERROR_SCHEMA", "timestamps", "FrameTransformsBatch", "image_errors", "scene_updates"]
 
-SCHEMA_NAMES = ("foxglove.FrameTransforms", "foxglove.SceneUpdate", "foxglove.RawImage",
+SCHEMA_NAMES = ("foxglove.FrameTransforms", "foxglove.SceneUpdate", "foxglove.CompressedImage",
                 "foxglove.ImageAnnotations", "foxglove.CameraCalibration")
 IMAGE_ERROR_SCHEMA = {"title": "scara_cosim.ImageError", "type": "object",
                       "properties": {"t": {"type": "number", "description": "simulation time, s"},
@@ -48,7 +48,7 @@ _MARK_DIAMETER_M = 0.03
 
 
 def schema_bytes(name: str) -> bytes:
-    """The official JSON schema of a Foxglove message, e.g. ``foxglove.RawImage`` (package data)."""
+    """The official JSON schema of a Foxglove message, e.g. ``foxglove.CompressedImage`` (package data)."""
     return (resources.files("cosim.record") / "schemas" / f"{name.split('.', 1)[1]}.json").read_bytes()
 
 
@@ -254,16 +254,11 @@ def camera_calibration(t_ns: int, camera: CameraModel) -> dict:
             "R": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], "P": [a, 0.0, ox, 0.0, 0.0, a, oy, 0.0, 0.0, 0.0, 1.0, 0.0]}
 
 
-def raw_image(t_ns: int, width: int, height: int, encoding: str, step: int, data_base64) -> Pieces:
-    """A ``foxglove.RawImage`` message, JSON-encoded, as `batch_json.Pieces`; `data_base64` is the
-    image's base64 text, whole or as a sequence of pieces (`image.ImageEncoder.pieces`).
-
-    The image text is spliced in rather than passed through a JSON encoder (base64 text needs no
-    escaping, and it is 0.4 MB a frame), and not even copied: the log writes the pieces."""
-    head = json.dumps({"timestamp": timestamp(t_ns), "frame_id": "camera", "width": width, "height": height,
-                       "encoding": encoding, "step": step}, separators=(",", ":"))
-    data = [data_base64] if isinstance(data_base64, (bytes, bytearray, memoryview)) else list(data_base64)
-    return Pieces([head[:-1].encode(), b',"data":"', *data, b'"}'])
+def compressed_image(t_ns: int, data: bytes, image_format: str) -> bytes:
+    """A ``foxglove.CompressedImage`` message, JSON-encoded: the image file `data` (e.g. PNG, as
+    `image_format` names it) as base64 text."""
+    return orjson.dumps({"timestamp": timestamp(t_ns), "frame_id": "camera",
+                         "data": base64.b64encode(data).decode("ascii"), "format": image_format})
 
 
 def _points(t_ns: int, kind: int, points, color, thickness: float) -> dict:
