@@ -110,8 +110,7 @@ class ImageEncoder:
                     continue
                 (y0, y1, x0, x1), d = patch
                 level = coverage(d)     # the share of the pixel the mark covers, clipped to [0, 1]
-                np.maximum(level, 0.0, out=level)
-                np.minimum(level, 1.0, out=level)
+                np.clip(level, 0.0, 1.0, out=level)
                 level *= peak
                 view = self._work[y0:y1, x0:x1]
                 np.maximum(view, np.rint(level, out=level).astype(np.uint8), out=view)
@@ -135,22 +134,23 @@ class ImageEncoder:
         """The PNG file (8-bit grey) of the frame `render` draws: the background's compressed rows where
         the marks changed nothing, rows compressed anew where they did (see the module's docstring)."""
         boxes = self._draw(tool_marks, target_marks)
-        runs: list[list[int]] = []          # the rows the marks touch, as merged [first, end) runs
-        for y0, y1, _, _ in sorted(boxes):
+        runs: list[list[int]] = []          # the rows the marks touch, as merged [first, end) runs,
+        for y0, y1, x0, x1 in sorted(boxes):    # and the columns they touch there
             if runs and y0 <= runs[-1][1]:
-                runs[-1][1] = max(runs[-1][1], y1)
+                run = runs[-1]
+                run[1:] = max(run[1], y1), min(run[2], x0), max(run[3], x1)
             else:
-                runs.append([y0, y1])
+                runs.append([y0, y1, x0, x1])
         total, weighted = self._sums
         parts, done = [_ZLIB_HEADER], 0
-        for y0, y1 in runs:
+        for y0, y1, x0, x1 in runs:
             scanlines = self._scanlines[y0:y1].copy()
             scanlines[:, 1:] = self._work[y0:y1]
             parts += self._row_segments[done:y0]
             parts.append(_deflate(scanlines.tobytes()))
-            change = self._work[y0:y1].astype(np.int64) - self._background[y0:y1]
+            change = self._work[y0:y1, x0:x1].astype(np.int64) - self._background[y0:y1, x0:x1]
             total += int(change.sum())
-            weighted += int((self._weights[y0:y1] * change).sum())
+            weighted += int((self._weights[y0:y1, x0:x1] * change).sum())
             done = y1
         self._restore(boxes)
         adler = (self._scanlines.size + weighted) % _ADLER << 16 | (1 + total) % _ADLER
