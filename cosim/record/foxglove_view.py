@@ -272,9 +272,11 @@ class FoxgloveView:
             rows = history[role][1] if role in history else []
             return [rows[j] if j >= 0 else None for j in k.tolist()]
 
+        # ranks: the order in which `_emit` writes the topics
         plant_k, plant_due = found.get("plant", none)
         which = plant_due & (since % self.tf_step == 0)
-        stage("/tf", 0, which, list(zip(raws("plant", plant_k[which]), raws("target", found.get("target", none)[0][which]))))
+        targets = raws("target", found.get("target", none)[0][which])
+        stage("/tf", 0, which, list(zip(raws("plant", plant_k[which]), targets)))
         if self.camera is not None:
             which = since % self.scene_step == 0
             stage("/camera/calibration", 1, which,

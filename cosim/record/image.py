@@ -13,7 +13,7 @@ colour the marks on top of this image.
 PNG (lossless, in ``foxglove.CompressedImage``) rather than raw pixels: a frame
 is about 9 kB instead of 307 kB, which the log would otherwise compress again
 at every frame (at 50 frames per second the raw image was four fifths of the
-log's bytes and a third of its cost). The frames differ from the background
+bytes the log compressed and a third of its cost). The frames differ from the background
 only in the few rows under the marks, so `ImageEncoder` compresses the
 background's rows once, each into a deflate segment of its own (ended by a
 full flush: byte-aligned and referring to nothing before it, so segments can
@@ -25,6 +25,7 @@ over the n bytes d_i of the scanlines.
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 import zlib
@@ -50,9 +51,9 @@ def _background(width: int, height: int) -> np.ndarray:
     return img
 
 
-def _deflate(data: bytes) -> bytes:
+def _deflate(data: bytes, level: int = 1) -> bytes:
     """`data` as one raw deflate segment ended by a full flush (not a final block)."""
-    compressor = zlib.compressobj(1, zlib.DEFLATED, -15)
+    compressor = zlib.compressobj(level, zlib.DEFLATED, -15)
     return compressor.compress(data) + compressor.flush(zlib.Z_FULL_FLUSH)
 
 
@@ -66,6 +67,30 @@ _FINAL_BLOCK = zlib.compressobj(1, zlib.DEFLATED, -15).flush()   # an empty last
 _ADLER = 65521
 
 
+@functools.lru_cache(maxsize=4)
+def _png_background(width: int, height: int) -> tuple:
+    """What every frame's PNG shares, once per image size (read-only): the scanlines (a filter
+    byte, 0: none, then the row's pixels); each of the background's rows as a deflate segment at
+    zlib's best level, 9 (rows alike share theirs: on the grid and off it; a frame's rows under the
+    marks are compressed at the fastest, 1); the Adler-32 weights n - i of the pixels; the
+    background's two Adler-32 sums; the IHDR chunk.
+
+    One segment per row rather than per block of rows: a PNG of blocks is smaller (3.3 kB, not
+    8.6), but the log's zstd finds each row's segment in the frames before it, so the file is
+    smaller this way: 14.6 MB for tracking-compensated's default log against 15.2 MB (14.6 MB
+    with the raw pixels of before)."""
+    scanlines = np.zeros((height, width + 1), dtype=np.uint8)
+    scanlines[:, 1:] = _background(width, height)
+    rows = list(map(bytes, scanlines))
+    alike = {row: _deflate(row, 9) for row in set(rows)}
+    segments = tuple(alike[row] for row in rows)
+    n = scanlines.size
+    weights = (n - np.arange(n, dtype=np.int64)).reshape(scanlines.shape)[:, 1:]
+    sums = (int(scanlines.sum(dtype=np.int64)), int((weights * scanlines[:, 1:]).sum()))
+    scanlines.flags.writeable = weights.flags.writeable = False
+    return scanlines, segments, weights, sums, _png_chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0))
+
+
 class ImageEncoder:
     """Renders frames of a `width` x `height` 8-bit grey camera image and encodes them as PNG."""
 
@@ -77,14 +102,8 @@ class ImageEncoder:
         self._work = self._background.copy()             # the background plus this frame's marks
         self._cols = np.arange(self.width, dtype=np.float64)    # pixel indices, for the distances
         self._rows = np.arange(self.height, dtype=np.float64)
-        # PNG scanlines: a filter byte (0: none) and the row's pixels
-        self._scanlines = np.zeros((self.height, self.width + 1), dtype=np.uint8)
-        self._scanlines[:, 1:] = self._background
-        self._row_segments = [_deflate(row.tobytes()) for row in self._scanlines]
-        n = self._scanlines.size
-        self._weights = (n - np.arange(n, dtype=np.int64)).reshape(self._scanlines.shape)[:, 1:]
-        self._sums = (int(self._scanlines.sum(dtype=np.int64)), int((self._weights * self._background).sum()))
-        self._ihdr = _png_chunk(b"IHDR", struct.pack(">IIBBBBB", self.width, self.height, 8, 0, 0, 0, 0))
+        (self._scanlines, self._row_segments, self._weights, self._sums,
+         self._ihdr) = _png_background(self.width, self.height)
 
     def _patch(self, cx: float, cy: float, reach: float):
         """The pixel box (rows, cols) that a mark centred at (cx, cy) px of radius `reach` can touch,

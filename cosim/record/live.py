@@ -21,9 +21,10 @@ when it arrives, not with its log time, so the clock's step is the resolution
 of their live plots' time axis: 1 ms, the shipped scenarios' step (at 10 ms
 the plots were staircases).
 
-The camera image is the exception to "every message": 1.2 MB of JSON a frame, 50
-frames a second at real time, is more than a browser decodes and draws, and Lichtblick
-stops painting under it. A channel added as `thinned` (the image and its
+The camera image is the exception to "every message": when it was raw pixels (1.2 MB of
+JSON a frame), 50 frames a second at real time were more than a browser decodes and draws,
+and Lichtblick stopped painting under it; the PNG frames are 12 kB of JSON, but 50 of them
+a second are still 50 image decodes, so the thinning stays. A channel added as `thinned` (the image and its
 annotations) is served at most every `image_step_ns` of log time (`--live-image-step`,
 default 0.2 s), on the same times for both, whether or not anyone listens; the file
 keeps every frame.

@@ -45,7 +45,7 @@ import os
 import re
 import warnings
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, NamedTuple, Sequence
 
 import numpy as np
 import orjson
@@ -124,6 +124,21 @@ class InstanceEncoder:
                 block = block != 0.0
             columns[name] = rows(block) if is_array else numbers(block[:, 0])
         return self._template.fill(n, columns)
+
+
+class _Staged(NamedTuple):
+    """Messages of one channel from a chunk's blocks, with the place row-by-row delivery gives them."""
+    channel: int
+    t_ns: np.ndarray                # their times
+    items: list                     # what the channel's encoder takes, one per message
+    at_ns: np.ndarray | int         # the communication point whose delivery makes each: its time,
+    at_instance: np.ndarray | int   # its instance,
+    maker: int                      # who makes it there (_BY_VIEW before _BY_LOG),
+    rank: int                       # and its rank among what that one makes there
+    sizes: list | None              # bytes of each ready payload (`write`'s flush rule), or None
+
+
+_BY_VIEW, _BY_LOG = 0, 1    # the Foxglove view is listed before the log
 
 
 def row_bytes(values: np.ndarray) -> list[bytes]:
@@ -343,8 +358,9 @@ class McapLog:
         if not finite.all():   # the executor delivers such a chunk row by row: this is a safeguard
             k = int(np.argmin(finite))
             self._refuse(instance, int(t_ns[k]), values[k])
-        self._staged.append((self._channels[instance], t_ns.copy(), row_bytes(values), t_ns.copy(), instance, 1, 0,
-                             None))
+        times = t_ns.copy()
+        self._staged.append(_Staged(self._channels[instance], times, row_bytes(values), times, instance, _BY_LOG, 0,
+                                    None))
 
     def stage(self, channel: int, t_ns: np.ndarray, items: list, at_ns: np.ndarray, at_instance: np.ndarray,
               rank: int) -> None:
@@ -352,25 +368,25 @@ class McapLog:
         message k at time ``t_ns[k]``, made where `on_values` of instance ``at_instance[k]`` at
         ``at_ns[k]`` would have made it, `rank`-th of those made there."""
         sizes = [len(item) for item in items] if self._encoder[channel] is _ready else None
-        self._staged.append((channel, t_ns, items, at_ns, at_instance, 0, rank, sizes))
+        self._staged.append(_Staged(channel, t_ns, items, at_ns, at_instance, _BY_VIEW, rank, sizes))
 
     def on_blocks_end(self) -> None:
         """Queue the chunk's staged messages in their row-by-row order (see above)."""
-        staged, self._staged = self._staged, []
-        staged = [s for s in staged if len(s[1])]
+        staged = [s for s in self._staged if len(s.t_ns)]
+        self._staged = []
         if not staged:
             return
-        counts = [len(s[1]) for s in staged]
+        counts = [len(s.t_ns) for s in staged]
 
-        def column(k, dtype=np.int64):
-            return np.concatenate([np.broadcast_to(np.asarray(s[k], dtype=dtype), (n,))
+        def column(field: str) -> np.ndarray:
+            return np.concatenate([np.broadcast_to(np.asarray(getattr(s, field), dtype=np.int64), (n,))
                                    for s, n in zip(staged, counts)])
-        order = np.lexsort((column(6), column(5), column(4), column(3)))
-        channels, times = column(0)[order], column(1)[order]
-        sizes = np.concatenate([np.zeros(n, dtype=np.int64) if s[7] is None else np.asarray(s[7], dtype=np.int64)
-                                for s, n in zip(staged, counts)])[order]
-        items = [item for s in staged for item in s[2]]
-        self._add_many(channels, times, list(map(items.__getitem__, order.tolist())), sizes)
+        order = np.lexsort([column(f) for f in ("rank", "maker", "at_instance", "at_ns")])   # last key first
+        sizes = np.concatenate([np.zeros(n, dtype=np.int64) if s.sizes is None else np.asarray(s.sizes, dtype=np.int64)
+                                for s, n in zip(staged, counts)])
+        items = [item for s in staged for item in s.items]
+        self._add_many(column("channel")[order], column("t_ns")[order], list(map(items.__getitem__, order.tolist())),
+                       sizes[order])
 
     def _add_many(self, channels: np.ndarray, times: np.ndarray, items: list, sizes: np.ndarray) -> None:
         """Queue messages as one `_add` (or `write`, for the `sizes` bytes of ready payloads) per

@@ -9,7 +9,7 @@ chunk's message index when that index provably covers every record, else by walk
 
 Every length read from the file is checked before anything is allocated from it: a record may not
 run past the end of the file, and a chunk may not declare more than `MAX_CHUNK_BYTES`
-uncompressed (the writer's chunks are ~1.5 MB; a 64 KB zstd frame can claim gigabytes). Such a
+uncompressed (the writer's chunks are ~0.5 MB; a 64 KB zstd frame can claim gigabytes). Such a
 chunk is refused with a `ChunkTooLarge` (a LogError naming the file and the chunk's offset);
 any other inconsistency is `Damage` (a ValueError): the reader reads up to it and reports it.
 """
@@ -34,7 +34,7 @@ __all__ = ["MAGIC", "MAX_CHUNK_BYTES", "Damage", "ChunkTooLarge", "Bounded", "Un
 
 MAGIC = b"\x89MCAP0\r\n"
 MAX_CHUNK_BYTES = 64 << 20
-"""The largest uncompressed chunk a log may have (64 MiB); the writer's are ~1.5 MB (docs/safety.md)."""
+"""The largest uncompressed chunk a log may have (64 MiB); the writer's are ~0.5 MB (docs/safety.md)."""
 
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
 OP_MESSAGE_INDEX, OP_METADATA, OP_DATA_END = 0x07, 0x0C, 0x0F
