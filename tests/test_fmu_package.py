@@ -299,3 +299,29 @@ def test_two_processes_writing_one_fmu_at_once_both_succeed(tmp_path):
     with zipfile.ZipFile(target) as z:
         assert z.testzip() is None and sorted(z.namelist()) == ["a.bin", "modelDescription.xml"]
     assert [p.name for p in tmp_path.iterdir()] == ["Plant.fmu"]
+
+
+def test_a_process_checks_a_component_again_only_when_a_file_it_builds_from_or_into_changes(tmp_path,
+                                                                                             monkeypatch):
+    """`build_component` remembers a component it found up to date (a study checks the FMUs before
+    every row): it runs the check again when a stat of any input or output changed, and only then."""
+    component = tmp_path / "src" / "camera"
+    shutil.copytree(build.COMPONENTS_DIR / "camera", component)
+    out = tmp_path / "fmus"
+    first = build.build_component(component, out)
+    assert first.rebuilt
+    checks = []
+    check = build._build_component
+    monkeypatch.setattr(build, "_build_component", lambda *a: checks.append(a[0]) or check(*a))
+    assert not build.build_component(component, out).rebuilt and checks == []            # remembered
+    source = component / "model.c"
+    source.write_text(source.read_text() + "\n/* edited */\n")
+    assert build.build_component(component, out).rebuilt and len(checks) == 1            # new content
+    assert not build.build_component(component, out).rebuilt and len(checks) == 1
+    os.utime(component / "config.h", ns=(1, 1))
+    assert not build.build_component(component, out).rebuilt and len(checks) == 2        # touched only
+    first.path.unlink()
+    assert build.build_component(component, out).rebuilt and len(checks) == 3            # output gone
+    assert build.build_component(component, out, force=True).rebuilt and len(checks) == 4
+    monkeypatch.setenv("CC", "cc -O1")
+    assert build.build_component(component, out).rebuilt and len(checks) == 5            # compiler setting

@@ -148,14 +148,65 @@ def write_zip(path: Path, entries: dict[str, bytes]) -> None:
         raise
 
 
+# Per process: each component found up to date (or built), with the fingerprint of its inputs and
+# outputs then. The check itself generates the sources and hashes them, about 2 ms a component,
+# and a study loads its scenario for every row: before this, a 0.3 s row spent a third of its
+# time checking the five FMUs.
+_CHECKED: dict[tuple, tuple[tuple, tuple, BuiltFMU]] = {}
+
+
+def _stats(paths) -> tuple:
+    """(path, mtime, size, inode) of each file; () if one is gone (never a fingerprint that passed)."""
+    out = []
+    for path in paths:
+        try:
+            st = path.stat()
+        except OSError:
+            return ()
+        out.append((str(path), st.st_mtime_ns, st.st_size, st.st_ino))
+    return tuple(out)
+
+
+def _inputs(folder: Path, fmi_version: int) -> tuple:
+    """What goes into a component's build, as one stat a file: its folder's files, the shared FMI
+    layer, the headers; and the compiler setting and the package version."""
+    files = [*sorted(folder.iterdir()), *(FRAMEWORK_DIR / n for n in FRAMEWORK_SOURCES[fmi_version]),
+             *sorted(FMI_HEADER_DIRS[fmi_version].glob(f"fmi{fmi_version}*.h"))]
+    stats = _stats(files)
+    return (os.environ.get("CC", "cc"), __version__, stats) if stats else ()
+
+
+def _outputs(built: BuiltFMU) -> tuple:
+    """The FMU and its build stamp, one stat each."""
+    return _stats([built.path, _stamp(built.path.parent, built.name)])
+
+
+def _stamp(fmu_dir: Path, name: str) -> Path:
+    return fmu_dir / f".{name}.build-hash"
+
+
 def build_component(folder: str | Path, fmu_dir: Path | None = None, force: bool = False,
                     fmi_version: int = 2) -> BuiltFMU:
-    """Build one component folder into ``fmu_file(<Model>, fmu_dir, fmi_version)`` unless it is up to date."""
+    """Build one component folder into ``fmu_file(<Model>, fmu_dir, fmi_version)`` unless it is up to
+    date. Once found up to date, a process checks again only when a stat of some file the build
+    reads or writes changed (`_inputs`, `_outputs`)."""
     folder = Path(folder)
     if not folder.is_absolute():
         folder = COMPONENTS_DIR / folder
-    spec = load_component(folder)
     fmu_dir = version_dir(fmu_dir, fmi_version)
+    memo = (str(folder), str(fmu_dir), fmi_version)
+    inputs = _inputs(folder, fmi_version)
+    if not force and memo in _CHECKED:
+        was_in, was_out, built = _CHECKED[memo]
+        if inputs and inputs == was_in and was_out and _outputs(built) == was_out:
+            return BuiltFMU(built.name, built.path, rebuilt=False)
+    built = _build_component(folder, fmu_dir, force, fmi_version)
+    _CHECKED[memo] = (inputs, _outputs(built), built)   # inputs as they were before the check
+    return built
+
+
+def _build_component(folder: Path, fmu_dir: Path, force: bool, fmi_version: int) -> BuiltFMU:
+    spec = load_component(folder)
     fmu_dir.mkdir(parents=True, exist_ok=True)
     sources = _sources(spec, fmi_version)
     c_files = sorted(n for n in sources if n.endswith(".c"))
@@ -168,7 +219,7 @@ def build_component(folder: str | Path, fmu_dir: Path | None = None, force: bool
     key = _build_key(cc, ([f"{k}\0{v!r}" for k, v in sorted(sources.items())], [repr(xml)],
                           [h.read_bytes() for h in fmi_headers]))
     target = fmu_dir / f"{spec.name}.fmu"
-    stamp = fmu_dir / f".{spec.name}.build-hash"
+    stamp = _stamp(fmu_dir, spec.name)
     if not force and _up_to_date(target, stamp, key):
         return BuiltFMU(spec.name, target, rebuilt=False)
 
