@@ -18,9 +18,7 @@ import datetime as _dt
 import json
 import math
 import os
-import shutil
 import signal
-import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -28,9 +26,9 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
-from fmpy import extract
 
 from .analysis.validate import check_scenario_rules
+from .fmu.unpack import unpacked
 from .record.foxglove_view import FoxgloveView
 from .record.mcap_log import McapLog
 from .record.metadata import run_metadata
@@ -232,12 +230,9 @@ def run_scenario(scenario: Scenario, options: RunOptions = RunOptions(), progres
 
 def _run(scenario: Scenario, options: RunOptions, progress, stop) -> RunSummary:
     system = scenario.system
-    workdir = Path(tempfile.mkdtemp(prefix="scara-cosim-"))
     log = None
     try:
-        unzipped = {}
-        for p in dict.fromkeys(scenario.fmu_paths.values()):
-            unzipped[p] = extract(str(p), unzipdir=str(workdir / Path(p).stem))
+        unzipped = {p: unpacked(p) for p in dict.fromkeys(scenario.fmu_paths.values())}
         components = [FMUSlave(i.name, scenario.model_descriptions[i.name], unzipped[scenario.fmu_paths[i.name]],
                                scenario.parameters[i.name], debug_logging=options.debug_logging)
                       for i in system.instances]
@@ -266,8 +261,6 @@ def _run(scenario: Scenario, options: RunOptions, progress, stop) -> RunSummary:
         if log is not None:
             log.abort()
         raise
-    finally:
-        shutil.rmtree(workdir, ignore_errors=True)
     return RunSummary(scenario=scenario.name, outcome=result.outcome,
                       sim_time_s=(result.end_ns - system.start_ns) / NS_PER_S, wall_time_s=wall,
                       final_error_px=stats.last, rms_error_px=stats.rms, max_error_px=stats.max if stats.n else None,

@@ -1,0 +1,55 @@
+"""FMUs unpacked once per process: a run loads each FMU from the folder the first run unpacked it to.
+
+A study runs thousands of short runs in one process (a Dask worker, the in-process runner), and
+unpacking the five FMUs and removing them again was about a sixth of a 0.3 s run. The folders live
+under one temporary folder (``$TMPDIR/scara-cosim-*``) that the process removes when it exits (not
+after SIGKILL). An FMU file that changed (rebuilt) is unpacked anew: the key is its path and a stat
+of it. Reuse is safe because the FMUs keep no state outside their instances and fmpy unloads a
+library when its instance is freed, so a run sees nothing of the one before.
+"""
+
+from __future__ import annotations
+
+import atexit
+import os
+import shutil
+import tempfile
+import threading
+from pathlib import Path
+
+from fmpy import extract
+
+__all__ = ["unpacked"]
+
+_LOCK = threading.Lock()
+_ROOT: dict[int, Path] = {}                # per process id: a forked child makes its own
+_UNPACKED: dict[tuple, Path] = {}
+
+
+def _remove(pid: int, root: Path) -> None:
+    if os.getpid() == pid:                 # not from a forked child that inherited the handler
+        shutil.rmtree(root, ignore_errors=True)
+
+
+def _root() -> Path:
+    pid = os.getpid()
+    root = _ROOT.get(pid)
+    if root is None or not root.is_dir():
+        root = _ROOT[pid] = Path(tempfile.mkdtemp(prefix="scara-cosim-"))
+        atexit.register(_remove, pid, root)
+    return root
+
+
+def unpacked(fmu: str | Path) -> str:
+    """The folder holding the FMU at `fmu` unpacked (fmpy's `extract`): made by the first call in
+    this process for this version of the file, then the same folder."""
+    fmu = Path(fmu).resolve()
+    st = fmu.stat()
+    key = (os.getpid(), str(fmu), st.st_mtime_ns, st.st_size, st.st_ino)
+    with _LOCK:
+        folder = _UNPACKED.get(key)
+        if folder is None or not (folder / "modelDescription.xml").is_file():
+            folder = Path(tempfile.mkdtemp(prefix=f"{fmu.stem}-", dir=_root()))
+            extract(str(fmu), unzipdir=str(folder))
+            _UNPACKED[key] = folder
+    return str(folder)

@@ -1,0 +1,58 @@
+"""FMUs unpacked once per process (cosim/fmu/unpack.py): reused while the file is the same, unpacked
+anew when it changed or its folder went away, removed when the process exits, not by a forked child."""
+
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+from cosim.fmu import unpack
+from cosim.run import RunOptions, run_scenario
+from cosim.system.scenario import load_scenario
+
+
+def test_a_file_is_unpacked_once_until_it_changes_or_its_folder_goes(fmu_paths, tmp_path):
+    fmu = tmp_path / "Camera.fmu"
+    shutil.copy(fmu_paths["Camera"], fmu)
+    first = unpack.unpacked(fmu)
+    assert (Path(first) / "modelDescription.xml").is_file() and unpack.unpacked(fmu) == first
+    shutil.copy(fmu_paths["Plant"], fmu)           # rebuilt: another file at the same path
+    second = unpack.unpacked(fmu)
+    assert second != first and "Plant" in (Path(second) / "modelDescription.xml").read_text()
+    shutil.rmtree(second)                          # a temporary-file cleaner took it
+    third = unpack.unpacked(fmu)
+    assert (Path(third) / "modelDescription.xml").is_file()
+
+
+def test_runs_in_one_process_unpack_each_fmu_once(fmu_dir, monkeypatch):
+    unpacked = []
+    extract = unpack.extract
+    monkeypatch.setattr(unpack, "extract", lambda path, unzipdir: unpacked.append(path) or extract(path, unzipdir))
+    monkeypatch.setattr(unpack, "_UNPACKED", {})
+    scenario = load_scenario("positioning-kinematic", ["stop_time=0.05"], fmu_dir=fmu_dir)
+    for _ in range(3):
+        assert run_scenario(scenario, RunOptions(log=False)).outcome == "complete"
+    assert sorted(unpacked) == sorted(set(map(str, scenario.fmu_paths.values())))   # each file once
+
+
+def test_the_folder_goes_when_the_process_exits_and_not_when_a_forked_child_does(fmu_paths, tmp_path):
+    script = textwrap.dedent("""
+        import os, sys
+        from pathlib import Path
+        from cosim.fmu.unpack import unpacked
+        folder = Path(unpacked(sys.argv[1]))
+        pid = os.fork()
+        if pid == 0:
+            sys.exit(0)                      # the child runs the exit handlers it inherited
+        os.waitpid(pid, 0)
+        print(folder, folder.is_dir())
+    """)
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    out = subprocess.run([sys.executable, "-c", script, str(fmu_paths["Camera"])], capture_output=True, text=True,
+                         env=dict(os.environ, TMPDIR=str(tmp)), check=True).stdout.split()
+    folder = Path(out[0])
+    assert out[1] == "True" and folder.is_relative_to(tmp)     # the child left it to its parent
+    assert not folder.exists() and not list(tmp.glob("scara-cosim-*"))
