@@ -1,5 +1,6 @@
 """FMUs unpacked once per process (cosim/fmu/unpack.py): reused while the file is the same, unpacked
-anew when it changed or its folder went away, removed when the process exits, not by a forked child."""
+anew when it changed or its folder went away, removed when the process exits, not by a forked child;
+and model descriptions parsed once per file (cosim/fmu/model_description.py)."""
 
 import os
 import shutil
@@ -56,3 +57,21 @@ def test_the_folder_goes_when_the_process_exits_and_not_when_a_forked_child_does
     folder = Path(out[0])
     assert out[1] == "True" and folder.is_relative_to(tmp)     # the child left it to its parent
     assert not folder.exists() and not list(tmp.glob("scara-cosim-*"))
+
+
+def test_a_model_description_is_parsed_once_per_file_and_every_caller_gets_its_own(fmu_paths, tmp_path,
+                                                                                     monkeypatch):
+    from cosim.fmu import model_description
+    parsed = []
+    parse = model_description._parse
+    monkeypatch.setattr(model_description, "_parse", lambda p: parsed.append(p) or parse(p))
+    monkeypatch.setattr(model_description, "_READ", {})
+    fmu = tmp_path / "Plant.fmu"
+    shutil.copy(fmu_paths["Plant"], fmu)
+    first = model_description.read(fmu)
+    first.modelVariables[0].name = "changed by its caller"
+    again = model_description.read(fmu)
+    assert again is not first and again.modelVariables[0].name != "changed by its caller" and len(parsed) == 1
+    assert [v.name for v in again.modelVariables] == [v.name for v in parse(fmu_paths["Plant"]).modelVariables]
+    shutil.copy(fmu_paths["Camera"], fmu)           # another file at the same path: parsed anew
+    assert model_description.read(fmu).coSimulation.modelIdentifier == "Camera" and len(parsed) == 2

@@ -10,6 +10,8 @@ the list and is ignored by everything that filters on causality.
 
 from __future__ import annotations
 
+import os
+import pickle
 from pathlib import Path
 
 import fmpy
@@ -21,11 +23,31 @@ FMI3_TO_FMI2_TYPES = {"Float64": "Real", "Int32": "Integer", "Boolean": "Boolean
 SUPPORTED_VERSIONS = ("2.0", "3.0")
 
 
+# per process: (path, stat of the file) -> the model description read from it, pickled; a study
+# loads its scenario for every row, and parsing the four XML files was a tenth of a short row
+_READ: dict[tuple, bytes] = {}
+_READ_MAX = 64
+
+
 def read(path: str | Path) -> ModelDescription:
-    """fmpy's model description of the FMU at `path`, FMI 3.0 types renamed as in FMI 2.0.
+    """fmpy's model description of the FMU at `path`, FMI 3.0 types renamed as in FMI 2.0; a
+    fresh object every call (the same file is parsed once per process, then unpickled: 0.25 ms
+    instead of 1.5).
 
     Raises ValueError for an FMI version other than 2.0 or 3.0, or an FMI 3.0 type this
     package cannot exchange (e.g. Float32, String)."""
+    st = os.stat(path)
+    key = (str(Path(path).resolve()), st.st_mtime_ns, st.st_size, st.st_ino)
+    if key in _READ:
+        return pickle.loads(_READ[key])
+    md = _parse(path)
+    if len(_READ) >= _READ_MAX:
+        _READ.clear()
+    _READ[key] = pickle.dumps(md)
+    return md
+
+
+def _parse(path: str | Path) -> ModelDescription:
     md = fmpy.read_model_description(str(path))
     if md.fmiVersion not in SUPPORTED_VERSIONS:
         raise ValueError(f"FMI {md.fmiVersion} is not supported (supported: {', '.join(SUPPORTED_VERSIONS)})")
