@@ -24,7 +24,7 @@ SUPPORTED_VERSIONS = ("2.0", "3.0")
 
 
 # per process: (path, stat of the file) -> the model description read from it, pickled; a study
-# loads its scenario for every row, and parsing the four XML files was a tenth of a short row
+# loads its scenario for every row, and parsing its four XML files was a quarter of a 0.3 s row
 _READ: dict[tuple, bytes] = {}
 _READ_MAX = 64
 
