@@ -18,7 +18,9 @@ import datetime as _dt
 import json
 import math
 import os
+import shutil
 import signal
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -26,6 +28,7 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+from fmpy import extract
 
 from .analysis.validate import check_scenario_rules
 from .fmu.unpack import unpacked
@@ -60,6 +63,8 @@ class RunOptions:
     live: object = None               # a started `record.live.LiveServer` the log tees into (the caller closes it)
     realtime: float | None = None     # pace the run to this many times real time (`runtime.pacing.Pacer`)
     engine: str = "auto"              # "auto", "python" or "compiled" (`runtime.executor.make_master`)
+    keep_unpacked: bool = False       # leave the FMUs unpacked for this process's next run (`fmu.unpack`;
+                                      # a study's rows): else the run removes its own copy when it ends
 
 
 @dataclass
@@ -230,9 +235,12 @@ def run_scenario(scenario: Scenario, options: RunOptions = RunOptions(), progres
 
 def _run(scenario: Scenario, options: RunOptions, progress, stop) -> RunSummary:
     system = scenario.system
+    workdir = None if options.keep_unpacked else Path(tempfile.mkdtemp(prefix="scara-cosim-"))
     log = None
     try:
-        unzipped = {p: unpacked(p) for p in dict.fromkeys(scenario.fmu_paths.values())}
+        fmus = dict.fromkeys(scenario.fmu_paths.values())
+        unzipped = ({p: unpacked(p) for p in fmus} if workdir is None else
+                    {p: extract(str(p), unzipdir=str(workdir / Path(p).stem)) for p in fmus})
         components = [FMUSlave(i.name, scenario.model_descriptions[i.name], unzipped[scenario.fmu_paths[i.name]],
                                scenario.parameters[i.name], debug_logging=options.debug_logging)
                       for i in system.instances]
@@ -261,6 +269,9 @@ def _run(scenario: Scenario, options: RunOptions, progress, stop) -> RunSummary:
         if log is not None:
             log.abort()
         raise
+    finally:
+        if workdir is not None:
+            shutil.rmtree(workdir, ignore_errors=True)
     return RunSummary(scenario=scenario.name, outcome=result.outcome,
                       sim_time_s=(result.end_ns - system.start_ns) / NS_PER_S, wall_time_s=wall,
                       final_error_px=stats.last, rms_error_px=stats.rms, max_error_px=stats.max if stats.n else None,

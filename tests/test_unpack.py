@@ -1,14 +1,17 @@
-"""FMUs unpacked once per process (cosim/fmu/unpack.py): reused while the file is the same, unpacked
-anew when it changed or its folder went away, removed when the process exits, not by a forked child;
-and model descriptions parsed once per file (cosim/fmu/model_description.py)."""
+"""FMUs unpacked once per process for a study's rows (cosim/fmu/unpack.py): reused while the file
+is the same, unpacked anew when it changed or its folder went away, removed when the process exits,
+not by a forked child; a plain run's own copy removed when it ends; and model descriptions parsed
+once per file (cosim/fmu/model_description.py)."""
 
 import os
 import shutil
 import subprocess
 import sys
+import tempfile
 import textwrap
 from pathlib import Path
 
+from cosim import run as run_module
 from cosim.fmu import unpack
 from cosim.run import RunOptions, run_scenario
 from cosim.system.scenario import load_scenario
@@ -34,8 +37,19 @@ def test_runs_in_one_process_unpack_each_fmu_once(fmu_dir, monkeypatch):
     monkeypatch.setattr(unpack, "_UNPACKED", {})
     scenario = load_scenario("positioning-kinematic", ["stop_time=0.05"], fmu_dir=fmu_dir)
     for _ in range(3):
-        assert run_scenario(scenario, RunOptions(log=False)).outcome == "complete"
+        assert run_scenario(scenario, RunOptions(log=False, keep_unpacked=True)).outcome == "complete"
     assert sorted(unpacked) == sorted(set(map(str, scenario.fmu_paths.values())))   # each file once
+
+
+def test_a_plain_run_unpacks_into_a_folder_of_its_own_and_removes_it(fmu_dir, tmp_path, monkeypatch):
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    seen = []
+    extract = run_module.extract
+    monkeypatch.setattr(run_module, "extract", lambda path, unzipdir: seen.append(unzipdir) or extract(path, unzipdir))
+    scenario = load_scenario("positioning-kinematic", ["stop_time=0.05"], fmu_dir=fmu_dir)
+    assert run_scenario(scenario, RunOptions(log=False)).outcome == "complete"
+    assert seen and all(Path(d).is_relative_to(tmp_path) for d in seen)
+    assert list(tmp_path.iterdir()) == []         # nothing left for a process that ends with os._exit
 
 
 def test_the_folder_goes_when_the_process_exits_and_not_when_a_forked_child_does(fmu_paths, tmp_path):

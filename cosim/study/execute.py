@@ -114,7 +114,8 @@ def run_row(scenario_ref: str, row: Row, metrics: dict, fmu_dir: str | None, log
             # a row's log name is the study's own: a .partial left by an interrupted earlier attempt
             # of this row would otherwise block it (a log never replaces an existing file)
             Path(log_path + ".partial").unlink(missing_ok=True)
-        options = RunOptions(output=Path(log_path) if log_path else None, log=bool(log_path), observers=(recorder,))
+        options = RunOptions(output=Path(log_path) if log_path else None, log=bool(log_path), observers=(recorder,),
+                             keep_unpacked=True)
         summary = run_scenario(scenario, options)
         if summary.stop_signal is not None:
             # run_scenario took the signal (it stops its run between ticks): this row did not
