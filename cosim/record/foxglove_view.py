@@ -101,7 +101,7 @@ class FoxgloveView:
         self._transforms = fx.FrameTransformsBatch(self.plant, self._static)
         self._encoder = ImageEncoder(self.camera.width, self.camera.height) if self.image else None
         self._topics = self._register()
-        self._blocks: list[tuple[int, np.ndarray, np.ndarray]] = []   # a chunk's (instance, times, rows)
+        self._blocks: list[tuple[int, np.ndarray, list]] = []   # a chunk's (instance, times, raw rows)
         if log.live:
             self.on_values_block = None     # the log takes rows then, and so must the view
 
@@ -154,7 +154,7 @@ class FoxgloveView:
 
     def on_values_block(self, instance: int, t_ns: np.ndarray, values: np.ndarray) -> None:
         """`runtime.protocols.BlockObserver`: kept until the chunk's blocks are all in."""
-        self._blocks.append((instance, t_ns.copy(), values.copy()))
+        self._blocks.append((instance, t_ns.copy(), row_bytes(values)))     # the rows' bytes: a copy
 
     def on_blocks_end(self) -> None:
         """The topics of the chunk's completed ticks, staged in the log (`McapLog.stage`) at the
@@ -177,9 +177,8 @@ class FoxgloveView:
         self._tick = int(ticks[-1])
         # per role: its points up to the chunk's end (its last one before, then the chunk's), raw rows
         history = {role: (np.array([t], dtype=np.int64), [raw]) for role, (t, raw) in self._latest.items()}
-        for instance, t_ns, values in blocks:
+        for instance, t_ns, rows in blocks:
             role = self._role[instance]
-            rows = row_bytes(values)
             times, raws = history.get(role, (np.empty(0, dtype=np.int64), []))
             history[role] = (np.concatenate((times, t_ns)), raws + rows)
             if role == "target":

@@ -98,12 +98,12 @@ class ImageEncoder:
 
     def __init__(self, width: int, height: int):
         self.width, self.height = int(width), int(height)
-        self._background = _background(self.width, self.height)
+        (self._scanlines, self._row_segments, self._weights, self._sums,
+         self._ihdr) = _png_background(self.width, self.height)
+        self._background = self._scanlines[:, 1:]        # read-only, shared by every encoder of this size
         self._work = self._background.copy()             # the background plus this frame's marks
         self._cols = np.arange(self.width, dtype=np.float64)    # pixel indices, for the distances
         self._rows = np.arange(self.height, dtype=np.float64)
-        (self._scanlines, self._row_segments, self._weights, self._sums,
-         self._ihdr) = _png_background(self.width, self.height)
 
     def _patch(self, cx: float, cy: float, reach: float):
         """The pixel box (rows, cols) that a mark centred at (cx, cy) px of radius `reach` can touch,

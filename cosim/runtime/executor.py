@@ -254,9 +254,11 @@ class CompiledMaster(Master):
         instances below `limit` there. False if a stop request ended the run on the way."""
         messages = any(c.has_messages for c in self.components)
         # a value that is not finite comes row by row too: an observer refusing it (the log: NaN is not
-        # JSON) then ends the run at that point, as under the Python master
-        rowwise = messages or not all(np.isfinite(rows[:inst.n_rows]).all()
-                                      for rows, inst, seen in zip(bound.rows, bound.instances, self.observed) if seen)
+        # JSON) then ends the run at that point, as under the Python master (looked for only when some
+        # observer takes blocks: the others get rows anyway)
+        rowwise = messages or (any(self.block_watchers) and not all(
+            np.isfinite(rows[:inst.n_rows]).all() for rows, inst, seen in zip(bound.rows, bound.instances,
+                                                                              self.observed) if seen))
         if not rowwise and not any(self.row_watchers):
             self._give_blocks(bound, first, None, result)
             result.end_ns = self._time(reached - 1)   # as after the Python master's last tick of these
