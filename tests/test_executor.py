@@ -17,7 +17,6 @@ import random
 import signal
 from pathlib import Path
 
-import fmpy.fmi1
 import numpy as np
 import pytest
 from mcap.reader import make_reader
@@ -26,7 +25,7 @@ from cosim import cli
 from cosim.errors import BuildError, ConfigError
 from cosim.record import mcap_log
 from cosim.run import RunOptions, run_scenario
-from cosim.runtime import executor
+from cosim.runtime import executor, fmpy_binding
 from cosim.runtime.executor import CompiledMaster, make_master
 from cosim.runtime.master import Master
 from cosim.runtime.slave import FMUSlave
@@ -232,7 +231,8 @@ class FmiTap:
         self.calls, self.fail, self.messages = [], fail, list(messages)
         self.slaves: dict[str, FMUSlave] = {}
         self.count: dict[tuple[str, str], int] = {}
-        tap, load, initialize = self, fmpy.fmi1._FMU._loadFunctions, FMUSlave.initialize
+        # the bindings' slaves load their functions here (fmpy's own loader the first time)
+        tap, load, initialize = self, fmpy_binding._SignaturesOnce._loadFunctions, FMUSlave.initialize
 
         def loaded(fmu):
             load(fmu)
@@ -241,7 +241,7 @@ class FmiTap:
         def initialized(slave, start, stop):
             tap.slaves[slave.name] = slave
             return initialize(slave, start, stop)
-        monkeypatch.setattr(fmpy.fmi1._FMU, "_loadFunctions", loaded)
+        monkeypatch.setattr(fmpy_binding._SignaturesOnce, "_loadFunctions", loaded)
         monkeypatch.setattr(FMUSlave, "initialize", initialized)
 
     def _wrap(self, fmu):

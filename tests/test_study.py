@@ -108,6 +108,41 @@ def test_the_metrics_agree_with_the_runs_log(tmp_path):
     assert Path(row["log"]).parent == tmp_path / "out" / "logs"
 
 
+def test_the_recorder_keeps_the_same_series_from_rows_blocks_or_both(fmu_dir):
+    # the compiled executor gives blocks, the Python master rows, and a chunk with an FMU message
+    # comes row by row among blocks: each way must give the series the rows give
+    from cosim.run import RunOptions, run_scenario
+    from cosim.system.scenario import load_scenario
+    scenario = load_scenario("tracking-compensated", ["stop_time=0.3"], fmu_dir=fmu_dir)
+    series = {}
+    for engine in ("python", "compiled"):
+        recorder = {}
+
+        def observe(components, system, engine=engine):
+            recorder[engine] = execute.SignalRecorder(components, system)
+            return recorder[engine]
+        assert run_scenario(scenario, RunOptions(log=False, engine=engine, observers=(observe,))).outcome == "complete"
+        series[engine] = recorder[engine].series()
+    assert set(series["python"]) == {"e", "theta_hat", "alpha_hat", "q_dot", "X_hat"}
+    from types import SimpleNamespace
+    vc = SimpleNamespace(name="vc", logged_names=["alpha_hat", "e[1]", "e[2]", "e[3]", "theta_hat"])
+    roles = SimpleNamespace(visual_controller="vc", plant=None, compensator=None)
+    mixed = execute.SignalRecorder([vc], SimpleNamespace(roles=roles))
+    values = np.arange(50.0).reshape(10, 5)
+    expected = values[:, 1:4].copy()
+    t = np.arange(10, dtype=np.int64) * 1_000_000
+    mixed.on_values(0, int(t[0]), values[0])
+    mixed.on_values_block(0, t[1:4], values[1:4])
+    for k in range(4, 6):
+        mixed.on_values(0, int(t[k]), values[k])
+    mixed.on_values_block(0, t[6:], values[6:])
+    values[:], t[:] = -1.0, 0   # the executor reuses its buffers: the recorder must have copied
+    got_t, got_e = mixed.series()["e"]
+    assert np.array_equal(got_t, np.arange(10) / 1000) and np.array_equal(got_e, expected)
+    for name, (times, v) in series["python"].items():
+        assert np.array_equal(series["compiled"][name][0], times) and np.array_equal(series["compiled"][name][1], v), name
+
+
 def test_sampled_designs_and_replicates_give_distinct_seeds_in_range(tmp_path):
     text = """
 scenario = "positioning-kinematic"
@@ -262,11 +297,18 @@ def test_a_signal_that_reaches_a_run_in_process_stops_the_study_without_a_half_r
             super().__init__(*args, **kwargs)
             calls["rows"] += 1
 
-        def on_values(self, instance, t_ns, values):
-            super().on_values(instance, t_ns, values)
+        def _maybe_signal(self, t_ns):
             if calls["rows"] == 3 and t_ns > 50_000_000 and not calls["sent"]:
                 calls["sent"] = True
                 os.kill(os.getpid(), signal.SIGTERM)
+
+        def on_values(self, instance, t_ns, values):
+            super().on_values(instance, t_ns, values)
+            self._maybe_signal(t_ns)
+
+        def on_values_block(self, instance, t_ns, values):   # under the compiled executor
+            super().on_values_block(instance, t_ns, values)
+            self._maybe_signal(t_ns[-1])
 
     monkeypatch.setattr(execute, "SignalRecorder", SignalMidRun)
     result = run_study(write(tmp_path, SLOWER), StudyOptions(out=tmp_path / "out", in_process=True))

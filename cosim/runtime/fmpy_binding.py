@@ -15,10 +15,44 @@ from fmpy import fmi2, fmi3
 from fmpy.fmi1 import FMICallException as FmiCallFailed
 from fmpy.model_description import ModelDescription
 
-__all__ = ["Binding", "Fmi2", "Fmi3", "BINDINGS", "STATUS_NAMES", "FmiCallFailed"]
+__all__ = ["Binding", "Fmi2", "Fmi3", "BINDINGS", "STATUS_NAMES", "FmiCallFailed", "FMU2SlaveOnce",
+           "FMU3SlaveOnce"]
 
 STATUS_NAMES = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
 """FMI status names by value, numbered alike in FMI 2.0 and 3.0."""
+
+_SIGNATURES: dict[type, list[tuple]] = {}
+"""Per slave class: (FMI function name, argnames, argtypes, restype) of every function fmpy loads."""
+
+
+class _SignaturesOnce:
+    """fmpy's slave, with the C signatures of its FMI functions worked out once per process.
+
+    fmpy's `_loadFunctions` reads them from its methods' annotations (`inspect.signature` of some
+    60 methods) at every instance: 1.3 ms, a tenth of a short study row. They depend on the class
+    only, so the first instance of a class lets fmpy do it and keeps the result, and later ones
+    give each function of their own library the same argnames, argtypes and restype."""
+
+    def _loadFunctions(self) -> None:
+        table = _SIGNATURES.get(type(self))
+        if table is None:
+            super()._loadFunctions()
+            _SIGNATURES[type(self)] = [(name, f.argnames, f.argtypes, f.restype)
+                                       for name, f in self._functions.items()]
+            return
+        for name, argnames, argtypes, restype in table:
+            c_fun = getattr(self.dll, name)
+            c_fun.argnames, c_fun.argtypes, c_fun.restype = argnames, argtypes, restype
+            self._functions[name] = c_fun
+
+
+# fmpy picks the FMI version's name prefix from the class name: these must start with FMU2 / FMU3
+class FMU2SlaveOnce(_SignaturesOnce, fmi2.FMU2Slave):
+    """`fmpy.fmi2.FMU2Slave`, its function signatures worked out once per process."""
+
+
+class FMU3SlaveOnce(_SignaturesOnce, fmi3.FMU3Slave):
+    """`fmpy.fmi3.FMU3Slave`, its function signatures worked out once per process."""
 
 
 class Binding:
@@ -54,7 +88,7 @@ class Fmi2(Binding):
     value_ctypes = {"Real": c_double, "Integer": c_int, "Boolean": c_int}
 
     def __init__(self, md: ModelDescription, unzip_dir: str, name: str):
-        self.fmu = fmi2.FMU2Slave(guid=md.guid, unzipDirectory=unzip_dir,
+        self.fmu = FMU2SlaveOnce(guid=md.guid, unzipDirectory=unzip_dir,
                                   modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
         f = self.fmu._functions
         self.set_real = f["fmi2SetReal"]
@@ -97,7 +131,7 @@ class Fmi3(Binding):
     value_ctypes = {"Real": c_double, "Integer": c_int, "Boolean": c_bool}
 
     def __init__(self, md: ModelDescription, unzip_dir: str, name: str):
-        self.fmu = fmi3.FMU3Slave(guid=md.guid, unzipDirectory=unzip_dir,
+        self.fmu = FMU3SlaveOnce(guid=md.guid, unzipDirectory=unzip_dir,
                                   modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
         f = self.fmu._functions
         set_float64 = f["fmi3SetFloat64"]

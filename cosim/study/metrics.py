@@ -49,14 +49,25 @@ class SignalRecorder:
                     names = list(c.logged_names)
                     self.index[i] = {s: np.array([names.index(n) for n in ns]) for s, ns in series.items()}
                     self.instances.add(i)
-        self.times: dict[str, list[int]] = {}
-        self.values: dict[str, list[np.ndarray]] = {}
+        # per series: blocks of (times, values), and the rows given one by one since the last block
+        self.blocks: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+        self.rows: dict[str, list[tuple[int, np.ndarray]]] = {}
         self.result = None
 
     def on_values(self, instance, t_ns, values):
         for s, idx in self.index[instance].items():
-            self.times.setdefault(s, []).append(t_ns)
-            self.values.setdefault(s, []).append(values[idx].copy())
+            self.rows.setdefault(s, []).append((t_ns, values[idx]))   # fancy indexing copies
+
+    def on_values_block(self, instance, t_ns, values):
+        for s, idx in self.index[instance].items():
+            self._rows_to_block(s)
+            self.blocks.setdefault(s, []).append((t_ns.copy(), values[:, idx]))
+
+    def _rows_to_block(self, s):
+        rows = self.rows.pop(s, None)
+        if rows:
+            self.blocks.setdefault(s, []).append((np.array([t for t, _ in rows], dtype=np.int64),
+                                                  np.array([v for _, v in rows], dtype=float)))
 
     def on_status(self, t_ns, level, message):
         pass
@@ -66,8 +77,11 @@ class SignalRecorder:
 
     def series(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """{name: (times in s, values (n, k))}."""
-        return {s: (np.array(self.times[s], dtype=float) / NS_PER_S, np.array(self.values[s], dtype=float))
-                for s in self.times}
+        for s in list(self.rows):
+            self._rows_to_block(s)
+        return {s: (np.concatenate([t for t, _ in b]).astype(float) / NS_PER_S,
+                    np.concatenate([v for _, v in b]).astype(float))
+                for s, b in self.blocks.items()}
 
 
 def series_from_log(log) -> dict[str, tuple[np.ndarray, np.ndarray]]:
