@@ -9,6 +9,7 @@ overrides it table by table. `--set KEY=VALUE` values are TOML, so
 from __future__ import annotations
 
 import copy
+import functools
 from pathlib import Path
 from typing import Callable
 
@@ -72,11 +73,19 @@ def merge(base: dict, over: dict) -> dict:
     return out
 
 
+@functools.lru_cache(maxsize=64)
+def _parsed(text: str) -> tuple[dict, str | None]:
+    """The TOML of `text` and the first key nested too deeply in it (`_too_deep`), worked out once per
+    process (a study reads its scenario for every row). Not to be changed: `_read` copies it."""
+    data = tomllib.loads(text)
+    return data, _too_deep(data)
+
+
 def _read(path: Path, resolve: Resolver, chain: tuple = ()) -> dict:
     if path in chain:
         raise ScenarioError(path, "extends", "extends itself through " + " -> ".join(p.name for p in chain))
     try:
-        data = tomllib.loads(path.read_text())
+        data, deep = _parsed(path.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(path, "toml", str(exc)) from exc
     except RecursionError:   # the parser recurses once per level of nested arrays and inline tables
@@ -85,9 +94,9 @@ def _read(path: Path, resolve: Resolver, chain: tuple = ()) -> dict:
         raise ScenarioError(path, "file", exc.strerror or str(exc)) from exc
     except UnicodeDecodeError as exc:
         raise ScenarioError(path, "file", f"not UTF-8 text (byte {exc.start}: {exc.reason})") from None
-    deep = _too_deep(data)
     if deep is not None:
         raise ScenarioError(path, shorten(deep), f"nested more than {MAX_DEPTH} levels deep")
+    data = copy.deepcopy(data)
     if "extends" in data:
         if not isinstance(data["extends"], str):
             raise ScenarioError(path, "extends", "must be a scenario name or file")

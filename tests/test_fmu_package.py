@@ -325,3 +325,23 @@ def test_a_process_checks_a_component_again_only_when_a_file_it_builds_from_or_i
     assert build.build_component(component, out, force=True).rebuilt and len(checks) == 4
     monkeypatch.setenv("CC", "cc -O1")
     assert build.build_component(component, out).rebuilt and len(checks) == 5            # compiler setting
+
+
+def test_a_process_checks_the_tick_executor_again_only_when_its_source_or_library_changes(tmp_path, monkeypatch):
+    source = tmp_path / "tick_executor.c"
+    shutil.copy(build.EXECUTOR_SOURCE, source)
+    monkeypatch.setattr(build, "EXECUTOR_SOURCE", source)
+    out = tmp_path / "fmus"
+    first = build.build_executor(out)
+    assert first.rebuilt and first.path == out / "lib" / "tick_executor.so"
+    checks = []
+    check = build._build_executor
+    monkeypatch.setattr(build, "_build_executor", lambda *a: checks.append(a[0]) or check(*a))
+    assert not build.build_executor(out).rebuilt and checks == []                        # remembered
+    os.utime(source, ns=(1, 1))
+    assert not build.build_executor(out).rebuilt and len(checks) == 1                    # touched only
+    source.write_text(source.read_text() + "\n/* edited */\n")
+    assert build.build_executor(out).rebuilt and len(checks) == 2                        # new content
+    first.path.unlink()
+    assert build.build_executor(out).rebuilt and len(checks) == 3                        # library gone
+    assert not build.build_executor(out).rebuilt and len(checks) == 3

@@ -88,6 +88,19 @@ def test_overrides_reach_the_system(fmu_dir):
     assert s.parameters["visual_controller"]["theta_hat0"] == pytest.approx(0.2617993877991494)
 
 
+def test_loads_in_one_process_see_an_edited_file_and_not_each_others_overrides(fmu_dir, tmp_path):
+    # the parsed TOML is kept per process (cosim/config.py): by the text, and handed out as copies
+    path = tmp_path / "mine.toml"
+    path.write_text('extends = "positioning-kinematic"\nstop_time = 0.5\n')
+    first = load_scenario(path, ["camera.delay_frames=3"], fmu_dir=fmu_dir)
+    again = load_scenario(path, fmu_dir=fmu_dir)
+    assert first.system.instance("camera").parameters["delay_frames"] == 3
+    assert again.system.instance("camera").parameters.get("delay_frames", 0) != 3
+    path.write_text('extends = "positioning-kinematic"\nstop_time = 0.25\n')
+    assert again.system.stop_ns == 500_000_000
+    assert load_scenario(path, fmu_dir=fmu_dir).system.stop_ns == 250_000_000
+
+
 def test_tool_start_is_inverse_kinematics(fmu_dir):
     import numpy as np
     import oracle

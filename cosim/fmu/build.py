@@ -148,10 +148,10 @@ def write_zip(path: Path, entries: dict[str, bytes]) -> None:
         raise
 
 
-# Per process: each component found up to date (or built), with the fingerprint of its inputs and
-# outputs then. The check itself generates the sources and hashes them, about 2 ms a component,
-# and a study loads its scenario for every row: before this, a 0.3 s row spent a third of its
-# time checking the five FMUs.
+# Per process: each component (and the tick executor) found up to date or built, with the
+# fingerprint of its inputs and outputs then. The check itself generates the sources and hashes
+# them, about 2 ms a component, and a study loads its scenario for every row: before this, a 0.3 s
+# row spent a third of its time checking the five FMUs.
 _CHECKED: dict[tuple, tuple[tuple, tuple, BuiltFMU]] = {}
 
 
@@ -170,8 +170,13 @@ def _stats(paths) -> tuple:
 def _inputs(folder: Path, fmi_version: int) -> tuple:
     """What goes into a component's build, as one stat a file: its folder's files, the shared FMI
     layer, the headers; and the compiler setting and the package version."""
-    files = [*sorted(folder.iterdir()), *(FRAMEWORK_DIR / n for n in FRAMEWORK_SOURCES[fmi_version]),
-             *sorted(FMI_HEADER_DIRS[fmi_version].glob(f"fmi{fmi_version}*.h"))]
+    return _fingerprint([*sorted(folder.iterdir()), *(FRAMEWORK_DIR / n for n in FRAMEWORK_SOURCES[fmi_version]),
+                         *sorted(FMI_HEADER_DIRS[fmi_version].glob(f"fmi{fmi_version}*.h"))])
+
+
+def _fingerprint(files) -> tuple:
+    """The stats of the files a build reads, the compiler setting and the package version; () if a
+    file is gone."""
     stats = _stats(files)
     return (os.environ.get("CC", "cc"), __version__, stats) if stats else ()
 
@@ -194,13 +199,18 @@ def build_component(folder: str | Path, fmu_dir: Path | None = None, force: bool
     if not folder.is_absolute():
         folder = COMPONENTS_DIR / folder
     fmu_dir = version_dir(fmu_dir, fmi_version)
-    memo = (str(folder), str(fmu_dir), fmi_version)
-    inputs = _inputs(folder, fmi_version)
+    return _checked_once((str(folder), str(fmu_dir), fmi_version), _inputs(folder, fmi_version), force,
+                         lambda: _build_component(folder, fmu_dir, force, fmi_version))
+
+
+def _checked_once(memo: tuple, inputs: tuple, force: bool, build) -> BuiltFMU:
+    """`build()` (which checks, and builds if needed), unless this process already found `memo` up to
+    date with the same `inputs` and the same stats of what it built."""
     if not force and memo in _CHECKED:
         was_in, was_out, built = _CHECKED[memo]
         if inputs and inputs == was_in and was_out and _outputs(built) == was_out:
             return BuiltFMU(built.name, built.path, rebuilt=False)
-    built = _build_component(folder, fmu_dir, force, fmi_version)
+    built = build()
     _CHECKED[memo] = (inputs, _outputs(built), built)   # inputs as they were before the check
     return built
 
@@ -255,13 +265,18 @@ def build_executor(fmu_dir: Path | None = None, force: bool = False) -> BuiltFMU
     It calls FMI 2.0 and FMI 3.0 functions, so it compiles against both versions' headers. The
     library is written through a temporary name: a process that has the old one loaded keeps it."""
     out = Path(fmu_dir or default_fmu_dir()) / "lib"
+    headers = [FMI_HEADER_DIRS[3], FMI_HEADER_DIRS[2]]    # the standard's FMI 3.0 headers before fmpy's copy
+    header_files = [h for d in headers for h in sorted(d.glob("fmi*.h"))]
+    return _checked_once((str(out),), _fingerprint([EXECUTOR_SOURCE, *header_files]), force,
+                         lambda: _build_executor(out, headers, header_files, force))
+
+
+def _build_executor(out: Path, headers: list[Path], header_files: list[Path], force: bool) -> BuiltFMU:
     out.mkdir(parents=True, exist_ok=True)
     cc = _compiler()
-    headers = [FMI_HEADER_DIRS[3], FMI_HEADER_DIRS[2]]    # the standard's FMI 3.0 headers before fmpy's copy
-    key = _build_key(cc, ([EXECUTOR_SOURCE.read_bytes()],
-                          [h.read_bytes() for d in headers for h in sorted(d.glob("fmi*.h"))]))
+    key = _build_key(cc, ([EXECUTOR_SOURCE.read_bytes()], [h.read_bytes() for h in header_files]))
     target = out / "tick_executor.so"
-    stamp = out / ".tick_executor.build-hash"
+    stamp = _stamp(out, "tick_executor")
     if not force and _up_to_date(target, stamp, key):
         return BuiltFMU("tick_executor", target, rebuilt=False)
     tmp = out / f".tick_executor.{os.getpid()}.so"
