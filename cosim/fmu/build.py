@@ -29,6 +29,7 @@ import fmpy
 from .. import __version__
 from ..errors import BuildError
 from . import codegen
+from .file_version import file_version
 from .spec import COMPONENT_FOLDERS, COMPONENTS_DIR, IN_CHECKOUT, ComponentSpec, load_component
 
 __all__ = ["BuildError", "BuiltFMU", "build_component", "build_all", "build_executor", "default_fmu_dir", "fmu_file",
@@ -157,14 +158,10 @@ _CHECKED: dict[tuple, tuple[tuple, tuple, BuiltFMU]] = {}
 
 def _stats(paths) -> tuple:
     """(path, mtime, size, inode) of each file; () if one is gone (never a fingerprint that passed)."""
-    out = []
-    for path in paths:
-        try:
-            st = path.stat()
-        except OSError:
-            return ()
-        out.append((str(path), st.st_mtime_ns, st.st_size, st.st_ino))
-    return tuple(out)
+    try:
+        return tuple(map(file_version, paths))
+    except OSError:
+        return ()
 
 
 def _inputs(folder: Path, fmi_version: int) -> tuple:

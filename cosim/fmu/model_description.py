@@ -10,12 +10,13 @@ the list and is ignored by everything that filters on causality.
 
 from __future__ import annotations
 
-import os
 import pickle
 from pathlib import Path
 
 import fmpy
 from fmpy.model_description import ModelDescription
+
+from .file_version import file_version
 
 __all__ = ["read", "has_feedthrough", "start_value", "FMI3_TO_FMI2_TYPES", "SUPPORTED_VERSIONS"]
 
@@ -36,8 +37,7 @@ def read(path: str | Path) -> ModelDescription:
 
     Raises ValueError for an FMI version other than 2.0 or 3.0, or an FMI 3.0 type this
     package cannot exchange (e.g. Float32, String)."""
-    st = os.stat(path)
-    key = (str(Path(path).resolve()), st.st_mtime_ns, st.st_size, st.st_ino)
+    key = file_version(Path(path).resolve())
     if key in _READ:
         return pickle.loads(_READ[key])
     md = _parse(path)

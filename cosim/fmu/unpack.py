@@ -21,6 +21,8 @@ from pathlib import Path
 
 from fmpy import extract
 
+from .file_version import file_version
+
 __all__ = ["unpacked"]
 
 _LOCK = threading.Lock()
@@ -46,8 +48,7 @@ def unpacked(fmu: str | Path) -> str:
     """The folder holding the FMU at `fmu` unpacked (fmpy's `extract`): made by the first call in
     this process for this version of the file, then the same folder."""
     fmu = Path(fmu).resolve()
-    st = fmu.stat()
-    key = (os.getpid(), str(fmu), st.st_mtime_ns, st.st_size, st.st_ino)
+    key = (os.getpid(), *file_version(fmu))
     with _LOCK:
         folder = _UNPACKED.get(key)
         if folder is None or not (folder / "modelDescription.xml").is_file():
