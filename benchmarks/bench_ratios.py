@@ -7,6 +7,10 @@ Ratios hold on a noisy machine, absolute times do not: every pair is run interle
 --repeat times) in this one process (or its children); the table shows the median of the
 per-repetition ratios and the median times.
 
+Every tracking-compensated run is the whole scenario (4 pi s, 12,567 ticks) unless --stop says
+otherwise: the issue states target 1 for it, and a shorter run would count the log's set-up and
+finish (the /scene, the summary) as a larger share of each tick.
+
   numpy    tracking-compensated, full default log (Foxglove topics and the 50 fps image)
            against benchmarks/numpy_yardstick.py, the same sampled system as one NumPy loop
            (tests/test_yardstick.py checks they agree). Target: NumPy / co-simulation >= 50.
@@ -21,6 +25,9 @@ per-repetition ratios and the median times.
            zstd settings and (b) turning the instance channels' numbers into JSON text in one
            orjson call per channel (no per-message work at all), each against the run without
            log; the best "log / no log" and "NumPy / cosim" those two floors leave (reported).
+           And what a binary encoding could reach at best: zstd of the instance channels'
+           numbers as raw float64 (8 bytes a value, nothing else), against the run without log;
+           the same with lz4, MCAP's other compression.
   tools    `scara-cosim validate` and `plot` of the 60 s positioning-dynamic log, each in a child
            process: wall time and peak memory (ru_maxrss of that child). Targets <= 3 s, <= 150 MB.
            The CPU time of the child (user + system, all its threads) is reported beside the wall
@@ -224,6 +231,7 @@ def _instance_blocks(path: Path, instances) -> list[np.ndarray]:
 
 
 def bench_floor(args, table, tmp):
+    import lz4.frame
     import orjson
     from cosim.record.mcap_writer import chunk_compressor
     y = _yardstick()
@@ -246,11 +254,23 @@ def bench_floor(args, table, tmp):
         for block in blocks:
             orjson.dumps(block, option=orjson.OPT_SERIALIZE_NUMPY)
         return time.perf_counter() - start
-    t = {"nolog": [], "compress": [], "digits": [], "numpy": []}
+
+    # the instance channels' numbers as 8 bytes each (what protobuf's packed doubles or CDR would
+    # carry), in pieces of 1000 messages a channel, compressed as the chunks are
+    pieces = [block[k:k + 1000].tobytes() for block in blocks for k in range(0, len(block), 1000)]
+
+    def binary(compress):
+        start = time.perf_counter()
+        for piece in pieces:
+            compress(piece)
+        return time.perf_counter() - start
+    t = {"nolog": [], "compress": [], "digits": [], "binary": [], "lz4": [], "numpy": []}
     for k in range(args.repeat):
         t["nolog"].append(run_scenario(scenario, RunOptions(log=False)).wall_time_s)
         t["compress"].append(compress())
         t["digits"].append(digits())
+        t["binary"].append(binary(compressor.compress))
+        t["lz4"].append(binary(lz4.frame.compress))     # MCAP's other chunk compression
         t["numpy"].append(y.run(scenario).wall_s)
         print("  floor rep %d: " % k + ", ".join(f"{a} {v[-1]:.3f} s" for a, v in t.items()), flush=True)
     megabytes = sum(map(len, chunks)) / 1e6
@@ -269,6 +289,15 @@ def bench_floor(args, table, tmp):
     best_numpy = [m / (n + c + d) for m, n, c, d in zip(t["numpy"], t["nolog"], t["compress"], t["digits"])]
     table.add("floor: best NumPy / cosim", f"{_median(best_numpy):.1f}x", "(>= 50x)", None,
               "the NumPy yardstick over (no log + the two floors)")
+    r = [(n + b) / n for n, b in zip(t["nolog"], t["binary"])]
+    table.add("floor: binary instance channels / no log", f"{_median(r):.2f}x", "(<= 1.5x)", None,
+              f"no log + zstd of their {8 * values / 1e6:.0f} MB of float64 alone "
+              f"({1e3 * _median(t['binary']):.0f} ms): no Foxglove topic, no image, no record")
+    r = [(n + b) / n for n, b in zip(t["nolog"], t["lz4"])]
+    table.add("floor: the same with lz4 / no log", f"{_median(r):.2f}x", "(<= 1.5x)", None,
+              f"lz4 instead of zstd: {1e3 * _median(t['lz4']):.0f} ms, "
+              f"{sum(len(lz4.frame.compress(p)) for p in pieces) / 1e6:.1f} MB against zstd's "
+              f"{sum(len(compressor.compress(p)) for p in pieces) / 1e6:.1f} MB")
 
 
 # ---------------------------------------------------------------- 4. validate and plot
@@ -386,7 +415,8 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--only", default=",".join(SECTIONS), help="comma-separated subset of " + ", ".join(SECTIONS))
     p.add_argument("--repeat", type=int, default=3, help="interleaved repetitions (medians)")
-    p.add_argument("--stop", type=float, default=2.0, help="simulated s of the tracking-compensated runs")
+    p.add_argument("--stop", type=float, default=None,
+                   help="simulated s of the tracking-compensated runs (default: the scenario's 4 pi s, 12,567 ticks)")
     p.add_argument("--engine-stop", type=float, default=3.0, help="simulated s of the engine comparison")
     p.add_argument("--tools-stop", type=float, default=60.0, help="simulated s of the log validate/plot read")
     p.add_argument("--tools-log", help="an existing positioning-dynamic log for the tools section (not written anew)")
@@ -394,6 +424,8 @@ def main() -> None:
     args = p.parse_args()
     if args.quick:
         args.repeat, args.stop, args.engine_stop, args.tools_stop = 1, 0.2, 0.3, 2.0
+    if args.stop is None:
+        args.stop = load_scenario("tracking-compensated").system.stop_ns / 1e9
     only = [s.strip() for s in args.only.split(",") if s.strip()]
     unknown = set(only) - set(SECTIONS)
     if unknown:

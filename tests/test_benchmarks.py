@@ -11,7 +11,8 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 ROWS = ["NumPy / cosim (full log)", "master (no log) / ecos", "default log / no log",
         "floor: zstd of the log / no log", "floor: JSON digits / no log", "floor: best log / no log",
-        "floor: best NumPy / cosim", "validate 2 s log: peak RSS", "plot 2 s log: time", "start-up to first tick"]
+        "floor: best NumPy / cosim", "floor: binary instance channels / no log", "floor: the same with lz4 / no log",
+        "validate 2 s log: peak RSS", "plot 2 s log: time", "start-up to first tick"]
 
 
 @pytest.mark.slow
