@@ -234,21 +234,35 @@ class FoxgloveView:
         latest = self._latest.get(role)
         return latest is not None and latest[0] == t_ns
 
+    def _topics_due(self, since, due) -> dict:
+        """When each topic is written, the one rule for both ways of writing: per topic (in the
+        order they are written at a tick; the annotations go with the image), whether it is due at
+        ticks `since` ns after the start, given `due(role)`: whether that role has a new point there.
+        `since` and what `due` gives are both numbers (`_emit`, one tick) or both arrays (`_stage`)."""
+        out = {"/tf": due("plant") & (since % self.tf_step == 0)}
+        if self.camera is not None:
+            out["/camera/calibration"] = since % self.scene_step == 0
+        if self.image:
+            out["/camera/image"] = due("camera") & (since % self.image_step == 0)
+        if self.roles.visual_controller:
+            out["/cosim/image_error"] = due("visual_controller")
+        return out
+
     def _emit(self, t_ns: int) -> None:
         """Write (or queue) every topic due at the completed tick `t_ns`."""
         since = t_ns - self._start
         latest = self._latest
-        if self._due("plant", t_ns) and since % self.tf_step == 0:
+        due = self._topics_due(since, lambda role: self._due(role, t_ns))
+        if due["/tf"]:
             target = latest.get("target")
             self.log.write(self._topics["/tf"], t_ns, (latest["plant"][1], target[1] if target else None))
-        if since % self.scene_step == 0:
-            if self.camera is not None:
-                self._write("/camera/calibration", t_ns, dumps(fx.camera_calibration(t_ns, self.camera)))
-            if self.log.live:
-                self.log.preview(self._topics["/scene"], t_ns, self._scenes([t_ns], self._desired_path())[0])
-        if self.image and self._due("camera", t_ns) and since % self.image_step == 0:
+        if due.get("/camera/calibration"):
+            self._write("/camera/calibration", t_ns, dumps(fx.camera_calibration(t_ns, self.camera)))
+        if self.log.live and since % self.scene_step == 0:   # a live view only (`_stage` never is)
+            self.log.preview(self._topics["/scene"], t_ns, self._scenes([t_ns], self._desired_path())[0])
+        if due.get("/camera/image"):
             self._write_camera(t_ns)
-        if self.roles.visual_controller and self._due("visual_controller", t_ns):
+        if due.get("/cosim/image_error"):
             self.log.write(self._topics["/cosim/image_error"], t_ns, latest["visual_controller"][1])
 
     def _stage(self, done: np.ndarray, at_ns: np.ndarray, at_instance: np.ndarray, history: dict) -> None:
@@ -272,25 +286,24 @@ class FoxgloveView:
             return [rows[j] if j >= 0 else None for j in k.tolist()]
 
         # ranks: the order in which `_emit` writes the topics
-        plant_k, plant_due = found.get("plant", none)
-        which = plant_due & (since % self.tf_step == 0)
-        targets = raws("target", found.get("target", none)[0][which])
-        stage("/tf", 0, which, list(zip(raws("plant", plant_k[which]), targets)))
-        if self.camera is not None:
-            which = since % self.scene_step == 0
+        due = self._topics_due(since, lambda role: found.get(role, none)[1])
+        which = due["/tf"]
+        stage("/tf", 0, which, list(zip(raws("plant", found.get("plant", none)[0][which]),
+                                        raws("target", found.get("target", none)[0][which]))))
+        if "/camera/calibration" in due:
+            which = due["/camera/calibration"]
             stage("/camera/calibration", 1, which,
                   [dumps(fx.camera_calibration(t, self.camera)) for t in done[which].tolist()])
-        if self.image:
-            camera_k, camera_due = found.get("camera", none)
-            which = camera_due & (since % self.image_step == 0)
+        if "/camera/image" in due:
+            which = due["/camera/image"]
             frames = [self._camera_messages(t, camera, target) for t, camera, target in
-                      zip(done[which].tolist(), raws("camera", camera_k[which]),
+                      zip(done[which].tolist(), raws("camera", found.get("camera", none)[0][which]),
                           raws("target_camera", found.get("target_camera", none)[0][which]))]
             stage("/camera/image", 2, which, [image for image, _ in frames])
             stage("/camera/annotations", 3, which, [notes for _, notes in frames])
-        if self.roles.visual_controller:
-            error_k, error_due = found.get("visual_controller", none)
-            stage("/cosim/image_error", 4, error_due, raws("visual_controller", error_k[error_due]))
+        if "/cosim/image_error" in due:
+            which = due["/cosim/image_error"]
+            stage("/cosim/image_error", 4, which, raws("visual_controller", found.get("visual_controller", none)[0][which]))
 
     def _encode_tf(self, times_ns: list[int], items: list[tuple[bytes, bytes | None]]) -> list[bytes]:
         """/tf payloads from queued (plant values, target values or None)."""
