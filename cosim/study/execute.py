@@ -94,14 +94,21 @@ def check_study(study: Study, fmu_dir: Path | None = None) -> list[Row]:
     return rows
 
 
+def error_row(row: Row, error: str | None, log_path: str | None = None, worker_pid: int | None = None) -> dict:
+    """The table row of a run of `row` that gave no result (yet): outcome "error", no metrics."""
+    out = {"index": row.index, "key": row.key, "seed": row.seed, "overrides": list(row.overrides),
+           "outcome": "error", "error": error, "sim_time_s": math.nan, "wall_time_s": math.nan,
+           "log": log_path, "worker_pid": worker_pid}
+    out.update({f"factor:{k}": v for k, v in row.values.items()})
+    out.update({c: math.nan for c in METRIC_COLUMNS})
+    out["diverged"] = error is not None
+    return out
+
+
 def run_row(scenario_ref: str, row: Row, metrics: dict, fmu_dir: str | None, log_path: str | None) -> dict:
     """One run of the study, as a table row; never raises for a run that failed (the row says why)."""
     start = time.perf_counter()
-    out = {"index": row.index, "key": row.key, "seed": row.seed, "overrides": list(row.overrides),
-           "outcome": "error", "error": None, "sim_time_s": math.nan, "wall_time_s": math.nan,
-           "log": log_path, "worker_pid": os.getpid()}
-    out.update({f"factor:{k}": v for k, v in row.values.items()})
-    out.update({c: math.nan for c in METRIC_COLUMNS})
+    out = error_row(row, None, log_path, os.getpid())
     try:
         scenario = prepare_scenario(scenario_ref, row.overrides, fmu_dir=Path(fmu_dir) if fmu_dir else None)
         recorders = []
@@ -239,10 +246,7 @@ def _each_on_dask(client, study, todo, options, fmu_dir):
                 if attempt < RESUBMITS:
                     pending.add(submit(row, log, attempt + 1))
                     continue
-                record = {"index": row.index, "key": row.key, "seed": row.seed, "overrides": list(row.overrides),
-                          "outcome": "error", "error": f"{type(exc).__name__}: {exc}", "diverged": True}
-                record.update({f"factor:{k}": v for k, v in row.values.items()})
-                yield record
+                yield error_row(row, f"{type(exc).__name__}: {exc}")
     finally:
         for f in placed:
             f.cancel()
