@@ -29,7 +29,7 @@ finish (the /scene, the summary) as a larger share of each tick.
            numbers as raw float64 (8 bytes a value, nothing else), against the run without log;
            the same with lz4, MCAP's other compression.
   tools    `scara-cosim validate` and `plot` of the 60 s positioning-dynamic log, each in a child
-           process: wall time and peak memory (ru_maxrss of that child). Targets <= 3 s, <= 150 MB.
+           process: wall time and peak memory (VmHWM of that child). Targets <= 3 s, <= 150 MB.
            The CPU time of the child (user + system, all its threads) is reported beside the wall
            time: on a shared machine it is the steadier number. --tools-log reuses a log.
   startup  `scara-cosim run positioning-kinematic --no-log` in a child: time from before its
@@ -301,19 +301,40 @@ def bench_floor(args, table, tmp):
 
 
 # ---------------------------------------------------------------- 4. validate and plot
+# Runs `python -m MODULE ARGS...` and, as it exits, writes its peak resident memory (VmHWM, kB) to
+# the file named first. Not the child's ru_maxrss: Linux carries the high-water mark of the memory a
+# process had before exec into it, so a child of this (by then large) process would report this
+# process's size whenever its own is smaller (219 MB for validate after the numpy section, 126 alone).
+_PEAK = ("import atexit, re, runpy, sys\n"
+         "out = sys.argv.pop(1)\n"
+         "def peak():\n"
+         "    with open('/proc/self/status') as f, open(out, 'w') as o:\n"
+         "        o.write(re.search(r'VmHWM:\\s*(\\d+)', f.read()).group(1))\n"
+         "atexit.register(peak)\n"
+         "module = sys.argv.pop(2)\n"
+         "sys.argv.pop(1)\n"
+         "runpy.run_module(module, run_name='__main__', alter_sys=True)\n")
+
+
 def _child(cmd) -> tuple[float, float, int, float]:
-    """Run cmd; (wall s, peak RSS MB of that child alone, exit code, CPU s of the child)."""
+    """Run cmd (``[python, "-m", module, *args]``); (wall s, peak RSS MB of that child alone, exit code,
+    CPU s of the child)."""
+    assert cmd[1] == "-m", cmd
+    fd, peak_file = tempfile.mkstemp(prefix="peak-")
+    os.close(fd)
     start = time.perf_counter()
-    p = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    p = subprocess.Popen([cmd[0], "-c", _PEAK, peak_file, *cmd[1:]], env=_env(), stdout=subprocess.DEVNULL,
+                         stderr=subprocess.PIPE)
     _, status, usage = os.wait4(p.pid, 0)
     wall = time.perf_counter() - start
     p.returncode = os.waitstatus_to_exitcode(status)
     err = p.stderr.read().decode(errors="replace")
     p.stderr.close()
-    if p.returncode not in (0, 1):   # validate exits 1 when a rule fails: still a measured run
+    peak_kb = Path(peak_file).read_text()
+    os.unlink(peak_file)
+    if p.returncode not in (0, 1) or not peak_kb:   # validate exits 1 when a rule fails: still a measured run
         raise RuntimeError(f"{cmd} exited {p.returncode}: {err[-2000:]}")
-    # ru_maxrss in KiB on Linux
-    return wall, usage.ru_maxrss / 1024.0, p.returncode, usage.ru_utime + usage.ru_stime
+    return wall, int(peak_kb) / 1024.0, p.returncode, usage.ru_utime + usage.ru_stime
 
 
 def bench_tools(args, table, tmp):
@@ -343,7 +364,7 @@ def bench_tools(args, table, tmp):
         table.add(f"{name} {stop:g} s log: time", f"{wall:.2f} s", "<= 3 s", wall <= 3.0,
                   f"positioning-dynamic, {log.stat().st_size / 1e6:.0f} MB log; CPU {cpu:.2f} s (user + system)")
         table.add(f"{name} {stop:g} s log: peak RSS", f"{mem:.0f} MB", "<= 150 MB", mem <= 150.0,
-                  "ru_maxrss of the child (largest of the repetitions)")
+                  "VmHWM of the child (largest of the repetitions)")
 
 
 # ---------------------------------------------------------------- 5. start-up
