@@ -62,8 +62,9 @@ def test_a_grid_study_has_one_row_per_combination_with_its_factors_and_metrics(i
 
 
 @pytest.mark.slow
-def test_a_dask_cluster_of_two_workers_gives_the_in_process_table(in_process_table, tmp_path):
-    result = run_study(write(tmp_path, SMALL), StudyOptions(out=tmp_path / "out", workers=2))
+@pytest.mark.parametrize("batch", [None, 4])
+def test_a_dask_cluster_of_two_workers_gives_the_in_process_table(in_process_table, tmp_path, batch):
+    result = run_study(write(tmp_path, SMALL), StudyOptions(out=tmp_path / "out", workers=2, batch=batch))
     a, b = in_process_table.table.drop(columns=VARYING), result.table.drop(columns=VARYING)
     pd.testing.assert_frame_equal(a, b)
     assert result.table["worker_pid"].nunique() >= 1 and os.getpid() not in set(result.table["worker_pid"])
@@ -219,7 +220,8 @@ lambda = {keys = ["visual_controller.lambda[1]", "visual_controller.lambda[2]", 
 
 
 @pytest.mark.slow
-def test_killing_a_worker_mid_study_loses_no_row(tmp_path):
+@pytest.mark.parametrize("batch", [None, 4])
+def test_killing_a_worker_mid_study_loses_no_row(tmp_path, batch):
     from dask.distributed import Client, LocalCluster
 
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
@@ -233,7 +235,7 @@ def test_killing_a_worker_mid_study_loses_no_row(tmp_path):
                 os.kill(pids[0], signal.SIGKILL)
 
         result = run_study(write(tmp_path, SLOWER), StudyOptions(out=tmp_path / "out", scheduler=cluster.scheduler_address,
-                                                                 progress=progress))
+                                                                 progress=progress, batch=batch))
     t = result.table
     assert len(seen_before_kill) == 2 and set(seen_before_kill) <= set(t["key"])
     assert len(t) == 16 and (t["outcome"] == "complete").all() and t["error"].isna().all(), \
@@ -363,34 +365,37 @@ def test_sweep_plot_models_the_loop_of_the_study_that_wrote_the_table(in_process
     assert "no-such-scenario" in capsys.readouterr().err
 
 
-def test_a_row_whose_worker_was_lost_is_run_again_before_it_counts_as_an_error(tmp_path, monkeypatch):
-    """run_row never raises, so a task without a result lost its worker: `_each_on_dask` submits it
-    again (a new key), and records an error row only after `RESUBMITS` more losses. With a stand-in
-    client and as_completed: row 1 is lost once, row 2 every time."""
+@pytest.mark.parametrize("batch", [1, 3])
+def test_a_row_whose_worker_was_lost_is_run_again_before_it_counts_as_an_error(tmp_path, monkeypatch, batch):
+    """run_row never raises, so a task without a result lost its worker: `_each_on_dask` submits its
+    rows again (new keys, one row a task), and records an error row only after `RESUBMITS` more
+    losses. With a stand-in client and as_completed: row 1 loses its worker on its first try, row 2
+    on every try; in one task of three, the first loss takes the three rows' work."""
     import dask.distributed
 
     study = read_study(write(tmp_path, SMALL))
     rows = design_rows(study)[:3]
-    submitted = []
+    submitted = []     # (key, the rows' indices)
 
     class Future:
-        def __init__(self, key, row):
-            self.key, self.row = key, row
+        def __init__(self, key, rows):
+            self.key, self.rows = key, rows
 
         def result(self):
-            tries = sum(1 for k, _ in submitted if k.startswith(f"row-{self.row.key}"))
-            if self.row.index == 2 or (self.row.index == 1 and tries == 1):
-                raise RuntimeError(f"KilledWorker stand-in for {self.key}")
-            return {"index": self.row.index, "key": self.row.key, "outcome": "complete"}
+            for row, _ in self.rows:
+                tries = sum(1 for _, indices in submitted if row.index in indices)
+                if row.index == 2 or (row.index == 1 and tries == 1):
+                    raise RuntimeError(f"KilledWorker stand-in for {self.key}")
+            return [{"index": row.index, "key": row.key, "outcome": "complete"} for row, _ in self.rows]
 
         def cancel(self):
             pass
 
     class Client:
-        def submit(self, fn, scenario_ref, row, metrics, fmu_dir, log, key, pure, retries):
-            assert fn is execute.run_row and pure is False and key not in [k for k, _ in submitted]
-            submitted.append((key, row.index))
-            return Future(key, row)
+        def submit(self, fn, scenario_ref, rows, metrics, fmu_dir, key, pure, retries):
+            assert fn is execute.run_rows and pure is False and key not in [k for k, _ in submitted]
+            submitted.append((key, [row.index for row, _ in rows]))
+            return Future(key, rows)
 
     class AsCompleted:
         def __init__(self, futures):
@@ -403,9 +408,18 @@ def test_a_row_whose_worker_was_lost_is_run_again_before_it_counts_as_an_error(t
             while self.queue:
                 yield self.queue.pop(0)
     monkeypatch.setattr(dask.distributed, "as_completed", AsCompleted)
-    records = list(execute._each_on_dask(Client(), study, [(r, None) for r in rows], StudyOptions(), None))
+    records = list(execute._each_on_dask(Client(), study, [(r, None) for r in rows], StudyOptions(batch=batch), None))
     by_index = {r["index"]: r for r in records}
     assert len(records) == 3 and by_index[0]["outcome"] == by_index[1]["outcome"] == "complete"
     assert by_index[2]["outcome"] == "error" and "KilledWorker stand-in" in by_index[2]["error"]
-    tries = [index for _, index in submitted]
-    assert tries.count(0) == 1 and tries.count(1) == 2 and tries.count(2) == 1 + execute.RESUBMITS
+    tries = [index for _, indices in submitted for index in indices]
+    assert tries.count(0) == (1 if batch == 1 else 2) and tries.count(1) == 2
+    assert tries.count(2) == 1 + execute.RESUBMITS
+    assert [len(indices) for _, indices in submitted][0] == batch     # the first task: a batch
+    assert all(len(indices) == 1 for _, indices in submitted[len(rows) // batch:])   # reruns: one row each
+
+
+def test_the_automatic_batch_gives_short_studies_one_row_a_task_and_long_ones_at_most_sixteen():
+    assert execute.batch_size(16, 2) == 1 and execute.batch_size(200, 2) == 12
+    assert execute.batch_size(100_000, 2) == execute.batch_size(100_000, 64) == execute.BATCH_MAX == 16
+    assert execute.batch_size(5, 0) == 1

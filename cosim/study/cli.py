@@ -6,6 +6,7 @@ for every command: a wrong study file or level is a UserError (exit 2).
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 import time
@@ -42,6 +43,16 @@ class Progress:
                 print(f"sweep: {text}", file=self.stream, flush=True)
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value}: give 1 or more")
+    return value
+
+
 def _clock(seconds: float) -> str:
     m, s = divmod(int(round(seconds)), 60)
     h, m = divmod(m, 60)
@@ -55,7 +66,7 @@ def sweep(args) -> int:
     study = read_study(args.study, args.set or [])
     out = args.out or Path("studies") / study.name
     options = StudyOptions(out=out, in_process=args.in_process, workers=args.workers, scheduler=args.scheduler,
-                           logs=args.logs, fmu_dir=args.fmu_dir, progress=Progress(not args.quiet))
+                           logs=args.logs, fmu_dir=args.fmu_dir, progress=Progress(not args.quiet), batch=args.batch)
     result = run_study(study, options)
     resume = " ".join([f"scara-cosim sweep {args.study}"] + [f"--set '{s}'" for s in args.set or []]
                       + ([f"--out {args.out}"] if args.out else []))
@@ -148,6 +159,8 @@ def add_parsers(sub) -> None:
     w.add_argument("--scheduler", metavar="ADDRESS", help="use an existing Dask scheduler (tcp://host:8786); "
                    "its workers must see this machine's paths to the FMUs and scenario files")
     w.add_argument("--in-process", action="store_true", help="no Dask: one run after the other in this process")
+    w.add_argument("--batch", type=_positive_int, metavar="N",
+                   help="rows per Dask task (default: up to 16, at least 8 tasks a worker)")
     w.add_argument("--logs", action="store_true", help="write every run's MCAP log into OUT/logs/")
     w.add_argument("--plot", action="store_true", help="write the study's figures into OUT/figures/ afterwards")
     w.add_argument("--quiet", action="store_true", help="no progress on stderr")

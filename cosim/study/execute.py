@@ -38,6 +38,7 @@ TABLE, PARTS = "table.parquet", "parts"
 
 
 RESUBMITS = 3   # a row whose task lost its worker is run again this many times before it is an error row
+BATCH_MAX, TASKS_PER_WORKER = 16, 8   # the automatic batch: at most 16 rows a task, at least 8 tasks a worker
 
 
 @dataclass
@@ -50,6 +51,7 @@ class StudyOptions:
     fmu_dir: Path | None = None
     progress: Callable[[int, int], None] | None = None   # (rows done, rows to do)
     retries: int = 2                   # Dask retries of a task that raised (a lost worker is resubmitted anyway)
+    batch: int | None = None           # rows per Dask task (None: automatic, `batch_size`)
 
 
 @dataclass
@@ -220,33 +222,52 @@ def _each_in_process(study, todo, options, fmu_dir):
         yield run_row(study.scenario_ref, row, study.metrics, fmu_dir, log)
 
 
+def run_rows(scenario_ref: str, rows: list[tuple[Row, str | None]], metrics: dict, fmu_dir: str | None) -> list[dict]:
+    """`run_row` of each (row, log path) in turn: one Dask task for several rows."""
+    return [run_row(scenario_ref, row, metrics, fmu_dir, log) for row, log in rows]
+
+
+def batch_size(rows: int, workers: int) -> int:
+    """Rows per Dask task when the study does not say: a task costs the scheduler, the client and
+    the trip about 10 ms, as long as a short run, so short rows go several to a task; but every
+    worker should get at least `TASKS_PER_WORKER` tasks to even out, and a lost worker lose at most
+    `BATCH_MAX` rows' work."""
+    return max(1, min(BATCH_MAX, rows // (TASKS_PER_WORKER * max(1, workers))))
+
+
 def _each_on_dask(client, study, todo, options, fmu_dir):
-    """Each row's record as its task completes. `run_row` never raises (a row says its own error), so
-    a task whose result cannot be had lost its worker or its connection (KilledWorker, a closed comm, a
-    cancellation): it is submitted again, under a new key, up to `RESUBMITS` times, and only then
-    recorded as an error row, so that a worker killed at a bad moment costs a rerun, not a row."""
+    """Each row's record as its task completes; a task runs `options.batch` rows (`run_rows`).
+    `run_row` never raises (a row says its own error), so a task whose result cannot be had lost its
+    worker or its connection (KilledWorker, a closed comm, a cancellation): it is submitted again,
+    under a new key, each of its rows in a task of its own (which row lost the worker is not known),
+    and a row is recorded as an error row only after `RESUBMITS` such reruns, so that a worker
+    killed at a bad moment costs a rerun, not a row."""
     from dask.distributed import as_completed
 
-    placed = {}     # future -> (row, log, attempt)
+    batch = options.batch or batch_size(len(todo), options.workers or len(client.scheduler_info()["workers"]))
+    placed = {}     # future -> ([(row, log), ...], attempt)
 
-    def submit(row, log, attempt):
-        key = f"row-{row.key}" if attempt == 0 else f"row-{row.key}-again{attempt}"
-        fut = client.submit(run_row, study.scenario_ref, row, study.metrics, fmu_dir, log,
+    def submit(rows, attempt):
+        key = f"row-{rows[0][0].key}" + (f"+{len(rows) - 1}" if len(rows) > 1 else "") + \
+            (f"-again{attempt}" if attempt else "")
+        fut = client.submit(run_rows, study.scenario_ref, rows, study.metrics, fmu_dir,
                             key=key, pure=False, retries=options.retries)
-        placed[fut] = (row, log, attempt)
+        placed[fut] = (rows, attempt)
         return fut
 
-    pending = as_completed([submit(row, log, 0) for row, log in todo])
+    pending = as_completed([submit(todo[k:k + batch], 0) for k in range(0, len(todo), batch)])
     try:
         for fut in pending:
-            row, log, attempt = placed.pop(fut)
+            rows, attempt = placed.pop(fut)
             try:
-                yield fut.result()
+                records = fut.result()
             except Exception as exc:
                 if attempt < RESUBMITS:
-                    pending.add(submit(row, log, attempt + 1))
+                    for one in rows:
+                        pending.add(submit([one], attempt + 1))
                     continue
-                yield error_row(row, f"{type(exc).__name__}: {exc}")
+                records = [error_row(row, f"{type(exc).__name__}: {exc}") for row, _ in rows]
+            yield from records
     finally:
         for f in placed:
             f.cancel()
