@@ -4,8 +4,9 @@
 
 The study: positioning-kinematic, stop time 0.3 s, 5 frame delays x 40 gains. Each configuration runs
 into a fresh folder; the wall time covers the whole `run_study` (checking the levels, starting the
-LocalCluster, every row, the combined table). Prints the wall times, the speed-up over 1 worker and
-the 1-minute load average before and after (other processes on the machine lower the speed-up).
+LocalCluster, every row, the combined table). Prints the wall times, the speed-up over the first Dask
+configuration and the 1-minute load average before and after (other processes on the machine lower
+the speed-up).
 """
 
 from __future__ import annotations
@@ -58,9 +59,10 @@ def main() -> None:
                       f"{result.table['wall_time_s'].mean() * 1e3:6.1f} ms  load {load:.2f} -> "
                       f"{os.getloadavg()[0]:.2f}", flush=True)
         median = {label: statistics.median(v) for label, v in times.items()}
-        base = median[configs[1 if args.in_process else 0][0]]
+        first = configs[1 if args.in_process else 0][0]     # the first Dask configuration
+        base = median[first]
         for label, t in median.items():
-            print(f"median {label:14s} {t:7.2f} s  speed-up {base / t:5.2f}x over {configs[1 if args.in_process else 0][0]}")
+            print(f"median {label:14s} {t:7.2f} s  speed-up {base / t:5.2f}x over {first}")
 
 if __name__ == "__main__":
     main()

@@ -303,7 +303,8 @@ class FoxgloveView:
             stage("/camera/annotations", 3, which, [notes for _, notes in frames])
         if "/cosim/image_error" in due:
             which = due["/cosim/image_error"]
-            stage("/cosim/image_error", 4, which, raws("visual_controller", found.get("visual_controller", none)[0][which]))
+            stage("/cosim/image_error", 4, which,
+                  raws("visual_controller", found.get("visual_controller", none)[0][which]))
 
     def _encode_tf(self, times_ns: list[int], items: list[tuple[bytes, bytes | None]]) -> list[bytes]:
         """/tf payloads from queued (plant values, target values or None)."""

@@ -25,10 +25,10 @@ The camera image is the exception to "every message": when it was raw pixels (1.
 JSON a frame), 50 frames a second at real time were more than a browser decodes and draws,
 and Lichtblick stopped painting under it; the PNG frames are 12 kB of JSON, but 50 of them
 a second are still 50 image decodes, and on this project's 2-core machine the live layout
-does not keep up at real time even without the image (docs/foxglove.md), so the thinning stays. A channel added as `thinned` (the image and its
-annotations) is served at most every `image_step_ns` of log time (`--live-image-step`,
-default 0.2 s), on the same times for both, whether or not anyone listens; the file
-keeps every frame.
+does not keep up at real time even without the image (docs/foxglove.md), so the thinning
+stays. A channel added as `thinned` (the image and its annotations) is served at most
+every `image_step_ns` of log time (`--live-image-step`, default 0.2 s), on the same times
+for both, whether or not anyone listens; the file keeps every frame.
 
 No client, no cost beyond one check per message: a channel nobody subscribed to has
 no sink, and the message is not handed to the SDK at all. A slow client does not

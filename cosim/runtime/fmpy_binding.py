@@ -89,7 +89,7 @@ class Fmi2(Binding):
 
     def __init__(self, md: ModelDescription, unzip_dir: str, name: str):
         self.fmu = FMU2SlaveOnce(guid=md.guid, unzipDirectory=unzip_dir,
-                                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+                                 modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
         f = self.fmu._functions
         self.set_real = f["fmi2SetReal"]
         self.get = {"Real": f["fmi2GetReal"], "Integer": f["fmi2GetInteger"], "Boolean": f["fmi2GetBoolean"]}
@@ -132,7 +132,7 @@ class Fmi3(Binding):
 
     def __init__(self, md: ModelDescription, unzip_dir: str, name: str):
         self.fmu = FMU3SlaveOnce(guid=md.guid, unzipDirectory=unzip_dir,
-                                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+                                 modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
         f = self.fmu._functions
         set_float64 = f["fmi3SetFloat64"]
         self.set_real = lambda comp, vrs, n, values: set_float64(comp, vrs, n, values, n)
