@@ -159,7 +159,8 @@ def _write_part(out: Path, record: dict) -> None:
     record = {k: v for k, v in record.items() if k != "traceback"} | {"traceback": record.get("traceback")}
     table = pa.Table.from_pylist([record])
     tmp = out / PARTS / f".{record['key']}.parquet.tmp"
-    pq.write_table(table, tmp)
+    # one row: nothing to compress, summarise or look up, and the three took two thirds of the write
+    pq.write_table(table, tmp, compression="none", write_statistics=False, use_dictionary=False)
     os.replace(tmp, out / PARTS / f"{record['key']}.parquet")   # a part is there whole or not at all
 
 
