@@ -5,9 +5,10 @@ unpacking the five FMUs and removing them again was about a fifth of a 0.3 s row
 this (`RunOptions.keep_unpacked`), a plain run unpacks into a folder of its own that it removes.
 The folders live under one temporary folder (``$TMPDIR/scara-cosim-*``) that the process removes
 when it exits through the interpreter (not after SIGKILL or ``os._exit``, as a forked child of
-multiprocessing exits: hence not the default). An FMU file that changed (rebuilt) is unpacked anew: the key is its path and a stat
-of it. Reuse is safe because the FMUs keep no state outside their instances and fmpy unloads a
-library when its instance is freed, so a run sees nothing of the one before.
+multiprocessing exits: hence not the default). An FMU file that changed (rebuilt) is unpacked
+anew: the key is its `file_version`. Reuse is safe because the FMUs keep no state outside their
+instances and fmpy unloads a library when its instance is freed, so a run sees nothing of the one
+before.
 """
 
 from __future__ import annotations

@@ -281,15 +281,15 @@ class FoxgloveView:
         def stage(topic: str, rank: int, which: np.ndarray, items: list) -> None:
             self.log.stage(self._topics[topic], done[which], items, at_ns[which], at_instance[which], rank)
 
-        def raws(role: str, k: np.ndarray) -> list:
+        def raws(role: str, which: np.ndarray) -> list:
+            """The role's latest raw row at each tick of `which` (None where it has none yet)."""
             rows = history[role][1] if role in history else []
-            return [rows[j] if j >= 0 else None for j in k.tolist()]
+            return [rows[j] if j >= 0 else None for j in found.get(role, none)[0][which].tolist()]
 
         # ranks: the order in which `_emit` writes the topics
         due = self._topics_due(since, lambda role: found.get(role, none)[1])
         which = due["/tf"]
-        stage("/tf", 0, which, list(zip(raws("plant", found.get("plant", none)[0][which]),
-                                        raws("target", found.get("target", none)[0][which]))))
+        stage("/tf", 0, which, list(zip(raws("plant", which), raws("target", which))))
         if "/camera/calibration" in due:
             which = due["/camera/calibration"]
             stage("/camera/calibration", 1, which,
@@ -297,14 +297,12 @@ class FoxgloveView:
         if "/camera/image" in due:
             which = due["/camera/image"]
             frames = [self._camera_messages(t, camera, target) for t, camera, target in
-                      zip(done[which].tolist(), raws("camera", found.get("camera", none)[0][which]),
-                          raws("target_camera", found.get("target_camera", none)[0][which]))]
+                      zip(done[which].tolist(), raws("camera", which), raws("target_camera", which))]
             stage("/camera/image", 2, which, [image for image, _ in frames])
             stage("/camera/annotations", 3, which, [notes for _, notes in frames])
         if "/cosim/image_error" in due:
             which = due["/cosim/image_error"]
-            stage("/cosim/image_error", 4, which,
-                  raws("visual_controller", found.get("visual_controller", none)[0][which]))
+            stage("/cosim/image_error", 4, which, raws("visual_controller", which))
 
     def _encode_tf(self, times_ns: list[int], items: list[tuple[bytes, bytes | None]]) -> list[bytes]:
         """/tf payloads from queued (plant values, target values or None)."""
