@@ -2,8 +2,9 @@
 
 This is the execution layer: it decides nothing about stepping (the master
 does) and formats nothing into the log (the observers do). It owns the
-lifetimes: FMUs are extracted once per file into a temporary folder that is
-removed afterwards, whatever happened.
+lifetimes: FMUs are unpacked once per file into a temporary folder that is
+removed afterwards, whatever happened, or (studies) into the process's folders
+that its next run reuses (`fmu.unpack`).
 
 Stop signals: while a run is under way (in the main thread), SIGINT (Ctrl-C),
 SIGTERM and SIGHUP do not raise anything; they only ask the master to stop,
@@ -18,9 +19,7 @@ import datetime as _dt
 import json
 import math
 import os
-import shutil
 import signal
-import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -28,10 +27,9 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
-from fmpy import extract
 
 from .analysis.validate import check_scenario_rules
-from .fmu.unpack import unpacked
+from .fmu.unpack import unpacked_for_run
 from .record.foxglove_view import FoxgloveView
 from .record.mcap_log import McapLog
 from .record.metadata import run_metadata
@@ -235,43 +233,39 @@ def run_scenario(scenario: Scenario, options: RunOptions = RunOptions(), progres
 
 def _run(scenario: Scenario, options: RunOptions, progress, stop) -> RunSummary:
     system = scenario.system
-    workdir = None if options.keep_unpacked else Path(tempfile.mkdtemp(prefix="scara-cosim-"))
     log = None
-    try:
-        fmus = dict.fromkeys(scenario.fmu_paths.values())
-        unzipped = ({p: unpacked(p) for p in fmus} if workdir is None else
-                    {p: extract(str(p), unzipdir=str(workdir / Path(p).stem)) for p in fmus})
-        components = [FMUSlave(i.name, scenario.model_descriptions[i.name], unzipped[scenario.fmu_paths[i.name]],
-                               scenario.parameters[i.name], debug_logging=options.debug_logging)
-                      for i in system.instances]
-        # before a log is made: a refusal leaves no file
-        engine = engine_for(options.engine, components, scenario.fmu_dir)
-        stats = ImageErrorStats(components, system.roles.visual_controller)
-        observers = [stats] + [make(components, system) for make in options.observers]
-        if options.realtime:
-            observers.insert(0, Pacer(options.realtime, [i.step_ns for i in system.instances]))
-        if options.log:
-            path = Path(options.output) if options.output else default_log_path(scenario, options.logs_dir)
-            metadata = run_metadata(scenario)
-            log = McapLog(path, components, metadata, flush_every=options.flush_every, force=options.force,
-                         live=options.live)
-            roles = system.roles
-            if scenario.log.foxglove and roles.plant is not None:
-                # before the log: the view's last messages must precede the log's end
-                parameters = {name: json.loads(v) for name, v in metadata["parameters"].items()}
-                observers.append(FoxgloveView(log, system, components, roles, parameters, scenario.log))
-            observers.append(log)
-        master = make_master(engine, system, components, observers, scenario.fmu_dir)
-        start = time.perf_counter()
-        result = master.run(progress=progress, stop_requested=stop)
-        wall = time.perf_counter() - start
-    except BaseException:
-        if log is not None:
-            log.abort()
-        raise
-    finally:
-        if workdir is not None:
-            shutil.rmtree(workdir, ignore_errors=True)
+    fmus = dict.fromkeys(scenario.fmu_paths.values())
+    with unpacked_for_run(fmus, keep=options.keep_unpacked) as unzipped:
+        try:
+            components = [FMUSlave(i.name, scenario.model_descriptions[i.name],
+                                   unzipped[scenario.fmu_paths[i.name]], scenario.parameters[i.name],
+                                   debug_logging=options.debug_logging)
+                          for i in system.instances]
+            # before a log is made: a refusal leaves no file
+            engine = engine_for(options.engine, components, scenario.fmu_dir)
+            stats = ImageErrorStats(components, system.roles.visual_controller)
+            observers = [stats] + [make(components, system) for make in options.observers]
+            if options.realtime:
+                observers.insert(0, Pacer(options.realtime, [i.step_ns for i in system.instances]))
+            if options.log:
+                path = Path(options.output) if options.output else default_log_path(scenario, options.logs_dir)
+                metadata = run_metadata(scenario)
+                log = McapLog(path, components, metadata, flush_every=options.flush_every, force=options.force,
+                             live=options.live)
+                roles = system.roles
+                if scenario.log.foxglove and roles.plant is not None:
+                    # before the log: the view's last messages must precede the log's end
+                    parameters = {name: json.loads(v) for name, v in metadata["parameters"].items()}
+                    observers.append(FoxgloveView(log, system, components, roles, parameters, scenario.log))
+                observers.append(log)
+            master = make_master(engine, system, components, observers, scenario.fmu_dir)
+            start = time.perf_counter()
+            result = master.run(progress=progress, stop_requested=stop)
+            wall = time.perf_counter() - start
+        except BaseException:
+            if log is not None:
+                log.abort()
+            raise
     return RunSummary(scenario=scenario.name, outcome=result.outcome,
                       sim_time_s=(result.end_ns - system.start_ns) / NS_PER_S, wall_time_s=wall,
                       final_error_px=stats.last, rms_error_px=stats.rms, max_error_px=stats.max if stats.n else None,

@@ -11,7 +11,6 @@ import tempfile
 import textwrap
 from pathlib import Path
 
-from cosim import run as run_module
 from cosim.fmu import unpack
 from cosim.run import RunOptions, run_scenario
 from cosim.system.scenario import load_scenario
@@ -44,11 +43,13 @@ def test_runs_in_one_process_unpack_each_fmu_once(fmu_dir, monkeypatch):
 def test_a_plain_run_unpacks_into_a_folder_of_its_own_and_removes_it(fmu_dir, tmp_path, monkeypatch):
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     seen = []
-    extract = run_module.extract
-    monkeypatch.setattr(run_module, "extract", lambda path, unzipdir: seen.append(unzipdir) or extract(path, unzipdir))
+    extract = unpack.extract
+    monkeypatch.setattr(unpack, "extract", lambda path, unzipdir: seen.append(unzipdir) or extract(path, unzipdir))
+    monkeypatch.setattr(unpack, "_UNPACKED", {})
     scenario = load_scenario("positioning-kinematic", ["stop_time=0.05"], fmu_dir=fmu_dir)
     assert run_scenario(scenario, RunOptions(log=False)).outcome == "complete"
     assert seen and all(Path(d).is_relative_to(tmp_path) for d in seen)
+    assert unpack._UNPACKED == {}                 # the process's folders were not used
     assert list(tmp_path.iterdir()) == []         # nothing left for a process that ends with os._exit
 
 

@@ -18,13 +18,15 @@ import os
 import shutil
 import tempfile
 import threading
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Iterable, Iterator
 
 from fmpy import extract
 
 from .file_version import file_version
 
-__all__ = ["unpacked"]
+__all__ = ["unpacked", "unpacked_for_run"]
 
 _LOCK = threading.Lock()
 _ROOT: dict[int, Path] = {}                # per process id: a forked child makes its own
@@ -57,3 +59,18 @@ def unpacked(fmu: str | Path) -> str:
             extract(str(fmu), unzipdir=str(folder))
             _UNPACKED[key] = folder
     return str(folder)
+
+
+@contextmanager
+def unpacked_for_run(fmus: Iterable[str | Path], keep: bool) -> Iterator[dict]:
+    """{FMU path: folder holding it unpacked} for one run's `with` block. `keep`: the process's
+    folders of `unpacked`, left for its next run; otherwise a folder of the run's own, removed when
+    the block ends, whatever ended it."""
+    if keep:
+        yield {p: unpacked(p) for p in fmus}
+        return
+    workdir = Path(tempfile.mkdtemp(prefix="scara-cosim-"))
+    try:
+        yield {p: extract(str(p), unzipdir=str(workdir / Path(p).stem)) for p in fmus}
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
