@@ -255,6 +255,17 @@ def test_validate_imports_no_python_control_scipy_or_matplotlib(short_logs):
     assert r.stdout.strip().splitlines()[-1] == "[]", r.stdout
 
 
+def test_the_command_line_parser_imports_no_runner_fmpy_or_numpy():
+    """Every command builds the whole parser (sweep's included) before it runs: that must not import
+    the study runner, the run layer or fmpy (~0.4 s), which `validate`, `plot`, `list` never use."""
+    code = ("import sys; from cosim import cli; cli._parser(); import cosim.study; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('fmpy', 'numpy', 'dask') "
+            "or m in ('cosim.run', 'cosim.study.execute')))")
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
+                       env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr
+
+
 def test_failed_run_log_reports_how_far_it_got(fmu_dir, tmp_path):
     from cosim.run import RunOptions, run_scenario
     scenario = load_scenario("positioning-kinematic", ["camera.t_c=[0.5, -0.15, 0.42]"], fmu_dir=fmu_dir)
