@@ -48,17 +48,21 @@ def _fork(jobs: list[Callable], group: list[int]) -> tuple[int, int]:
         os.close(write)
         return pid, read
     os.close(read)
-    out: list = []
     try:
-        for i in group:
-            try:
-                out.append((i, True, jobs[i]()))
-            except Exception as exc:        # raised in the parent, in job order
-                out.append((i, False, exc))
-                break
-        data = pickle.dumps(out)
-    except Exception as exc:                # a result or an exception that does not pickle
-        data = pickle.dumps([(group[0], False, RuntimeError(f"{type(exc).__name__}: {exc}"))])
-    with os.fdopen(write, "wb") as pipe:
-        pipe.write(data)
-    os._exit(0)                             # no atexit handlers, no flushing of the parent's buffers
+        out: list = []
+        try:
+            for i in group:
+                try:
+                    out.append((i, True, jobs[i]()))
+                except Exception as exc:        # raised in the parent, in job order
+                    out.append((i, False, exc))
+                    break
+            data = pickle.dumps(out)
+        except Exception as exc:                # a result or an exception that does not pickle
+            data = pickle.dumps([(group[0], False, RuntimeError(f"{type(exc).__name__}: {exc}"))])
+        with os.fdopen(write, "wb") as pipe:
+            pipe.write(data)
+    finally:
+        # whatever ends the copy (KeyboardInterrupt at Ctrl-C included) must not return into the
+        # caller's code in it; no atexit handlers, no flushing of the parent's buffers
+        os._exit(0)
