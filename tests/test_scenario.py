@@ -101,6 +101,26 @@ def test_loads_in_one_process_see_an_edited_file_and_not_each_others_overrides(f
     assert load_scenario(path, fmu_dir=fmu_dir).system.stop_ns == 250_000_000
 
 
+def test_the_toml_copy_equals_a_deep_copy_and_shares_nothing_mutable():
+    import copy
+    import tomllib
+    from cosim.config import copy_data
+    data = tomllib.loads('a = 1\nb = [1.5, [true, "x"], {c = 2}]\nd = 1979-05-27T07:32:00Z\n'
+                        't = 07:32:00\n[e]\nf = [[1, 2], [3]]\n[[g]]\nh = "i"\n[[g]]\nh = "j"\n')
+    data["other"] = {1, 2}                     # not TOML: left to copy.deepcopy
+
+    def mutable(value, out):
+        if isinstance(value, (dict, list, set)):
+            out.append(value)
+            for v in (value.values() if isinstance(value, dict) else value):
+                mutable(v, out)
+        return out
+    copied = copy_data(data)
+    assert copied == copy.deepcopy(data) == data
+    originals = {id(v) for v in mutable(data, [])}
+    assert not originals & {id(v) for v in mutable(copied, [])}
+
+
 def test_tool_start_is_inverse_kinematics(fmu_dir):
     import numpy as np
     import oracle

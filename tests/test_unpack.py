@@ -11,7 +11,7 @@ import tempfile
 import textwrap
 from pathlib import Path
 
-from cosim.fmu import unpack
+from cosim.fmu import model_description, unpack
 from cosim.run import RunOptions, run_scenario
 from cosim.system.scenario import load_scenario
 
@@ -76,7 +76,6 @@ def test_the_folder_goes_when_the_process_exits_and_not_when_a_forked_child_does
 
 def test_a_model_description_is_parsed_once_per_file_and_every_caller_gets_its_own(fmu_paths, tmp_path,
                                                                                      monkeypatch):
-    from cosim.fmu import model_description
     parsed = []
     parse = model_description._parse
     monkeypatch.setattr(model_description, "_parse", lambda p: parsed.append(p) or parse(p))
@@ -90,3 +89,26 @@ def test_a_model_description_is_parsed_once_per_file_and_every_caller_gets_its_o
     assert [v.name for v in again.modelVariables] == [v.name for v in parse(fmu_paths["Plant"]).modelVariables]
     shutil.copy(fmu_paths["Camera"], fmu)           # another file at the same path: parsed anew
     assert model_description.read(fmu).coSimulation.modelIdentifier == "Camera" and len(parsed) == 2
+
+
+def test_scenarios_share_one_model_description_a_file_and_no_run_or_export_changes_it(fmu_dir, tmp_path):
+    import pickle
+    from cosim.export.closed_loop import write_closed_loop_fmu
+    from cosim.export.ssp import write_ssp
+    cases = [("tracking-compensated", [], "compiled"), ("tracking-compensated", ["fmi_version=3"], "python"),
+             ("realistic-faults", ["fmi_version=3"], "compiled")]
+    scenarios = []
+    for k, (name, overrides, engine) in enumerate(cases):
+        scenario = load_scenario(name, ["stop_time=0.05", *overrides], fmu_dir=fmu_dir)
+        summary = run_scenario(scenario, RunOptions(output=tmp_path / f"{k}.mcap", engine=engine))
+        assert summary.outcome == "complete" and summary.engine == engine
+        scenarios.append(scenario)
+    write_ssp(scenarios[0], tmp_path / "s.ssp")
+    write_closed_loop_fmu(scenarios[0], tmp_path / "s.fmu")
+    again = load_scenario("tracking-compensated", ["stop_time=0.05"], fmu_dir=fmu_dir)
+    for name, md in again.model_descriptions.items():
+        assert md is scenarios[0].model_descriptions[name]          # one object per file, not a copy
+    for scenario in scenarios:
+        for name, md in scenario.model_descriptions.items():
+            fresh = model_description._parse(scenario.fmu_paths[name])
+            assert pickle.dumps(md) == pickle.dumps(fresh), name    # as parsed: nothing modified it

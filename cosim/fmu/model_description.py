@@ -18,7 +18,7 @@ from fmpy.model_description import ModelDescription
 
 from .file_version import file_version
 
-__all__ = ["read", "has_feedthrough", "start_value", "FMI3_TO_FMI2_TYPES", "SUPPORTED_VERSIONS"]
+__all__ = ["read", "shared", "has_feedthrough", "start_value", "FMI3_TO_FMI2_TYPES", "SUPPORTED_VERSIONS"]
 
 FMI3_TO_FMI2_TYPES = {"Float64": "Real", "Int32": "Integer", "Boolean": "Boolean"}
 SUPPORTED_VERSIONS = ("2.0", "3.0")
@@ -44,6 +44,23 @@ def read(path: str | Path) -> ModelDescription:
     if len(_READ) >= _READ_MAX:
         _READ.clear()
     _READ[key] = pickle.dumps(md)
+    return md
+
+
+_SHARED: dict[tuple, ModelDescription] = {}
+
+
+def shared(path: str | Path) -> ModelDescription:
+    """`read`'s model description of the FMU at `path`, one object per process and version of the
+    file, for callers that only read it: a scenario's (a study loads one per row, and four copies
+    were a fifth of a short row). Never to be modified: tests/test_unpack.py checks that runs of
+    every kind, and the exports, leave it as parsed."""
+    key = file_version(Path(path).resolve())
+    md = _SHARED.get(key)
+    if md is None:
+        if len(_SHARED) >= _READ_MAX:
+            _SHARED.clear()
+        md = _SHARED[key] = read(path)
     return md
 
 

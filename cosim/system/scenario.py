@@ -417,7 +417,7 @@ def load_scenario(ref: str | Path, overrides: list[str] = (), fmu_dir: Path | No
                                     data.get("fmi_version", 2))
         if fmu_paths[name] not in md_cache:
             try:
-                md_cache[fmu_paths[name]] = model_description.read(fmu_paths[name])
+                md_cache[fmu_paths[name]] = model_description.shared(fmu_paths[name])
             except Exception as exc:
                 raise ScenarioError(path, f"instances.{name}.fmu", f"unreadable FMU: {exc}") from None
         mds[name] = md_cache[fmu_paths[name]]
