@@ -325,6 +325,9 @@ def test_a_process_checks_a_component_again_only_when_a_file_it_builds_from_or_i
     assert build.build_component(component, out, force=True).rebuilt and len(checks) == 4
     monkeypatch.setenv("CC", "cc -O1")
     assert build.build_component(component, out).rebuilt and len(checks) == 5            # compiler setting
+    (component / "NOTES").write_text("a file the folder did not hold\n")
+    build.build_component(component, out)
+    assert len(checks) == 6                                                              # a file added
 
 
 def test_a_process_checks_the_tick_executor_again_only_when_its_source_or_library_changes(tmp_path, monkeypatch):

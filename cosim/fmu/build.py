@@ -167,8 +167,12 @@ def _stats(paths) -> tuple:
 def _inputs(folder: Path, fmi_version: int) -> tuple:
     """What goes into a component's build, as one stat a file: its folder's files, the shared FMI
     layer, the headers; and the compiler setting and the package version."""
-    return _fingerprint([*sorted(folder.iterdir()), *(FRAMEWORK_DIR / n for n in FRAMEWORK_SOURCES[fmi_version]),
-                         *sorted(FMI_HEADER_DIRS[fmi_version].glob(f"fmi{fmi_version}*.h"))])
+    # os.scandir and plain strings rather than pathlib: a study checks its FMUs for every row
+    prefix = f"fmi{fmi_version}"
+    return _fingerprint([*sorted(e.path for e in os.scandir(folder)),
+                         *(os.path.join(FRAMEWORK_DIR, n) for n in FRAMEWORK_SOURCES[fmi_version]),
+                         *sorted(e.path for e in os.scandir(FMI_HEADER_DIRS[fmi_version])
+                                 if e.name.startswith(prefix) and e.name.endswith(".h"))])
 
 
 def _fingerprint(files) -> tuple:
