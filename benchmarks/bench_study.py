@@ -1,12 +1,12 @@
 """Speed-up of a study from 1 to 2 Dask workers (and in-process), 200 short runs.
 
-    python benchmarks/bench_study.py [--workers 1 2] [--stop 0.3] [--batch 1 12] [--in-process]
+    python benchmarks/bench_study.py [--workers 1 2] [--stop 0.3] [--batch 1 12] [--in-process] [--gains 40]
 
-The study: positioning-kinematic, stop time 0.3 s, 5 frame delays x 40 gains. Each configuration runs
-into a fresh folder; the wall time covers the whole `run_study` (checking the levels, starting the
-LocalCluster, every row, the combined table). Prints the wall times, the speed-up over the first Dask
-configuration and the 1-minute load average before and after (other processes on the machine lower
-the speed-up).
+The study: positioning-kinematic, stop time 0.3 s, 5 frame delays x 40 gains from 10 to 400 (--gains
+200: 1000 rows). Each configuration runs into a fresh folder; the wall time covers the whole
+`run_study` (checking the levels, starting the LocalCluster, every row, the combined table). Prints
+the wall times, the speed-up over the first Dask configuration and the 1-minute load average before
+and after (other processes on the machine lower the speed-up).
 """
 
 from __future__ import annotations
@@ -39,8 +39,9 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=1, help="interleaved repetitions (the median is reported)")
     ap.add_argument("--batch", type=int, nargs="+", default=[None],
                     help="rows per Dask task, each value a configuration of its own (default: automatic)")
+    ap.add_argument("--gains", type=int, default=40, help="gain levels (rows: 5 delays x this)")
     args = ap.parse_args()
-    levels = ", ".join(f"{10.0 * k:.1f}" for k in range(1, 41))
+    levels = ", ".join(repr(400.0 * k / args.gains) for k in range(1, args.gains + 1))  # 10 ... 400
     with tempfile.TemporaryDirectory() as tmp:
         study = Path(tmp) / "bench.toml"
         study.write_text(STUDY.format(stop=args.stop, levels=levels))
