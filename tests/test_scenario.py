@@ -103,8 +103,7 @@ def test_loads_in_one_process_see_an_edited_file_and_not_each_others_overrides(f
 
 def test_the_toml_copy_equals_a_deep_copy_and_shares_nothing_mutable():
     import copy
-    import tomllib
-    from cosim.config import copy_data
+    from cosim.config import copy_data, tomllib    # tomli on Python 3.10
     data = tomllib.loads('a = 1\nb = [1.5, [true, "x"], {c = 2}]\nd = 1979-05-27T07:32:00Z\n'
                         't = 07:32:00\n[e]\nf = [[1, 2], [3]]\n[[g]]\nh = "i"\n[[g]]\nh = "j"\n')
     data["other"] = {1, 2}                     # not TOML: left to copy.deepcopy
