@@ -192,15 +192,16 @@ class McapLog:
         return {topic: self._written[c] + len(self._items[c]) for c, topic in enumerate(self._topic) if topic}
 
     def add_topic(self, topic: str, schema_name: str, schema: bytes, encoder: Encoder | None = None,
-                  live_thinned: bool = False) -> int:
-        """Register one more JSON channel (e.g. a Foxglove topic) with its jsonschema; returns its handle
+                  live_thinned: bool = False, encoding: str = "json") -> int:
+        """Register one more channel (e.g. a Foxglove topic): `encoding` "json" with a jsonschema, or
+        "protobuf" with a FileDescriptorSet as `schema`; returns its handle
         for `write`. Its messages are counted in ``outcome.message_counts`` like every other topic.
         Without `encoder` a message is written as its payload; with one, `write` queues any item and
         ``encoder(times_ns, items)`` turns a batch of them into payloads when the log flushes.
         `live_thinned`: a live server serves it at its image rate, not every message (`live.LiveServer`)."""
         if topic in self._topic:
             raise ValueError(f"topic {topic} is already registered")
-        return self._register(topic, schema_name, schema, encoder or _ready, live_thinned)
+        return self._register(topic, schema_name, schema, encoder or _ready, live_thinned, encoding)
 
     def _register(self, topic: str, schema_name: str, schema: bytes, encoder: Encoder,
                   live_thinned: bool = False, encoding: str = "json", metadata: dict | None = None,
