@@ -1,9 +1,9 @@
 """A small MCAP writer for messages that arrive in batches: one zstd chunk per batch, with its indexes.
 
-mcap's own `Writer` builds every message record field by field in Python (about 10 us a message);
-here a batch of already encoded messages becomes a chunk with a few NumPy operations: the 31-byte
-message headers are one structured array, the chunk's records one `bytes.join`, its message index
-one array per channel. Everything else (header, schemas, channels, metadata, statistics, the
+mcap's own `Writer` builds every message record through its record classes (about 10 us a message)
+and decides itself when a chunk ends; here a batch of already encoded messages (the log's window:
+a few dozen block messages) becomes one chunk: a packed 31-byte header per message, the records
+one `bytes.join`, the message index one packed array per channel. Everything else (header, schemas, channels, metadata, statistics, the
 summary with its offsets and CRC, the footer) is written with mcap's record classes, as its writer
 does. The file is a standard indexed MCAP (https://mcap.dev/spec): schemas and channels stand in the
 data section before the first chunk and again in the summary; metadata records are indexed.
@@ -24,7 +24,6 @@ import struct
 import zlib
 from typing import BinaryIO
 
-import numpy as np
 import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
@@ -35,10 +34,10 @@ __all__ = ["ChunkWriter", "MAGIC", "chunk_compressor"]
 
 MAGIC = b"\x89MCAP0\r\n"
 COMPRESSION = "zstd"
-_MESSAGE_HEAD = np.dtype([("opcode", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
-                          ("log_time", "<u8"), ("publish_time", "<u8")])     # packed: 31 bytes
-_HEAD_BYTES = _MESSAGE_HEAD.itemsize
-_INDEX_ENTRY = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
+# opcode, length, channel, sequence, log time, publish time: 31 bytes
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+_HEAD_BYTES = _MESSAGE_HEAD.size
+_MESSAGE = int(Opcode.MESSAGE)
 _CHUNK_HEAD = struct.Struct("<BQQQQI")   # opcode, length, start and end time, uncompressed size, CRC
 _INDEX_HEAD = struct.Struct("<BQHI")     # opcode, length, channel, length of the entries
 
@@ -117,63 +116,47 @@ class ChunkWriter:
     def compress(self, records) -> bytes:
         return self._compressor.compress(records)
 
-    def write_chunk(self, channels: np.ndarray, sequences: np.ndarray, log_times: np.ndarray,
-                    payloads: list) -> None:
+    def write_chunk(self, channels: list[int], sequences: list[int], log_times: list[int], payloads: list) -> None:
         """One chunk holding these messages in this order (message k: channel id, sequence number,
-        log time = publish time in ns, payload: bytes), followed by its
-        message indexes."""
-        n = len(payloads)
-        if n == 0:
+        log time = publish time in ns, payload: bytes), followed by its message indexes."""
+        if not payloads:
             return
-        lengths = np.fromiter(map(len, payloads), dtype=np.uint64, count=n)
-        head = np.empty(n, dtype=_MESSAGE_HEAD)
-        head["opcode"] = Opcode.MESSAGE
-        head["length"] = lengths + (_HEAD_BYTES - 9)
-        head["channel"] = channels
-        head["sequence"] = sequences
-        head["log_time"] = log_times
-        head["publish_time"] = log_times
-        pieces = [b""] * (2 * n)
-        pieces[0::2] = head.view(f"V{_HEAD_BYTES}").tolist()
-        pieces[1::2] = payloads
-        buffer = self._records
-        buffer.seek(0)
-        buffer.writelines(pieces)
-        size = buffer.tell()
-        with buffer.getbuffer() as whole, whole[:size] as records:
-            data = self.compress(records)
-        sizes = lengths + _HEAD_BYTES
-        offsets = np.cumsum(sizes) - sizes
-        start, end = int(log_times.min()), int(log_times.max())
+        pack = _MESSAGE_HEAD.pack
+        pieces: list[bytes] = []
+        entries: dict[int, list[int]] = {}      # per channel: log time, offset, log time, offset, ...
+        offset = 0
+        for channel, sequence, t, payload in zip(channels, sequences, log_times, payloads):
+            pieces += (pack(_MESSAGE, len(payload) + _HEAD_BYTES - 9, channel, sequence, t, t), payload)
+            entries.setdefault(channel, []).extend((t, offset))
+            offset += _HEAD_BYTES + len(payload)
+        records = b"".join(pieces)
+        data = self.compress(records)
+        start, end = min(log_times), max(log_times)
 
         name = COMPRESSION.encode()
         body = 8 + 8 + 8 + 4 + 4 + len(name) + 8 + len(data)
         chunk_offset = self._offset
-        self._write(b"".join((_CHUNK_HEAD.pack(Opcode.CHUNK, body, start, end, size, 0),
+        self._write(b"".join((_CHUNK_HEAD.pack(Opcode.CHUNK, body, start, end, len(records), 0),
                               struct.pack("<I", len(name)), name, struct.pack("<Q", len(data)), data)))
 
-        index_offset = self._offset
+        index_offset = position = self._offset
         index_offsets: dict[int, int] = {}
         indexes = []
-        position = index_offset
-        for channel in np.unique(channels).tolist():
-            mask = channels == channel
-            entries = np.empty(int(mask.sum()), dtype=_INDEX_ENTRY)
-            entries["log_time"] = log_times[mask]
-            entries["offset"] = offsets[mask]
-            raw = entries.tobytes()
+        for channel in sorted(entries):
+            pairs = entries[channel]
+            raw = struct.pack(f"<{len(pairs)}Q", *pairs)
             record = _INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 2 + 4 + len(raw), channel, len(raw)) + raw
             index_offsets[channel] = position
             position += len(record)
             indexes.append(record)
-            self._counts[channel] = self._counts.get(channel, 0) + len(entries)
+            self._counts[channel] = self._counts.get(channel, 0) + len(pairs) // 2
         self._write(b"".join(indexes))
 
         self._chunk_indexes.append(ChunkIndex(
             message_start_time=start, message_end_time=end, chunk_start_offset=chunk_offset,
             chunk_length=9 + body, message_index_offsets=index_offsets, message_index_length=position - index_offset,
-            compression=COMPRESSION, compressed_size=len(data), uncompressed_size=size))
-        self._message_count += n
+            compression=COMPRESSION, compressed_size=len(data), uncompressed_size=len(records)))
+        self._message_count += len(payloads)
         self._start_time = start if self._start_time is None else min(self._start_time, start)
         self._end_time = max(self._end_time, end)
 
