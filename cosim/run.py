@@ -31,14 +31,16 @@ import numpy as np
 from .analysis.validate import check_scenario_rules
 from .fmu.unpack import unpacked_for_run
 from .record.foxglove_view import FoxgloveView
-from .record.mcap_log import McapLog
+from .record.instance_schema import rows_per_block
+from .record.mcap_log import FLUSH_EVERY_NS, McapLog
 from .record.metadata import run_metadata
 from .runtime.executor import engine_for, make_master
 from .runtime.pacing import Pacer
 from .runtime.protocols import RunResult
 from .runtime.slave import FMUSlave
 from .errors import ScenarioError
-from .system.scenario import Scenario, check_log_relative, check_output_template, load_scenario
+from .system.scenario import (DEFAULT_DISPLAY_STEP_NS, Scenario, check_log_relative, check_output_template,
+                              load_scenario)
 from .system.system import NS_PER_S
 
 __all__ = ["RunOptions", "RunSummary", "ImageErrorStats", "StopSignals", "STOP_SIGNALS", "run_scenario",
@@ -54,7 +56,7 @@ class RunOptions:
     log: bool = True                  # False: no MCAP file (benchmarks)
     progress: bool = False
     debug_logging: bool = False
-    flush_every: int = 1000
+    flush_every_ns: int = FLUSH_EVERY_NS   # the log's file chunks: windows of this much simulated time
     observers: tuple = ()             # extra observers: callables (components, system) -> Observer
     force: bool = False               # replace an existing log at the output path
     logs_dir: Path = Path("logs")     # the folder a scenario's output template is relative to
@@ -115,13 +117,11 @@ class ImageErrorStats:
         self.instances = set() if self.instance is None else {self.instance}
         self.sum_sq, self.n, self.last, self.max = 0.0, 0, None, 0.0
 
-    def on_values(self, instance, t_ns, values):
-        self.on_values_block(instance, (t_ns,), values[np.newaxis, :])
-
-    def on_values_block(self, instance, t_ns, values):
-        """The same figures from one row or many (`runtime.protocols.BlockObserver`): each norm
-        and the running sum of squares in the same operations, so that both give the same bits."""
-        if instance == self.instance:
+    def on_chunk(self, chunk):
+        """The norms of a chunk's rows; the running sum of squares one row at a time, so that it is the
+        same bits however the ticks were cut into chunks."""
+        values = chunk.values[self.instance] if self.instance is not None else ()
+        if len(values):
             e = values[:, self.index]
             squares = e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1] + e[:, 2] * e[:, 2]
             for sq in squares.tolist():
@@ -250,8 +250,10 @@ def _run(scenario: Scenario, options: RunOptions, progress, stop) -> RunSummary:
             if options.log:
                 path = Path(options.output) if options.output else default_log_path(scenario, options.logs_dir)
                 metadata = run_metadata(scenario)
-                log = McapLog(path, components, metadata, flush_every=options.flush_every, force=options.force,
-                             live=options.live)
+                display = scenario.log.display_step_ns or DEFAULT_DISPLAY_STEP_NS
+                log = McapLog(path, components, metadata, force=options.force, live=options.live,
+                              block_rows=[rows_per_block(display, i.step_ns) for i in system.instances],
+                              start_ns=system.start_ns, flush_every_ns=options.flush_every_ns)
                 roles = system.roles
                 if scenario.log.foxglove and roles.plant is not None:
                     # before the log: the view's last messages must precede the log's end

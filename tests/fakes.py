@@ -182,6 +182,12 @@ class RecordingObserver:
         self.statuses: list[tuple[int, str, str]] = []
         self.finished: list = []
 
+    def on_chunk(self, chunk):
+        """Each row of the chunk, tick after tick and instance after instance, to `on_values`."""
+        rows = [(int(t), i, v) for i, (ts, vs) in enumerate(zip(chunk.times, chunk.values)) for t, v in zip(ts, vs)]
+        for t, i, v in sorted(rows, key=lambda row: row[:2]):
+            self.on_values(i, t, v)
+
     def on_values(self, instance, t_ns, values):
         self.values.append((instance, t_ns, np.array(values, dtype=float)))
 

@@ -44,7 +44,7 @@ def edited(log: Log, edit=None, metadata=None) -> Log:
         ch = log.channels[topic]
         channels[topic] = Channel(topic, ch.schema, ch.schema_name, *_edited_messages(topic, ch, edit))
     # a rewritten file's summary counts what was written; the re-encoded file is undamaged
-    return Log(log.path, channels, records, {t: len(c) for t, c in channels.items()}, [])
+    return Log(log.path, channels, records, {t: getattr(c, "message_count", len(c)) for t, c in channels.items()}, [])
 
 
 def rewrite(log: Log, dst: Path, edit=None, metadata=None) -> Path:

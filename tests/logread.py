@@ -2,7 +2,10 @@
 
 Independent of the package's reader: mcap's own reader, JSON messages through `json`, protobuf
 messages through mcap-protobuf-support's decoder (the protobuf library), each turned into a dict of
-its fields (every field, set or not: proto3 leaves zeros out of the wire form).
+its fields (every field, set or not: proto3 leaves zeros out of the wire form). An instance
+channel's block messages (a channel with ``scara_cosim.block_rows`` metadata) are turned into
+their points here, from the fields' lengths in the channel's metadata: one dict per point with
+``t`` in seconds and each point's log time, as one message per point would have been.
 """
 
 import json
@@ -47,10 +50,25 @@ def decoder(channel, schema):
     return lambda data: as_dict(decode(data))
 
 
+def points(channel, log_time: int, block: dict) -> list[tuple[int, dict]]:
+    """The points (log time, dict) of one decoded block message of an instance channel."""
+    lengths = {f["name"]: f.get("length") for f in json.loads(channel.metadata["scara_cosim.fields"])}
+    t_ns = block["t_ns"]
+    out = []
+    for k, t in enumerate(t_ns):
+        point = {"t": t / 1e9}
+        for name, length in lengths.items():
+            values = block[name]
+            point[name] = values[k * length:(k + 1) * length] if length else values[k]
+        out.append((log_time - (t_ns[-1] - t), point))
+    return out
+
+
 def read_log(path: Path) -> dict:
-    """{'messages': {topic: [(log_time, dict)]}, 'metadata': {name: dict}, 'schemas': {topic: dict},
-    'counts': {topic: n} from the summary, 'raw': [(topic, log_time, bytes)]}."""
-    out = {"messages": {}, "metadata": {}, "schemas": {}, "raw": []}
+    """{'messages': {topic: [(log_time, dict)]} (an instance channel's: its points), 'metadata': {name:
+    dict}, 'schemas': {topic: dict}, 'counts': {topic: n} messages from the summary, 'points': {topic:
+    n} of the instance channels, 'raw': [(topic, log_time, bytes)]}."""
+    out = {"messages": {}, "metadata": {}, "schemas": {}, "raw": [], "points": {}}
     with open(path, "rb") as f:
         reader = make_reader(f, validate_crcs=True)
         summary = reader.get_summary()
@@ -61,7 +79,13 @@ def read_log(path: Path) -> dict:
             out["schemas"][ch.topic] = schema_of(summary.schemas[ch.schema_id])
             decoders[cid] = decoder(ch, summary.schemas[ch.schema_id])
         for schema, channel, message in reader.iter_messages(log_time_order=False):
-            out["messages"].setdefault(channel.topic, []).append((message.log_time, decoders[channel.id](message.data)))
+            decoded = decoders[channel.id](message.data)
+            got = out["messages"].setdefault(channel.topic, [])
+            if "scara_cosim.block_rows" in channel.metadata:
+                got += points(channel, message.log_time, decoded)
+                out["points"][channel.topic] = len(got)
+            else:
+                got.append((message.log_time, decoded))
             out["raw"].append((channel.topic, message.log_time, message.data))
         for md in reader.iter_metadata():
             out["metadata"][md.name] = dict(md.metadata)

@@ -2,10 +2,12 @@
 
 The Python master is the reference: on the same scenario the executor must make the same FMI calls
 in the same order with the same arguments, tell every observer the same things in the same order
-(values, FMU messages, the outcome) and so write a byte-identical log; and where a run ends early
-(an FMU error, a stop request, an observer's error) it must end at the same tick, as the Python
-master would. The runs here use short chunks (`CHUNK`, a prime) so that chunk boundaries fall
-anywhere against the 5 ms camera's frames and the failures; the slow test runs the default chunk.
+(values tick after tick, FMU messages after the tick they belong to, the outcome) and so write a
+byte-identical log, though it cuts the ticks into chunks of many and the Python master gives one
+tick each; and where a run ends early (an FMU error) it must end at the same tick. A stop request
+or an observer's error ends it at a chunk boundary instead. The runs here use short chunks
+(`CHUNK`, a prime) so that chunk boundaries fall anywhere against the 5 ms camera's frames and the
+failures; the slow test runs the default chunk.
 """
 
 from __future__ import annotations
@@ -34,9 +36,15 @@ from cosim.system.system import NS_PER_S
 from fakes import Counter, Recorder
 from logdigest import digest
 from logread import counted_messages, outcome_record, read_log
+from logread import read_log as points_source
 from test_master import make_system
 
 CHUNK = 37
+
+
+def points_of(path: Path) -> dict[str, int]:
+    """Points per instance channel in a log (mcap's reader)."""
+    return points_source(path)["points"]
 
 
 @pytest.fixture
@@ -86,7 +94,7 @@ def test_every_shipped_scenario_is_compared():
 @pytest.mark.parametrize("name", sorted(SHORT))
 def test_a_shortened_shipped_scenario_gives_the_python_masters_log(fmu_dir, tmp_path, short_chunks, name, algorithm):
     _, n = same_log(fmu_dir, tmp_path, name, "--set", f"stop_time={SHORT[name]}", "--set", f"algorithm={algorithm}")
-    assert n > 70   # tracking-compensated under Jacobi fails at 11 ms (docs/engines.md), after 74 messages
+    assert n > 10   # tracking-compensated under Jacobi fails at 11 ms (docs/engines.md), after 16 messages
 
 
 @pytest.mark.parametrize("name,args", [
@@ -124,61 +132,67 @@ def test_a_full_length_shipped_scenario_gives_the_python_masters_log(fmu_dir, fm
     same_log(fmu_dir, tmp_path, name, "--fmi", fmi, "--set", f"algorithm={algorithm}")
 
 
-class CountingLog:
-    """Counts the calls the log and the view get from a master: rows or blocks."""
+class CountingChunks:
+    """Counts the chunks the log and the view get from a master, and the ticks in them."""
 
     def __init__(self, monkeypatch):
         from cosim.record.foxglove_view import FoxgloveView
         from cosim.record.mcap_log import McapLog
-        self.calls = {}
+        self.chunks: dict[str, list[int]] = {}
         for cls in (McapLog, FoxgloveView):
-            for method in ("on_values", "on_values_block"):
-                original = getattr(cls, method)
+            original = cls.on_chunk
 
-                def counted(obj, *a, _original=original, _key=(cls.__name__, method)):
-                    self.calls[_key] = self.calls.get(_key, 0) + 1
-                    return _original(obj, *a)
-                monkeypatch.setattr(cls, method, counted)
+            def counted(obj, chunk, _original=original, _key=cls.__name__):
+                self.chunks.setdefault(_key, []).append((chunk.last_ns - chunk.first_ns) // 1_000_000 + 1)
+                return _original(obj, chunk)
+            monkeypatch.setattr(cls, "on_chunk", counted)
 
 
-@pytest.mark.parametrize("flush_every,chunk_bytes", [(7, mcap_log.CHUNK_BYTES), (1000, 100_000)])
-def test_the_log_and_the_view_take_blocks_and_cut_the_python_masters_chunks(fmu_dir, tmp_path, monkeypatch,
-                                                                            short_chunks, flush_every, chunk_bytes):
-    """Under the executor the log and the Foxglove view take every chunk as blocks (no row at all
-    here: no FMU message, no value that is not finite), and the log still cuts its chunks after the
-    messages the Python master's log does, whatever the flush rule: 7 messages, or (with 1000) the
-    100 kB of ready payloads, the camera frames every 5 ms, reached every 8 frames or so."""
-    monkeypatch.setattr(mcap_log, "CHUNK_BYTES", chunk_bytes)
-    counting = CountingLog(monkeypatch)
+@pytest.mark.parametrize("window_ns", [7_000_000, mcap_log.FLUSH_EVERY_NS])
+def test_the_log_is_the_same_however_the_ticks_come_in_chunks(fmu_dir, tmp_path, monkeypatch, short_chunks, window_ns):
+    """The Python master gives the log and the view one tick a chunk, the executor up to `CHUNK`:
+    the same file, cut into the same windows (7 ms: a window ends inside most of the executor's
+    chunks and inside the camera's 4-point blocks; or the default 0.1 s)."""
+    counting = CountingChunks(monkeypatch)
     scenario = load_scenario("tracking-compensated", ["stop_time=0.3", "log.image_step=0.005"], fmu_dir=fmu_dir)
     logs = {}
     for engine in ("python", "compiled"):
-        counting.calls.clear()
+        counting.chunks.clear()
         summary = run_scenario(scenario, RunOptions(output=tmp_path / f"{engine}.mcap", engine=engine,
-                                                    flush_every=flush_every))
+                                                    flush_every_ns=window_ns))
         assert summary.outcome == "complete" and summary.sim_time_s == 0.3
         logs[engine] = summary.log_path
-        if engine == "compiled":
-            assert set(counting.calls) == {("McapLog", "on_values_block"), ("FoxgloveView", "on_values_block")}
-        else:
-            assert set(counting.calls) == {("McapLog", "on_values"), ("FoxgloveView", "on_values")}
+        sizes = counting.chunks["McapLog"]
+        assert counting.chunks["FoxgloveView"] == sizes and sum(sizes) == 301
+        assert set(sizes) == ({1} if engine == "python" else {CHUNK, 301 % CHUNK})
     assert digest(logs["compiled"]) == digest(logs["python"])
     layout = chunk_layout(logs["compiled"])
-    assert layout == chunk_layout(logs["python"]) and len(layout) > 5
+    assert layout == chunk_layout(logs["python"]) and len(layout) == -(-301_000_000 // window_ns)
 
 
-def test_a_chunk_with_a_value_that_is_not_finite_comes_row_by_row(fmu_dir, tmp_path, monkeypatch, short_chunks):
-    """tracking-compensated under Jacobi turns NaN at 11 ms: that chunk comes in rows, so the log
-    refuses the value where the Python master's does; the chunk before it came in blocks."""
-    counting = CountingLog(monkeypatch)
-    path = cli_run(fmu_dir, tmp_path / "nan.mcap", "compiled", "tracking-compensated", "--set", "algorithm=jacobi",
-                   "--set", "stop_time=0.2")
-    assert counting.calls[("McapLog", "on_values")] > 0 and ("McapLog", "on_values_block") not in counting.calls
-    assert "not finite" in outcome_record(path)["error"]
+def test_a_tick_with_a_value_that_is_not_finite_is_a_chunk_of_its_own(fmu_dir, tmp_path, monkeypatch, short_chunks):
+    """The plant's 52nd read of its logged values (at 25 ms: its reads alternate outputs and logged
+    values) is made NaN on its way out of the FMU: the executor gives ticks 0 .. 24 ms as chunks,
+    then 25 ms alone, which the log refuses; the run ends there as under the Python master, with
+    the same log."""
+    counting = CountingChunks(monkeypatch)
+    scenario = load_scenario("tracking-compensated", ["stop_time=0.2"], fmu_dir=fmu_dir)
+    logs = {}
+    for engine in ("python", "compiled"):
+        counting.chunks.clear()
+        with monkeypatch.context() as m:
+            FmiTap(m, poison=("plant", "fmi2GetReal", 52))
+            summary = run_scenario(scenario, RunOptions(output=tmp_path / f"{engine}.mcap", engine=engine))
+        assert summary.outcome == "failed" and summary.result.end_ns == 25_000_000
+        assert summary.result.error == "ValueError: /plant: q_dot_ref not finite at t = 25000000 ns"
+        logs[engine] = summary.log_path
+    assert counting.chunks["McapLog"] == [25, 1]
+    assert digest(logs["compiled"]) == digest(logs["python"])
+    assert points_of(logs["compiled"])["/plant"] == 25
 
 
-def test_a_complete_run_without_row_observers_ends_at_the_stop_time(fmu_dir, short_chunks):
-    """Only block observers (no log): the run's end is the last tick, not the start of the last chunk."""
+def test_a_complete_run_without_a_log_ends_at_the_stop_time(fmu_dir, short_chunks):
+    """No log: the run's end is the last tick, not the start of the last chunk."""
     scenario = load_scenario("positioning-kinematic", ["stop_time=0.1"], fmu_dir=fmu_dir)
     for engine in ("python", "compiled"):
         summary = run_scenario(scenario, RunOptions(log=False, engine=engine))
@@ -194,16 +208,24 @@ def test_a_failed_run_is_partial_with_every_tick_before_the_failure(fmu_dir, tmp
     assert outcome["outcome"] == "failed" and outcome["failed_instance"] == "camera"
     end_ms = int(outcome["end_ns"]) // 1_000_000
     assert 0 < end_ms < 1000 and end_ms % CHUNK != 0          # inside a chunk
-    assert log["counts"]["/plant"] == end_ms                   # points 0 .. end - 1 ms
+    assert log["points"]["/plant"] == end_ms                   # points 0 .. end - 1 ms
 
 
 # -- 2. the same FMI calls and the same observations, injected failures and messages included ------------
 
 class Journal:
-    """An observer keeping everything it is told, in order (values as bytes: exact)."""
+    """An observer keeping everything it is told, in order (values as bytes: exact): a chunk's rows
+    tick after tick, instance after instance."""
 
     def __init__(self, components=None, system=None):
         self.entries = []
+
+    def on_chunk(self, chunk):
+        assert chunk.first_ns <= chunk.last_ns
+        rows = [(int(t), i, v) for i, (ts, vs) in enumerate(zip(chunk.times, chunk.values)) for t, v in zip(ts, vs)]
+        assert all(chunk.first_ns <= t <= chunk.last_ns for t, _, _ in rows)
+        for t, i, v in sorted(rows, key=lambda row: row[:2]):
+            self.on_values(i, t, v)
 
     def on_values(self, instance, t_ns, values):
         assert type(t_ns) is int
@@ -225,10 +247,11 @@ class FmiTap:
     FUNCTIONS = {"fmi2": ("fmi2GetReal", "fmi2GetInteger", "fmi2GetBoolean", "fmi2SetReal", "fmi2DoStep"),
                  "fmi3": ("fmi3GetFloat64", "fmi3GetInt32", "fmi3GetBoolean", "fmi3SetFloat64", "fmi3DoStep")}
 
-    def __init__(self, monkeypatch, fail=None, messages=()):
+    def __init__(self, monkeypatch, fail=None, messages=(), poison=None):
         """fail: (instance, function, n): the n-th call (1-based) returns Error after logging why.
-        messages: (instance, function, every, level): every `every`-th call logs a message."""
-        self.calls, self.fail, self.messages = [], fail, list(messages)
+        messages: (instance, function, every, level): every `every`-th call logs a message.
+        poison: (instance, function, n): the n-th call's first value comes back NaN."""
+        self.calls, self.fail, self.messages, self.poison = [], fail, list(messages), poison
         self.slaves: dict[str, FMUSlave] = {}
         self.count: dict[tuple[str, str], int] = {}
         # the bindings' slaves load their functions here (fmpy's own loader the first time)
@@ -266,6 +289,8 @@ class FmiTap:
                 self.calls.append((name, fname, n, "refused"))
                 return 3
             status = real(*args)
+            if self.poison == (name, fname, n):
+                args[3][0] = float("nan")
             self.calls.append((name, fname, n, status, self._arguments(fname, args)))
             return status
         return call
@@ -387,36 +412,20 @@ class StopAt(Journal):
             StopAt.asked = "stop requested by the test"
 
 
-def test_a_stop_request_mid_chunk_ends_the_run_at_the_python_masters_tick(fmu_dir, monkeypatch):
+def test_a_stop_request_mid_chunk_ends_the_run_at_the_end_of_the_chunk(fmu_dir, monkeypatch):
+    """The Python master stops at the next tick, the executor after the chunk under way: what it
+    observed up to there is what the Python master observes up to there."""
     def requested():
         StopAt.asked = None
         return lambda: StopAt.asked
     runs = both_engines(monkeypatch, *MULTIRATE, fmu_dir, observers=(StopAt,), stop_requested=requested)
-    (_, journal_py, s_py), (_, journal_c, s_c) = runs["python"], runs["compiled"]
-    assert s_py.outcome == "interrupted" and s_py.result.end_ns == StopAt.at_ns + 1_000_000
-    assert (s_c.outcome, s_c.result.end_ns, s_c.result.steps) == (s_py.outcome, s_py.result.end_ns, s_py.result.steps)
-    assert journal_c == journal_py
-
-
-class Blocks(Journal):
-    """Takes values in blocks (protocols.BlockObserver) and keeps them as rows."""
-
-    def on_values_block(self, instance, t_ns, values):
-        assert t_ns.dtype == np.int64 and values.shape == (len(t_ns), values.shape[1])
-        for t, row in zip(t_ns.tolist(), values):
-            self.entries.append(("values", instance, t, row.tobytes()))
-
-
-def values_of(entries):
-    return sorted(e for e in entries if e[0] == "values")
-
-
-def test_a_block_observer_gets_every_row_the_python_master_gives(fmu_dir, monkeypatch):
-    runs = both_engines(monkeypatch, *MULTIRATE, fmu_dir, observers=(Blocks, Journal))
-    (_, (blocks_py, rows_py), _), (_, (blocks_c, rows_c), _) = runs["python"], runs["compiled"]
-    assert rows_c == rows_py and blocks_py == rows_py     # the Python master calls on_values
-    assert values_of(blocks_c) == values_of(rows_py)
-    assert blocks_c[-1] == rows_py[-1]
+    (_, (journal_py,), s_py), (_, (journal_c,), s_c) = runs["python"], runs["compiled"]
+    assert s_py.outcome == s_c.outcome == "interrupted" and s_py.result.end_ns == StopAt.at_ns + 1_000_000
+    end = s_c.result.end_ns
+    assert (end - StopAt.at_ns) // 1_000_000 <= CHUNK and (end // 1_000_000) % CHUNK == 0   # a chunk's start
+    full = both_engines(monkeypatch, *MULTIRATE, fmu_dir, engines=("python",))["python"][1][0]
+    assert journal_c[:-2] == [e for e in full if e[0] in ("values", "status") and (e[2] if e[0] == "values" else e[1]) < end]
+    assert journal_py[:-2] == journal_c[:len(journal_py) - 2]
 
 
 class RaisesAt(Journal):
@@ -426,20 +435,18 @@ class RaisesAt(Journal):
             raise RuntimeError("observer bug")
 
 
-def test_an_observer_error_mid_chunk_leaves_block_observers_with_what_the_python_master_gave(fmu_dir, monkeypatch):
-    runs = both_engines(monkeypatch, *MULTIRATE, fmu_dir, observers=(Blocks, RaisesAt, Blocks))
-    (_, (first_py, raising_py, last_py), s_py), (_, (first_c, raising_c, last_c), s_c) = \
-        runs["python"], runs["compiled"]
-    assert s_py.outcome == "failed" and s_py.result.error == "RuntimeError: observer bug"
-    assert (s_c.outcome, s_c.result.error, s_c.result.end_ns, s_c.result.steps) == \
-        (s_py.outcome, s_py.result.error, s_py.result.end_ns, s_py.result.steps)
-    assert raising_c == raising_py
-    # the block before the raising observer got instance 2 at 77 ms, the one after did not
-    assert values_of(first_c) == values_of(first_py) and values_of(last_c) == values_of(last_py)
-    assert len(values_of(first_py)) == len(values_of(last_py)) + 1
+def test_an_observer_error_ends_the_run_at_the_start_of_its_chunk(fmu_dir, monkeypatch):
+    """The observers after the raising one never get the chunk; the run ends at its first tick."""
+    runs = both_engines(monkeypatch, *MULTIRATE, fmu_dir, observers=(Journal, RaisesAt, Journal))
+    for engine, (_, (first, raising, last), summary) in runs.items():
+        start = 77_000_000 if engine == "python" else 74_000_000    # 74 = 2 x CHUNK: the chunk's first tick
+        assert (summary.outcome, summary.result.error, summary.result.end_ns) == \
+            ("failed", "RuntimeError: observer bug", start)
+        assert max(e[2] for e in last if e[0] == "values") == start - 1_000_000
+        assert max(e[2] for e in first if e[0] == "values") == 77_000_000 + (0 if engine == "python" else 33_000_000)
 
 
-def test_without_row_observers_a_stop_comes_within_one_chunk_and_progress_is_unchanged(fmu_dir):
+def test_a_stop_comes_within_one_chunk_and_progress_is_the_python_masters(fmu_dir):
     scenario = load_scenario("positioning-kinematic", ["stop_time=2"], fmu_dir=fmu_dir)
     base = scenario.system.base_step_ns
     for engine in ("python", "compiled"):
@@ -453,7 +460,7 @@ def test_without_row_observers_a_stop_comes_within_one_chunk_and_progress_is_unc
     summary = run_scenario(scenario, RunOptions(log=False, engine="compiled"), progress=asked.append,
                            stop_requested=lambda: "enough" if asked and asked[-1] >= 500 * base else None)
     assert summary.outcome == "interrupted" and summary.result.error == "enough"
-    # only the image-error statistics watch (a block observer): the chunk ran to its end
+    # the chunk ran to its end
     assert 500 * base < summary.result.end_ns <= 500 * base + executor.CHUNK_TICKS * base
 
 
@@ -524,8 +531,8 @@ def test_the_structures_match_the_c_source(fmu_dir):
 @pytest.mark.parametrize("log", [True, False], ids=["log", "no-log"])
 def test_sigterm_mid_run_finishes_the_log_as_interrupted_within_one_chunk(fmu_dir, tmp_path, log):
     """SIGTERM arrives (from the progress report at 0.5 s, so at a known point) while the compiled
-    master runs: the run ends at the next chunk (the log and the view take blocks), the Python
-    master's at the next tick; the log holds every tick before the end, whichever it is."""
+    master runs: the run ends at the next chunk, the Python master's at the next tick; the log
+    holds every tick before the end, whichever it is."""
     scenario = load_scenario("positioning-dynamic", ["stop_time=3"], fmu_dir=fmu_dir)
     ends = {}
     for engine in ("python", "compiled"):
@@ -543,16 +550,14 @@ def test_sigterm_mid_run_finishes_the_log_as_interrupted_within_one_chunk(fmu_di
             assert outcome["outcome"] == "interrupted" and not out.exists()
             counts = counted_messages(partial)
             assert counts == {t: n for t, n in json.loads(outcome["message_counts"]).items() if n}
-            assert counts["/plant"] == summary.result.end_ns // 1_000_000     # ticks 0 .. end - 1 ms
+            assert points_of(partial)["/plant"] == summary.result.end_ns // 1_000_000     # ticks 0 .. end - 1 ms
     assert ends["python"] == 501_000_000
     assert 501_000_000 <= ends["compiled"] <= 500_000_000 + executor.CHUNK_TICKS * 1_000_000
 
 
-def test_messages_keep_their_row_by_row_places_around_an_instance_the_view_does_not_watch(fmu_dir, tmp_path,
-                                                                                          short_chunks):
-    """The compensator (logged, not drawn) listed first and the target every 2 ms: at each tick the
-    compensator's message precedes the view's topics of the tick before, which the first instance
-    the view watches and that is due (the target or, between its steps, the target camera) brings."""
+def test_a_window_holds_its_messages_in_log_time_then_channel_order(fmu_dir, tmp_path, short_chunks):
+    """The compensator (logged, not drawn) listed first and the target every 2 ms: both engines write
+    each file chunk's messages ordered by log time, then channel id (ties: as they came)."""
     scenario = load_scenario("tracking-compensated", ["stop_time=0.2", "target.step=0.002"], fmu_dir=fmu_dir)
     instances = scenario.system.instances
     compensator = scenario.system.instance("compensator")
@@ -561,6 +566,14 @@ def test_messages_keep_their_row_by_row_places_around_an_instance_the_view_does_
             for engine in ("python", "compiled")}
     assert digest(logs["compiled"]) == digest(logs["python"])
     with open(logs["python"], "rb") as f:
-        topics = [c.topic for _, c, _ in make_reader(f).iter_messages(log_time_order=False)][:20]
-    assert topics[:4] == ["/cosim/status", "/compensator", "/target", "/target_camera"]   # "run ... started" first
-    assert topics.index("/tf") > topics.index("/compensator", 1)    # the /tf of 0 ms comes after 1 ms's first
+        reader = make_reader(f)
+        order = [(m.log_time, c.id, c.topic) for _, c, m in reader.iter_messages(log_time_order=False)]
+        windows = [(c.message_start_time, c.message_end_time) for c in reader.get_summary().chunk_indexes]
+    assert order[0][2] == "/cosim/status" and order[1][2] == "/tf"       # "run ... started", then the view at 0
+    ids = {topic: cid for _, cid, topic in order}
+    assert ids["/compensator"] == 1 and ids["/cosim/status"] > ids["/plant"]
+    k = 0
+    for start, end in windows[:-1]:    # the last holds the /scene, written at the end (late)
+        inside = order[k:k + sum(1 for t, _, _ in order[k:] if start <= t <= end)]
+        assert [(t, c) for t, c, _ in inside] == sorted((t, c) for t, c, _ in inside)
+        k += len(inside)

@@ -86,7 +86,7 @@ def test_fmi2_and_fmi3_give_identical_trajectories(fmu_dir, tmp_path, name, over
     s3, log3 = _run(name, tmp_path, fmu_dir, 3, overrides)
     assert log2["metadata"]["run"]["fmi_version"] == "2" and log3["metadata"]["run"]["fmi_version"] == "3"
     assert log2["metadata"]["fmus"] != log3["metadata"]["fmus"]   # different files were run
-    assert log2["counts"] == log3["counts"] and sum(log2["counts"].values()) > 2000
+    assert log2["counts"] == log3["counts"] and sum(log2["points"].values()) > 2000
     topics = [t for t in log2["messages"] if t != "/cosim/status"]
     for topic in topics:
         assert [(t, d) for tp, t, d in log2["raw"] if tp == topic] == \

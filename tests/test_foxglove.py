@@ -172,10 +172,13 @@ def test_image_is_on_by_default_at_50_fps_and_the_flag_turns_it_off(fmu_dir, tmp
         out = tmp_path / f"{name}.mcap"
         assert cli_main(["run", "positioning-kinematic", "--set", "stop_time=0.05", "--quiet", "--out", str(out),
                          "--fmu-dir", str(fmu_dir)] + flags) == 0
-        counts[name] = read_log(out)["counts"]
+        log = read_log(out)
+        counts[name] = log["counts"]
+        assert log["points"]["/plant"] == 51
     assert "/camera/image" not in counts["no-image"] and "/camera/annotations" not in counts["no-image"]
     # the display topics at 50 Hz by default (t = 0, 20, 40 ms), every step when asked for
-    assert counts["no-image"]["/plant"] == counts["full"]["/tf"] == counts["full"]["/cosim/image_error"] == 51
+    assert counts["full"]["/tf"] == counts["full"]["/cosim/image_error"] == 51
+    assert counts["no-image"]["/plant"] == 3 and counts["full"]["/plant"] == 51    # blocks of a display step
     assert counts["no-image"]["/tf"] == counts["no-image"]["/cosim/image_error"] == 3
     assert counts["no-image"]["/scene"] == 1
     # by default every 20 ms (every 20th of the 1 ms camera's frames): t = 0, 20, 40 ms
@@ -404,7 +407,9 @@ def test_official_typescript_reader_counts_match_the_python_reader(logs):
                          text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     report = json.loads(out.stdout)
-    python_counts = {topic: len(msgs) for topic, msgs in logs["log"]["messages"].items()}
+    python_counts = {}
+    for topic, _, _ in logs["log"]["raw"]:
+        python_counts[topic] = python_counts.get(topic, 0) + 1
     assert report["topics"] == python_counts
     assert report["statistics"] == logs["log"]["counts"]
     assert set(FOXGLOVE_TOPICS) <= set(report["topics"])
@@ -413,8 +418,9 @@ def test_official_typescript_reader_counts_match_the_python_reader(logs):
 
 def test_official_typescript_reader_decodes_the_instance_channels_to_the_python_readers_values(logs):
     """@mcap/core with protobufjs, from the descriptors in the file, gives every field of every
-    instance message exactly what the package's reader gives (JSON numbers round-trip doubles; JSON
-    writes JavaScript's -0 as 0, so zeros are compared by value)."""
+    instance block message exactly what the package's reader gives of its points, put end to end
+    (JSON numbers round-trip doubles; JSON writes JavaScript's -0 as 0, so zeros are compared by
+    value)."""
     node = _node()
     topics = ["/plant", "/camera", "/target_camera", "/visual_controller", "/compensator"]
     out = subprocess.run([node, str(NODE_DIR / "read_values.mjs"), str(logs["path"]), *topics], capture_output=True,
@@ -424,11 +430,14 @@ def test_official_typescript_reader_decodes_the_instance_channels_to_the_python_
     log = read_run_log(logs["path"])
     for topic in topics:
         ch = log.channels[topic]
-        assert set(decoded[topic]) == set(ch.schema["properties"]), topic
-        for name, values in decoded[topic].items():
-            want = ch.array(name)
-            got = np.array(values, dtype=float)
-            assert got.shape == want.shape and np.array_equal(got, want), (topic, name)
+        assert set(decoded[topic]) == set(ch.schema["properties"]) - {"t"} | {"t_ns"}, topic
+        t_ns = np.concatenate([np.array(v, dtype=np.int64) for v in decoded[topic]["t_ns"]])
+        assert np.array_equal(t_ns / 1e9, ch.array("t")) and np.array_equal(t_ns, ch.times_ns), topic
+        for name, per_message in decoded[topic].items():
+            if name != "t_ns":
+                want = ch.array(name)
+                got = np.concatenate([np.array(v, dtype=float) for v in per_message])
+                assert got.size == want.size and np.array_equal(got.reshape(want.shape), want), (topic, name)
 
 
 def test_typescript_reader_rejects_a_damaged_file(logs, tmp_path):

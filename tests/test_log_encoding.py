@@ -1,7 +1,8 @@
-"""The log's batch encoding gives what each message means: the instance channels' protobuf decodes,
-with the protobuf library, to each row's values; the Foxglove topics' JSON is, byte for byte, what
-encoding each message's dict gives. Its MCAP writer makes files that mcap's readers (indexed and
-streaming, CRCs checked) read back whole.
+"""The log's batch encoding gives what each message means: the instance channels' protobuf block
+messages decode, with the protobuf library, to each point's values; the Foxglove topics' JSON is,
+byte for byte, what encoding each message's dict gives. Its MCAP writer makes files that mcap's
+readers (indexed and streaming, CRCs checked) read back whole; the log writes its windows when
+nothing more can fall into them, ordered by log time and channel.
 
 The JSON references build one dict per message and hand it to orjson, as the log did before it
 encoded in batches."""
@@ -23,7 +24,8 @@ from cosim.geometry import CameraModel, Transform
 from cosim.record import messages as fx
 from cosim.record.batch_json import Template, numbers, rows
 from cosim.record.instance_schema import InstanceSchema, field_layout
-from cosim.record.mcap_log import InstanceEncoder, McapLog
+from cosim.record.mcap_log import McapLog
+from cosim.runtime.protocols import Chunk
 from cosim.record.mcap_writer import ChunkWriter
 from logread import as_dict
 
@@ -58,14 +60,26 @@ def test_template_fills_named_holes_and_keeps_percent_signs():
     assert Template(lambda hole: {"k": "50%"}).fill(2, {}) == [b'{"k":"50%"}'] * 2
 
 
-def _reference_instance_message(t_ns: int, values: np.ndarray, layout, types) -> dict:
-    """One message's fields as the log means them: t in s, each field cast by its variables' type."""
+def _reference_point(t_ns: int, values: np.ndarray, layout, types) -> dict:
+    """One point's fields as the log means them: t_ns, each field cast by its variables' type."""
     v = values.tolist()
-    msg = {"t": t_ns / 1e9}
+    msg = {"t_ns": t_ns}
     for key, pos, is_array in layout:
         cast = {"Real": float, "Integer": int, "Boolean": bool}[types[pos[0]]]
         msg[key] = [cast(v[p]) for p in pos] if is_array else cast(v[pos[0]])
     return msg
+
+
+def _points(block: dict, layout) -> list[dict]:
+    """A decoded block message's points: element k of each column (an indexed field's k-th run)."""
+    sizes = {key: len(pos) if is_array else None for key, pos, is_array in layout}
+    out = []
+    for k, t in enumerate(block["t_ns"]):
+        point = {"t_ns": t}
+        for key, size in sizes.items():
+            point[key] = block[key][k * size:(k + 1) * size] if size else block[key][k]
+        out.append(point)
+    return out
 
 
 def _protobuf_class(schema: InstanceSchema):
@@ -77,46 +91,53 @@ def _protobuf_class(schema: InstanceSchema):
     return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.message_name))
 
 
-def test_instance_messages_decode_with_the_protobuf_library_to_each_rows_values():
+@pytest.mark.parametrize("rows", [1, 7, 20])
+def test_instance_blocks_decode_with_the_protobuf_library_to_each_points_values(rows):
     # indices out of order, a one-element array, scalars of every type, an array of booleans
     names = ["q[3]", "q[1]", "q[2]", "mode", "flag", "x[1]", "gain", "in[2]", "in[1]"]
     types = ["Real", "Real", "Real", "Integer", "Boolean", "Real", "Real", "Boolean", "Boolean"]
     layout = field_layout(names)
-    n = 300
+    n = 140
     values = _floats(n * len(names)).reshape(n, len(names))
     values[:, 3] = RNG.integers(-5, 6, n) + RNG.choice([0.0, 0.25, -0.75], n)   # truncated towards zero
     values[:, 4] = RNG.choice([0.0, 1.0, -0.0, 2.0], n)
     values[:, 7:] = RNG.choice([0.0, 1.0], (n, 2))
-    times = sorted(RNG.integers(0, 10**12, n).tolist())
+    times = np.array(sorted(RNG.integers(0, 10**12, n).tolist()), dtype=np.int64)
     schema = InstanceSchema.for_component("M", names, types, [""] * len(names))
-    got = InstanceEncoder(schema)(times, [row.tobytes() for row in values])
-    assert {len(p) for p in got} == {schema.size}              # one width: the reader's fast path
+    blocks = schema.encode(times, values, rows)
+    assert len(blocks) == n // rows and blocks.dtype.itemsize == schema.size(rows)   # one width: the fast path
     cls = _protobuf_class(schema)
-    decoded = [as_dict(cls.FromString(p)) for p in got]
-    want = [_reference_instance_message(t, row, layout, types) for t, row in zip(times, values)]
-    assert decoded == want
+    decoded = [p for b in blocks for p in _points(as_dict(cls.FromString(b.tobytes())), layout)]
+    want = [_reference_point(t, row, layout, types) for t, row in zip(times.tolist(), values)][:len(decoded)]
+    assert len(decoded) == n - n % rows and decoded == want
     # bit for bit, -0.0 and the extremes included
-    assert np.array_equal(np.array([d["gain"] for d in decoded]).view(np.int64), values[:, 6].view(np.int64))
+    assert np.array_equal(np.array([d["gain"] for d in decoded]).view(np.int64),
+                          values[:len(decoded), 6].view(np.int64))
     empty = InstanceSchema.for_component("E", [], [], [])
-    assert as_dict(_protobuf_class(empty).FromString(InstanceEncoder(empty)([5], [b""])[0])) == {"t": 5e-9}
+    assert as_dict(_protobuf_class(empty).FromString(empty.encode(np.array([5]), np.zeros((1, 0)), 1)[0].tobytes())) \
+        == {"t_ns": [5]}
 
 
 def test_an_instance_schema_round_trips_through_its_file_records_and_decodes_its_blocks():
     names, types = ["a", "v[1]", "v[2]", "ok"], ["Real", "Real", "Real", "Boolean"]
     schema = InstanceSchema.for_component("Thing", names, types, ["m", "rad", "rad", ""], ["x", "y", "z", "w"])
-    back = InstanceSchema.from_channel(schema.message_name, schema.descriptor_set(), schema.channel_metadata())
-    assert back.dtype == schema.dtype and [f.units for f in back.fields] == [("m",), ("rad", "rad"), ("",)]
-    values = np.array([[1.5, -2.0, 3.0, 1.0], [0.0, 5e-324, -0.0, 0.0]])
-    raw = np.frombuffer(schema.encode(np.array([0, 10**9]), values).tobytes(), np.uint8).reshape(2, -1)
-    columns = back.decode(raw)
-    assert columns["t"].tolist() == [0.0, 1.0] and columns["v"].tolist() == [[-2.0, 3.0], [5e-324, -0.0]]
-    assert columns["ok"].tolist() == [1.0, 0.0]
+    metadata = schema.channel_metadata(2)
+    assert metadata["scara_cosim.block_rows"] == "2"
+    back = InstanceSchema.from_channel(schema.message_name, schema.descriptor_set(), metadata)
+    assert back.layout(2)[0] == schema.layout(2)[0] and [f.units for f in back.fields] == [("m",), ("rad", "rad"), ("",)]
+    values = np.array([[1.5, -2.0, 3.0, 1.0], [0.0, 5e-324, -0.0, 0.0]] * 2)
+    encoded = schema.encode(np.array([0, 10**9, 2 * 10**9, 3 * 10**9]), values, 2)
+    raw = np.frombuffer(encoded.tobytes(), np.uint8).reshape(2, -1)
+    assert back.rows_of(raw[0]) == 2
+    columns = back.decode(raw, 2)
+    assert columns["t_ns"].tolist() == [0, 10**9, 2 * 10**9, 3 * 10**9]
+    assert columns["v"].tolist() == [[-2.0, 3.0], [5e-324, -0.0]] * 2 and columns["ok"].tolist() == [1.0, 0.0] * 2
     broken = raw.copy()
     broken[1, 0] ^= 0x10                       # another field number in the second message's first tag
-    assert back.decode(broken) is None
+    assert back.decode(broken, 2) is None
     with pytest.raises(ValueError, match="protobuf field name"):
         InstanceSchema.for_component("Bad", ["der(x)"], ["Real"], [""])
-    with pytest.raises(ValueError, match="no length"):
+    with pytest.raises(ValueError, match="not in the channel's metadata"):
         InstanceSchema.from_channel(schema.message_name, schema.descriptor_set(), {})
 
 
@@ -168,7 +189,7 @@ def _written(batches, metadata=()):
         for k, c in enumerate(channels):
             sequences[k] = seq[c]
             seq[c] += 1
-        w.write_chunk(np.array(channels, dtype=np.uint16), np.array(sequences), np.array(times), payloads)
+        w.write_chunk(channels, sequences, times, payloads)
     w.finish()
     return out.getvalue()
 
@@ -225,7 +246,7 @@ def _component(name, names, types=None):
 
 def _decoder(comps):
     """message record -> its content: the components' channels (ids 1, 2, ... in order) decoded with
-    the protobuf library, the others as JSON."""
+    the protobuf library (a block: {"t_ns": [...], field: [...]}), the others as JSON."""
     classes = {k + 1: _protobuf_class(InstanceSchema.for_component(c.name, c.logged_names, c.logged_types,
                                                                    c.logged_units))
                for k, c in enumerate(comps)}
@@ -248,29 +269,49 @@ def _on_disk(path) -> list[Message]:
     return out
 
 
-def test_the_log_flushes_every_n_messages_and_every_0_1_s_in_the_order_they_came(tmp_path):
+def _chunk(first_ms: int, last_ms: int, points: dict, n: int = 2) -> Chunk:
+    """A chunk of ticks first_ms .. last_ms (1 ms base step) with {instance: (times in ms, rows)}."""
+    times = [np.array([t * 1_000_000 for t in points[i][0]], dtype=np.int64) if i in points
+             else np.empty(0, dtype=np.int64) for i in range(n)]
+    values = [np.array(points[i][1], dtype=float) if i in points else np.empty((0, 1)) for i in range(n)]
+    return Chunk(first_ms * 1_000_000, last_ms * 1_000_000, times, values)
+
+
+class _Result:
+    outcome, end_ns, error, failed_instance, messages, steps = "complete", 0, None, None, [], {}
+
+
+def test_the_log_writes_a_window_once_nothing_more_can_fall_into_it(tmp_path):
+    """Blocks of 2 points for /a (every 1 ms), 1 for /b (every 50 ms); windows of 0.1 s: the window
+    [0, 0.1 s) is written when a chunk reaches 0.1 s, its messages by log time then channel (a block
+    at its last point's time); the open block of /a is written at the end, with fewer points."""
     comps = [_component("a", ["u", "y[1]", "y[2]"]), _component("b", ["z"], ["Boolean"])]
-    log = McapLog(tmp_path / "x.mcap", comps, {"run": {"k": "v"}}, flush_every=5)
+    log = McapLog(tmp_path / "x.mcap", comps, {"run": {"k": "v"}}, block_rows=[2, 1])
     extra = log.add_topic("/extra", "E", b"{}")
-    log.on_values(0, 0, np.array([1.0, 2.0, 3.0]))
-    log.write(extra, 0, b'{"ready":1}')
-    log.on_values(1, 0, np.array([1.0]))
+    log.write(extra, 1_000_000, b'{"ready":1}')
+    log.on_chunk(_chunk(0, 0, {0: ([0], [[1.0, 2.0, 3.0]]), 1: ([0], [[1.0]])}))
     log.on_status(0, "warning", "w")
-    assert _on_disk(log.partial) == []                 # 4 messages: queued
-    log.on_values(0, 1_000_000, np.array([4.0, 5.0, 6.0]))
-    on_disk = _on_disk(log.partial)                    # the 5th: one chunk, in the order they came
-    assert list(map(_decoder(comps), on_disk)) == [{"t": 0.0, "u": 1.0, "y": [2.0, 3.0]}, {"ready": 1},
-                                                   {"t": 0.0, "z": True},
-                                                   {"t": 0.0, "level": "warning", "message": "w"},
-                                                   {"t": 0.001, "u": 4.0, "y": [5.0, 6.0]}]
-    assert [m.sequence for m in on_disk] == [0, 0, 0, 0, 1]
-    log.on_values(1, 50_000_000, np.array([0.0]))
-    assert len(_on_disk(log.partial)) == 5
-    log.on_values(1, 101_000_000, np.array([0.0]))   # 0.1 s after the last flush
-    assert len(_on_disk(log.partial)) == 7
-    assert log.counts == {"/a": 2, "/b": 3, "/cosim/status": 1, "/extra": 1}
-    with pytest.raises(ValueError, match=r"/a: y not finite at t = 2000000 ns"):
-        log.on_values(0, 2_000_000, np.array([1.0, math.inf, 0.0]))
+    log.on_chunk(_chunk(1, 99, {0: (range(1, 100), [[k, 0.0, -k] for k in range(1, 100)]),
+                                1: ([50], [[0.0]])}))
+    assert _on_disk(log.partial) == []                 # nothing has reached 0.1 s
+    log.on_chunk(_chunk(100, 100, {0: ([100], [[100.0, 0.0, -100.0]]), 1: ([100], [[1.0]])}))
+    on_disk = _on_disk(log.partial)
+    decode = _decoder(comps)
+    first = [(m.log_time, m.channel_id) for m in on_disk]
+    assert first[:4] == [(0, 2), (0, 3), (1_000_000, 1), (1_000_000, 4)]     # /b, the status, /a, /extra
+    assert first == sorted(first) and {t for t, _ in first} <= set(range(0, 100_000_000, 1_000_000))
+    blocks = [decode(m) for m in on_disk if m.channel_id == 1]
+    assert len(blocks) == 50 and blocks[0] == {"t_ns": [0, 1_000_000], "u": [1.0, 1.0], "y": [2.0, 3.0, 0.0, -1.0]}
+    assert [m.sequence for m in on_disk if m.channel_id == 1] == list(range(50))
+    assert decode(next(m for m in on_disk if m.channel_id == 2)) == {"t_ns": [0], "z": [True]}
+    assert log.counts == {"/a": 50, "/b": 3, "/cosim/status": 1, "/extra": 1}
+    with pytest.raises(ValueError, match=r"/a: y not finite at t = 102000000 ns"):
+        log.on_chunk(_chunk(101, 102, {0: ([101, 102], [[1.0, 0.0, 0.0], [1.0, math.inf, 0.0]])}))
+    log.on_finish(_Result)
+    with open(log.final_path, "rb") as f:
+        messages = [m for _, _, m in make_reader(f).iter_messages(log_time_order=False)]
+    last = [decode(m) for m in messages if m.channel_id == 1][-1]
+    assert last == {"t_ns": [100_000_000], "u": [100.0], "y": [0.0, -100.0]}    # the open block, closed
 
 
 @pytest.mark.parametrize("camera", [True, False])
@@ -299,24 +340,19 @@ class _Live:
         self.published.append((self.channels[handle], log_time_ns, payload))
 
 
-def test_with_a_live_server_each_tick_goes_out_at_the_next_and_the_flush_rule_holds(tmp_path):
+def test_with_a_live_server_a_display_message_goes_out_when_it_is_written(tmp_path):
     live = _Live()
-    log = McapLog(tmp_path / "x.mcap", [_component("a", ["u"]), _component("b", ["v"])], {}, flush_every=5,
-                  live=live)
+    log = McapLog(tmp_path / "x.mcap", [_component("a", ["u"]), _component("b", ["v"])], {}, live=live)
     image = log.add_topic("/image", "I", b"{}")
     log.add_topic("/thin", "T", b"{}", live_thinned=True)
     assert live.thinned == {"/thin"}      # the server thins what it is told to (live.LiveServer.publish)
     for tick in range(3):
-        t = tick * 1_000_000
-        log.on_values(0, t, np.array([float(tick)]))
-        log.on_values(1, t, np.array([-1.0]))
-        log.write(image, t, b'"img%d"' % tick)
+        log.write(image, tick * 1_000_000, b'"img%d"' % tick)
+        log.on_chunk(_chunk(tick, tick, {0: ([tick], [[float(tick)]]), 1: ([tick], [[-1.0]])}))
+        assert [(topic, t) for topic, t, _ in live.published][-1] == ("/image", tick * 1_000_000)
     # the display stream only: the instance channels /a and /b go to the file, not to the server
     assert live.channels == ["/cosim/status", "/image", "/thin"]
-    # ticks 0 and 1 went out when tick 1 and 2 began; the 5th message flushed a chunk anyway
-    assert [(topic, t) for topic, t, _ in live.published] == [("/image", 0), ("/image", 1_000_000)]
     assert live.published[0][2] == b'"img0"' and type(live.published[0][2]) is bytes
-    assert [m.data for m in _on_disk(log.partial)][2] == live.published[0][2]
 
 
 def test_a_preview_goes_to_the_live_server_only_and_a_quiet_message_to_the_file_only(tmp_path):
@@ -325,23 +361,23 @@ def test_a_preview_goes_to_the_live_server_only_and_a_quiet_message_to_the_file_
     log = McapLog(tmp_path / "x.mcap", comps, {}, live=live)
     scene = log.add_topic("/scene", "S", b"{}")
     assert log.live and not McapLog(tmp_path / "y.mcap", [], {}).live
-    log.on_values(0, 0, np.array([1.0]))
+    log.on_chunk(_chunk(0, 0, {0: ([0], [[1.0]])}, n=1))
     log.preview(scene, 0, b'"so far"')
     log.write(scene, 0, b'"whole"', live=False)
-    log.on_values(0, 1_000_000, np.array([2.0]))
-    class Result:
-        outcome, end_ns, error, failed_instance, messages, steps = "complete", 1_000_000, None, None, [], {}
-    log.on_finish(Result)
+    log.on_chunk(_chunk(1, 1, {0: ([1], [[2.0]])}, n=1))
+    _Result.end_ns = 1_000_000
+    log.on_finish(_Result)
     decode = _decoder(comps)
     served = [(topic, decode(Message(channel_id=0, log_time=0, data=p, publish_time=0, sequence=0)))
               for topic, _, p in live.published]
     assert served == [       # the instance channel /a goes to the file only
         ("/scene", "so far"), ("/cosim/status", {"t": 0.001, "level": "info", "message": "run complete at t = 0.001 s"})]
     with open(log.final_path, "rb") as f:
-        data = [m.data for _, _, m in make_reader(f).iter_messages(log_time_order=False)]
-    assert list(map(decode, [Message(channel_id=1, log_time=0, data=d, publish_time=0, sequence=0)
-                             for d in (data[0], data[2])])) == [{"t": 0.0, "u": 1.0}, {"t": 0.001, "u": 2.0}]
-    assert data[1] == b'"whole"' and data[3] == live.published[-1][2]
+        found = [(c.topic, m.data) for _, c, m in make_reader(f).iter_messages(log_time_order=False)]
+    assert [topic for topic, _ in found] == ["/a", "/scene", "/a", "/cosim/status"]
+    assert decode(Message(channel_id=1, log_time=0, data=found[2][1], publish_time=0, sequence=0)) == \
+        {"t_ns": [1_000_000], "u": [2.0]}
+    assert found[1][1] == b'"whole"' and found[3][1] == live.published[-1][2]
 
 
 def test_the_live_server_thins_a_thinned_channel_on_log_time_alone():

@@ -33,10 +33,10 @@ REPO = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def small_log(fmu_dir, tmp_path_factory):
-    """A short run's log in many small chunks."""
+    """A short run's log in many small chunks (windows of 5 ms)."""
     out = tmp_path_factory.mktemp("reader") / "small.mcap"
     run_scenario(load_scenario("tracking-compensated", ["stop_time=0.2"], fmu_dir=fmu_dir),
-                 RunOptions(output=out, flush_every=37))
+                 RunOptions(output=out, flush_every_ns=5_000_000))
     return out
 
 
@@ -51,7 +51,7 @@ def test_iter_chunk_messages_yields_what_mcap_yields(small_log):
         summary = make_reader(f).get_summary()
         assert len(summary.chunk_indexes) > 20
         fast = list(reader.iter_chunk_messages(f, summary))
-    assert fast == _as_mcap_reads_it(small_log) and len(fast) > 1000
+    assert fast == _as_mcap_reads_it(small_log) and len(fast) > 100
 
 
 def _chunks(path):
@@ -93,9 +93,9 @@ def test_columns_are_what_json_gives_message_by_message(small_log):
         ch = log.channels[topic]
         assert ch.log_times == [t for t, _ in messages] and len(ch) == len(messages)
         if "fields" in ref["schemas"][topic]:      # protobuf: the fields as the descriptor has them
-            fields = ref["schemas"][topic]["fields"]
-            assert list(ch.schema["properties"]) == list(fields)
-            assert [p["type"] == "array" for p in ch.schema["properties"].values()] == [r for _, _, r in fields.values()]
+            fields = ref["schemas"][topic]["fields"]    # t_ns, then the variables: every one a column
+            assert list(ch.schema["properties"]) == ["t"] + list(fields)[1:] and list(fields)[0] == "t_ns"
+            assert all(repeated for _, _, repeated in fields.values())
         else:
             assert ch.schema == ref["schemas"][topic]
         for key in messages[0][1]:
@@ -120,12 +120,12 @@ def test_only_the_channels_asked_for_are_decoded(small_log, monkeypatch):
                         or real(self, columns, records, where))
     log = reader.read_log(small_log)
     log.load(["plant", "camera"])
-    n_plant, n_camera = len(log.channel("plant")), len(log.channel("camera"))
+    n_plant, n_camera = log.channel("plant").message_count, log.channel("camera").message_count
     assert sum(decoded) == n_plant + n_camera and len(log.channels["/camera/image"]) > 0
     log.channel("plant").array("q")
     assert sum(decoded) == n_plant + n_camera        # decoded once, in the first pass
     log.channel("target").array("x_d")               # asked for later: a pass of its own, that channel only
-    assert sum(decoded) == n_plant + n_camera + len(log.channel("target"))
+    assert sum(decoded) == n_plant + n_camera + log.channel("target").message_count
 
 
 def _damaged_copy(path, tmp_path, at_chunk, how):
@@ -176,7 +176,7 @@ def test_a_damaged_chunk_ends_the_read_there(small_log, tmp_path, damage):
     path, index = _damaged_copy(small_log, tmp_path, 5, damage)
     whole = _messages_before(small_log, index.chunk_start_offset)
     log = reader.read_log(path)
-    assert {t: c.log_times for t, c in log.channels.items()} == whole
+    assert {t: c.message_times.tolist() for t, c in log.channels.items()} == whole
     assert log.problems and any(str(index.chunk_start_offset) in p or "record by record" in p for p in log.problems)
 
 
@@ -222,10 +222,10 @@ def test_the_writer_seals_its_data_and_summary_sections(small_log):
 
 
 def test_one_flipped_bit_anywhere_in_the_file_is_a_problem(fmu_dir, tmp_path):
-    # a log without the camera image (a few chunks of 37 messages, ~30 kB) keeps the 300 reads short
+    # a log without the camera image (a few chunks of 10 ms, a few kB) keeps the 300 reads short
     out = tmp_path / "tiny.mcap"
     run_scenario(load_scenario("tracking-compensated", ["stop_time=0.03", "log.image=false"], fmu_dir=fmu_dir),
-                 RunOptions(output=out, flush_every=37))
+                 RunOptions(output=out, flush_every_ns=10_000_000))
     raw = out.read_bytes()
     run = raw.find(b"\x03\x00\x00\x00run") - 9       # the run metadata record: what system ran
     assert raw[run] == 0x0C
@@ -417,30 +417,32 @@ def test_a_json_log_of_version_0_1_reads_to_the_same_columns(small_log, tmp_path
 
 
 def _protobuf_damaged(path, out, damage):
-    """`path` with its first chunk's /plant messages passed through damage(k, payload) -> payload (their
-    records' lengths and the chunk's size made to match, the chunk compressed again)."""
+    """`path` with its /plant messages passed through damage(k, payload) -> payload, k counting them
+    from the file's first (their records' lengths and the chunks' sizes made to match, the chunks
+    compressed again)."""
     sys.path.insert(0, str(Path(__file__).parent / "fuzz"))
     import log_fuzz as lf
     data, summary = lf.split(path.read_bytes())
     plant = next(struct_id for op, body in summary if op == lf.CHANNEL
                  for struct_id in [int.from_bytes(body[:2], "little")] if lf._read_string(body, 4)[0] == b"/plant")
-    i = next(k for k, (op, _) in enumerate(data) if op == lf.CHUNK)
-    body = data[i][1]
-    start, end, size, _ = struct.unpack_from("<QQQI", body, 0)
-    compression, pos = lf._read_string(body, 28)
-    records = zstandard.ZstdDecompressor().decompress(body[pos + 8:], max_output_size=size)
-    out_records, pos, k = bytearray(), 0, 0
-    while pos < len(records):
-        length = struct.unpack_from("<Q", records, pos + 1)[0]
-        record = records[pos:pos + 9 + length]
-        if record[0] == lf.MESSAGE and struct.unpack_from("<H", record, 9)[0] == plant:
-            payload = damage(k, bytearray(record[31:]))
-            record = bytes([lf.MESSAGE]) + struct.pack("<Q", 22 + len(payload)) + record[9:31] + bytes(payload)
-            k += 1
-        out_records += record
-        pos += 9 + length
-    compressed = zstandard.ZstdCompressor(write_checksum=True).compress(bytes(out_records))
-    data[i] = (lf.CHUNK, lf.chunk_body(start, end, len(out_records), 0, compression, compressed))
+    k = 0
+    for i in [i for i, (op, _) in enumerate(data) if op == lf.CHUNK]:
+        body = data[i][1]
+        start, end, size, _ = struct.unpack_from("<QQQI", body, 0)
+        compression, pos = lf._read_string(body, 28)
+        records = zstandard.ZstdDecompressor().decompress(body[pos + 8:], max_output_size=size)
+        out_records, pos = bytearray(), 0
+        while pos < len(records):
+            length = struct.unpack_from("<Q", records, pos + 1)[0]
+            record = records[pos:pos + 9 + length]
+            if record[0] == lf.MESSAGE and struct.unpack_from("<H", record, 9)[0] == plant:
+                payload = damage(k, bytearray(record[31:]))
+                record = bytes([lf.MESSAGE]) + struct.pack("<Q", 22 + len(payload)) + record[9:31] + bytes(payload)
+                k += 1
+            out_records += record
+            pos += 9 + length
+        compressed = zstandard.ZstdCompressor(write_checksum=True).compress(bytes(out_records))
+        data[i] = (lf.CHUNK, lf.chunk_body(start, end, len(out_records), 0, compression, compressed))
     out.write_bytes(lf.layout(data, summary))
     return out
 
@@ -448,9 +450,9 @@ def _protobuf_damaged(path, out, damage):
 def test_a_damaged_protobuf_message_is_one_problem_and_the_rest_reads(small_log, tmp_path):
     def damage(k, payload):
         if k == 1:
-            payload[0] = 0x79          # field 15, a fixed64 the schema does not have, where t was
+            payload[0] = 0x7A          # field 15, bytes the schema does not have, where t_ns was
         elif k == 2:
-            payload = payload[:13]     # cut inside its second field
+            payload = payload[:200]    # cut inside its second field (t_ns: 3 + 160 bytes)
         return payload
     log = reader.read_log(_protobuf_damaged(small_log, tmp_path / "pb.mcap", damage))
     good = reader.read_log(small_log)
@@ -459,9 +461,9 @@ def test_a_damaged_protobuf_message_is_one_problem_and_the_rest_reads(small_log,
     problems = [p for p in log.problems if p.startswith("/plant")]
     assert len(problems) == 2, log.problems
     assert "fields its schema does not have" in problems[0] and "not a scara_cosim.Plant message" in problems[1]
-    assert len(plant) == len(ref) - 2
+    assert len(plant) == len(ref) - 40             # two blocks of 20 points
     keep = np.ones(len(ref), dtype=bool)
-    keep[[1, 2]] = False
+    keep[20:60] = False
     assert np.array_equal(plant.array("q"), ref.array("q")[keep]) and np.array_equal(plant.times_ns, ref.times_ns[keep])
 
 
@@ -479,7 +481,7 @@ def test_a_protobuf_schema_that_does_not_parse_is_one_problem(small_log, tmp_pat
     out = tmp_path / "schema.mcap"
     out.write_bytes(lf.layout(data, summary))
     log = reader.read_log(out)
-    assert len(log.channel("plant")) == len(reader.read_log(small_log).channel("plant"))
+    assert log.channel("plant").message_count == reader.read_log(small_log).channel("plant").message_count
     problems = [p for p in log.problems if p.startswith("/plant")]
     assert len(problems) == 1 and "not a usable protobuf descriptor" in problems[0], log.problems
     assert log.channel("camera").array("s").shape[1] == 3          # the other channels read

@@ -14,7 +14,7 @@ from fmpy import read_model_description
 
 import oracle
 from cosim.run import RunOptions, run_scenario
-from cosim.system.scenario import load_scenario, shipped_scenarios
+from cosim.system.scenario import DEFAULT_DISPLAY_STEP_NS, load_scenario, shipped_scenarios
 from logread import counted_messages, outcome_record, read_log
 
 REPO = Path(__file__).resolve().parent.parent
@@ -34,7 +34,9 @@ def test_shipped_scenario_completes_with_a_full_log(paper_logs, name):
     for inst in system.instances:
         topic = f"/{inst.name}"
         expected = (system.stop_ns - system.start_ns) // inst.step_ns + 1
-        assert log.summary_counts[topic] == expected, topic
+        # a message per display step of points (20 ms: 20 of a 1 ms instance), the last one shorter
+        rows = max(1, (scenario.log.display_step_ns or DEFAULT_DISPLAY_STEP_NS) // inst.step_ns)
+        assert log.summary_counts[topic] == -(-expected // rows), topic
         channel = log.channels[topic]
         times = channel.times_ns
         assert len(times) == expected
@@ -93,10 +95,11 @@ def test_same_scenario_twice_gives_identical_payloads(fmu_dir, tmp_path):
     scenario, a = run("tracking-kinematic", tmp_path, overrides, fmu_dir, "a.mcap")
     _, b = run("tracking-kinematic", tmp_path, overrides, fmu_dir, "b.mcap")
     assert a.outcome == b.outcome == "complete"
-    ra, rb = read_log(a.log_path)["raw"], read_log(b.log_path)["raw"]
+    log = read_log(a.log_path)
+    ra, rb = log["raw"], read_log(b.log_path)["raw"]
     assert ra == rb    # every channel, the Foxglove topics too
-    own = {f"/{i.name}" for i in scenario.system.instances} | {"/cosim/status"}
-    assert len([r for r in ra if r[0] in own]) == 5 * 501 + 2     # and the status at the start and the end
+    assert sum(log["points"].values()) == 5 * 501 and len(log["points"]) == 5
+    assert len(log["messages"]["/cosim/status"]) == 2     # the status at the start and the end
     # and the seed matters
     _, c = run("tracking-kinematic", tmp_path, overrides + ["seed=7"], fmu_dir, "c.mcap")
     assert read_log(c.log_path)["raw"] != ra
@@ -129,7 +132,7 @@ def test_fmu_failure_mid_run_leaves_a_readable_log_marked_failed(fmu_dir, tmp_pa
     status = log["messages"]["/cosim/status"]
     assert status[-1][1]["level"] == "error" and "camera" in status[-1][1]["message"]
     # the failing tick is not logged: points 0 .. end - 1 ms are
-    assert log["counts"]["/plant"] == summary.result.end_ns // 1_000_000
+    assert log["points"]["/plant"] == summary.result.end_ns // 1_000_000
 
 
 def _cli(*args, cwd=REPO, **kw):
@@ -184,7 +187,7 @@ def test_ctrl_c_finishes_the_log_as_partial(fmu_dir, tmp_path, signum):
     assert f"interrupted (interrupted by {signum.name}" in stdout
     claimed = {t: n for t, n in json.loads(outcome["message_counts"]).items() if n}
     assert counted_messages(partial) == claimed
-    assert 500 <= claimed["/plant"] < 60001
+    assert 25 <= claimed["/plant"] < 3001          # blocks of 20 points: 0.5 s at least, not the whole run
 
 
 def test_master_jacobi_runs_the_paper_system(fmu_dir, tmp_path):

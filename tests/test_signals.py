@@ -90,17 +90,16 @@ def install(monkeypatch, trigger: Trigger, total_ticks: int):
     write_chunk = ChunkWriter.write_chunk
     compress = ChunkWriter.compress
     write = ChunkWriter._write
-    add = McapLog._add
-    add_many = McapLog._add_many
+    queue = McapLog._queue
     finish = ChunkWriter.finish
     deliver = CompiledMaster._deliver
 
-    # the compiled master reads the stop flag before each chunk it delivers in blocks: a signal while
-    # it hands over the last one finds no tick left to stop
-    def delivering(self, bound, first, reached, *a):
-        trigger.delivering_final = reached == total_ticks
+    # the compiled master reads the stop flag before each chunk it runs: a signal while it hands
+    # over the last one finds no tick left to stop
+    def delivering(self, bound, first, end, *a):
+        trigger.delivering_final = end == total_ticks
         try:
-            return deliver(self, bound, first, reached, *a)
+            return deliver(self, bound, first, end, *a)
         finally:
             trigger.delivering_final = False
     monkeypatch.setattr(CompiledMaster, "_deliver", delivering)
@@ -122,17 +121,11 @@ def install(monkeypatch, trigger: Trigger, total_ticks: int):
                 trigger.maybe_fire()
             return n
         monkeypatch.setattr(ChunkWriter, "_write", wrapped)
-    elif trigger.where == "message":   # inside the log observer, any topic, one by one or a chunk's
+    elif trigger.where == "message":   # inside the log observer, as it queues a message of any topic
         def wrapped(self, *a):
             trigger.maybe_fire()
-            return add(self, *a)
-
-        def wrapped_many(self, channels, times, items, sizes):
-            for _ in items:
-                trigger.maybe_fire()
-            return add_many(self, channels, times, items, sizes)
-        monkeypatch.setattr(McapLog, "_add", wrapped)
-        monkeypatch.setattr(McapLog, "_add_many", wrapped_many)
+            return queue(self, *a)
+        monkeypatch.setattr(McapLog, "_queue", wrapped)
     if trigger.again:
         def finish_with_signal(self):
             trigger.fire()
@@ -150,7 +143,7 @@ def test_signals_at_random_moments_never_lose_a_logged_message(fmu_dir, tmp_path
 
     # a reference run: how many messages and seconds a whole run takes
     start = time.perf_counter()
-    ref = run_scenario(scenario, RunOptions(output=tmp_path / "ref.mcap", flush_every=40))
+    ref = run_scenario(scenario, RunOptions(output=tmp_path / "ref.mcap", flush_every_ns=20_000_000))
     wall = time.perf_counter() - start
     assert ref.outcome == "complete"
     _, ref_counts = check_log(ref.log_path)
@@ -161,8 +154,8 @@ def test_signals_at_random_moments_never_lose_a_logged_message(fmu_dir, tmp_path
         signum = rng.choice(STOP_SIGNALS)
         where = ["chunk-start", "chunk-compress", "chunk-written", "message", "timer"][k % 5]
         again = rng.random() < 0.3
-        flush_every = rng.choice([7, 40, 250])
-        calls = n_messages // flush_every - 1 if where.startswith("chunk") else n_messages - 10
+        window_ms = rng.choice([3, 20, 100])      # the log's windows: one file chunk each
+        calls = 400 // window_ms - 1 if where.startswith("chunk") else n_messages - 10
         trigger = Trigger(signum, at=rng.randint(1, calls), where=where, again_in_finish=again)
         out = tmp_path / f"run{k}.mcap"
         with monkeypatch.context() as m:
@@ -174,7 +167,7 @@ def test_signals_at_random_moments_never_lose_a_logged_message(fmu_dir, tmp_path
                     trigger.fire()
                 timer = threading.Timer(rng.uniform(0.0, 0.8 * wall), fire)
                 timer.start()
-            summary = run_scenario(scenario, RunOptions(output=out, flush_every=flush_every))
+            summary = run_scenario(scenario, RunOptions(output=out, flush_every_ns=window_ms * 1_000_000))
             if timer:
                 timer.join()
         path = summary.log_path
@@ -204,17 +197,18 @@ def test_signals_at_random_moments_never_lose_a_logged_message(fmu_dir, tmp_path
 def test_without_the_handlers_a_signal_inside_a_chunk_loses_messages(fmu_dir, tmp_path, monkeypatch,
                                                                     known_handlers):
     """The test above can see the bug: with KeyboardInterrupt raised inside the chunk code (the old
-    behaviour), the outcome record promises messages the file does not hold."""
+    behaviour), here after a chunk is written and before its message index, the outcome record and
+    the file disagree (the window is written again when the log finishes)."""
     scenario = load_scenario("positioning-dynamic", ["stop_time=0.4"], fmu_dir=fmu_dir)
-    trigger = Trigger(signal.SIGINT, at=3, where="chunk-compress", again_in_finish=False)
+    trigger = Trigger(signal.SIGINT, at=3, where="chunk-written", again_in_finish=False)
     monkeypatch.setattr(StopSignals, "__enter__", lambda self: self)   # no handlers: Python's default
     monkeypatch.setattr(executor, "CHUNK_TICKS", 37)
     install(monkeypatch, trigger, total_ticks=401)
-    summary = run_scenario(scenario, RunOptions(output=tmp_path / "old.mcap", flush_every=40))
+    summary = run_scenario(scenario, RunOptions(output=tmp_path / "old.mcap", flush_every_ns=20_000_000))
     assert summary.outcome == "interrupted"
     in_file = streamed_counts(summary.log_path)
     claimed = {t: n for t, n in json.loads(outcome_record(summary.log_path)["message_counts"]).items() if n}
-    assert sum(claimed.values()) > sum(in_file.values())
+    assert sum(claimed.values()) != sum(in_file.values())
 
 
 def test_handlers_are_restored_after_a_run_and_ignored_signals_stay_ignored(known_handlers):

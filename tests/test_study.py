@@ -17,6 +17,7 @@ from cosim.record.reader import read_log
 from cosim.study import StudyOptions, read_study, run_study
 from cosim.study import execute
 from cosim.study.spec import design_rows
+from cosim.runtime.protocols import Chunk
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -109,7 +110,7 @@ def test_the_metrics_agree_with_the_runs_log(tmp_path):
     assert Path(row["log"]).parent == tmp_path / "out" / "logs"
 
 
-def test_the_recorder_keeps_the_same_series_from_rows_blocks_or_both(fmu_dir):
+def test_the_recorder_keeps_the_same_series_however_the_ticks_come_in_chunks(fmu_dir):
     # the compiled executor gives blocks, the Python master rows, and a chunk with an FMU message
     # comes row by row among blocks: each way must give the series the rows give
     from cosim.run import RunOptions, run_scenario
@@ -132,11 +133,8 @@ def test_the_recorder_keeps_the_same_series_from_rows_blocks_or_both(fmu_dir):
     values = np.arange(50.0).reshape(10, 5)
     expected = values[:, 1:4].copy()
     t = np.arange(10, dtype=np.int64) * 1_000_000
-    mixed.on_values(0, int(t[0]), values[0])
-    mixed.on_values_block(0, t[1:4], values[1:4])
-    for k in range(4, 6):
-        mixed.on_values(0, int(t[k]), values[k])
-    mixed.on_values_block(0, t[6:], values[6:])
+    for a, b in ((0, 1), (1, 4), (4, 5), (5, 6), (6, 10)):     # chunks of one tick and of several
+        mixed.on_chunk(Chunk(int(t[a]), int(t[b - 1]), [t[a:b]], [values[a:b]]))
     values[:], t[:] = -1.0, 0   # the executor reuses its buffers: the recorder must have copied
     got_t, got_e = mixed.series()["e"]
     assert np.array_equal(got_t, np.arange(10) / 1000) and np.array_equal(got_e, expected)
@@ -315,13 +313,9 @@ def test_a_signal_that_reaches_a_run_in_process_stops_the_study_without_a_half_r
                 calls["sent"] = True
                 os.kill(os.getpid(), signal.SIGTERM)
 
-        def on_values(self, instance, t_ns, values):
-            super().on_values(instance, t_ns, values)
-            self._maybe_signal(t_ns)
-
-        def on_values_block(self, instance, t_ns, values):   # under the compiled executor
-            super().on_values_block(instance, t_ns, values)
-            self._maybe_signal(t_ns[-1])
+        def on_chunk(self, chunk):
+            super().on_chunk(chunk)
+            self._maybe_signal(chunk.last_ns)
 
     monkeypatch.setattr(execute, "SignalRecorder", SignalMidRun)
     result = run_study(write(tmp_path, SLOWER), StudyOptions(out=tmp_path / "out", in_process=True))

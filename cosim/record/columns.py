@@ -122,6 +122,8 @@ class Columns:
         self._field_counts: dict[int, int] = {}
         self.first: dict | None = None
         self.arrays: dict[str, np.ndarray] = {}
+        self._row_times: Growing | None = None
+        self.row_times: np.ndarray | None = None   # with `add_points`: each row's log time (int64 ns)
 
     def add(self, messages: list) -> None:
         if messages and self.first is None:
@@ -140,6 +142,17 @@ class Columns:
             self.first = {k: v[0].tolist() for k, v in arrays.items()}
         self._field_counts.setdefault(len(arrays), self._n)
         self._append(list(arrays), arrays.__getitem__, n)
+
+    def add_points(self, arrays: dict[str, np.ndarray], log_times: np.ndarray) -> None:
+        """`add_arrays` of rows that are not messages (an instance channel's points), with each row's
+        log time."""
+        if not len(log_times):
+            return
+        self.add_arrays(arrays)
+        if self._row_times is None:
+            self._row_times = Growing(log_times, self._expected)
+        else:
+            self._row_times.append(log_times)
 
     def _flush(self) -> None:
         batch, self._pending = self._pending, []
@@ -183,6 +196,8 @@ class Columns:
         self._flush()
         for key in list(self._parts):
             self.arrays[key] = self._parts.pop(key).result()
+        if self._row_times is not None:
+            self.row_times, self._row_times = self._row_times.result(), None
 
     def column(self, key: str) -> np.ndarray:
         if key in self.arrays:

@@ -42,7 +42,7 @@ from ..system.scenario import DEFAULT_DISPLAY_STEP_NS, DEFAULT_IMAGE_STEP_NS, Lo
 from ..system.system import System
 from . import messages as fx
 from .image import ImageEncoder
-from .mcap_log import McapLog, dumps, row_bytes
+from .mcap_log import McapLog, dumps
 
 __all__ = ["FoxgloveView"]
 
@@ -72,11 +72,9 @@ def _picker(names, keys) -> np.ndarray | None:
 class FoxgloveView:
     """Observer writing the Foxglove topics of one run into `log`.
 
-    Per tick it only keeps the raw values of the instances it watches; /tf and /cosim/image_error,
-    written every tick, are queued in the log as those values and encoded a batch at a time
-    (`messages.FrameTransformsBatch`, `messages.image_errors`) when the log flushes. Under the
-    compiled executor it takes a chunk's values as blocks and stages the chunk's topics in the log
-    at once (`on_blocks_end`), each with the place `on_values` would have written it at."""
+    It watches the instances it draws and keeps each one's last point; from a chunk's points it
+    works out which topics are due at which of the chunk's ticks and writes them all, a topic at a
+    time (the log orders a window's messages by time), from the values each instance had then."""
 
     def __init__(self, log: McapLog, system: System, components, roles: Roles,
                  parameters: dict[str, dict], options: LogSettings = LogSettings()):
@@ -113,27 +111,22 @@ class FoxgloveView:
             raise ValueError(f"the Foxglove view needs variables these instances do not log: {'; '.join(missing)}")
         self._width = {role: len(names[name]) for name, (role, _) in wanted.items() if name is not None}
         self.instances = set(self._role)
-        # per role: (t_ns, raw float64 values) of its last communication point and of the one before;
-        # the last may hold a non-finite value (the log refuses it and the run ends): see `_settle`
-        self._latest: dict[str, tuple[int, bytes]] = {}
-        self._previous: dict[str, tuple[int, bytes] | None] = {}
-        self._tick: int | None = None
+        # per role: (t_ns, logged values) of its last communication point whose values the view
+        # reads are finite (a point that is not is refused by the log: the run ends there)
+        self._latest: dict[str, tuple[int, np.ndarray]] = {}
         self._start = system.start_ns
         self._path_every = max(1, ((system.stop_ns - system.start_ns) // step[roles.target] + 1) // _MAX_PATH_POINTS
                                ) if roles.target else 1
         self._path_seen = 0
-        self._path_rows: list[bytes] = []     # every `_path_every`-th target value
+        self._path_rows: list[np.ndarray] = []     # every `_path_every`-th target point's values
         self._static = [self.camera.transform()] if self.camera else []     # the camera does not move
         self._transforms = fx.FrameTransformsBatch(self.plant, self._static)
         self._encoder = ImageEncoder(self.camera.width, self.camera.height) if self.image else None
         self._topics = self._register()
-        self._blocks: list[tuple[int, np.ndarray, list]] = []   # a chunk's (instance, times, raw rows)
-        if log.live:
-            self.on_values_block = None     # the log takes rows then, and so must the view
 
     def _register(self) -> dict[str, int]:
         """Register the topics and record them in the ``foxglove`` metadata record."""
-        plan = {"/tf": ("foxglove.FrameTransforms", self.tf_step, self.roles.plant, self._encode_tf),
+        plan = {"/tf": ("foxglove.FrameTransforms", self.tf_step, self.roles.plant, None),
                 "/scene": ("foxglove.SceneUpdate", self.scene_step, None, None)}
         if self.image:
             for topic, schema in _IMAGE_TOPICS.items():
@@ -142,17 +135,17 @@ class FoxgloveView:
             plan["/camera/calibration"] = ("foxglove.CameraCalibration", self.scene_step, self.roles.camera, None)
         if self.roles.visual_controller:
             plan["/cosim/image_error"] = ("scara_cosim.ImageError", self.error_step,
-                                          self.roles.visual_controller, self._encode_image_error)
+                                          self.roles.visual_controller, None)
         if self.estimates:
             plan["/cosim/estimates"] = ("scara_cosim.Estimates", self.error_step, self.roles.visual_controller,
-                                        self._encode_estimates)
+                                        None)
         topics, record = {}, {}
         span = self.system.stop_ns - self.system.start_ns
         for topic, (schema, step_ns, source, encoder) in plan.items():
             data = (json.dumps(fx.IMAGE_ERROR_SCHEMA).encode() if schema == "scara_cosim.ImageError"
                     else json.dumps(fx.estimates_schema("compensator" in self._pick)).encode()
                     if schema == "scara_cosim.Estimates" else fx.schema_bytes(schema))
-            topics[topic] = self.log.add_topic(topic, schema, data, encoder, live_thinned=topic in _IMAGE_TOPICS)
+            topics[topic] = self.log.add_topic(topic, schema, data, live_thinned=topic in _IMAGE_TOPICS)
             record[topic] = json.dumps({"schema": schema, "step_ns": step_ns, "first_ns": self.system.start_ns,
                                         "expected_count": span // step_ns + 1, "source": source or ""})
         record["image_source"] = (f"{self.roles.camera}.s (as delivered: delay and noise included) and "
@@ -162,112 +155,58 @@ class FoxgloveView:
 
     # -- observer -----------------------------------------------------------------------------
 
-    def on_values(self, instance: int, t_ns: int, values: np.ndarray) -> None:
-        if t_ns != self._tick:
-            if self._tick is not None:
-                self._emit(self._tick)
-            self._tick = t_ns
-        role = self._role[instance]
-        latest = self._latest
-        self._previous[role] = latest.get(role)
-        latest[role] = (t_ns, values.tobytes())
-        if role == "target":
-            self._keep_path([latest[role][1]])
+    def on_chunk(self, chunk) -> None:
+        """Write every topic due at the chunk's ticks."""
+        history, new = {}, {}     # per role: its points up to the chunk's end (times, values); the chunk's times
+        for i, role in self._role.items():
+            times, values = chunk.times[i], chunk.values[i]
+            if len(times):
+                finite = np.isfinite(values[:, self._pick[role]]).all(axis=1)
+                if not finite.all():
+                    times, values = times[finite], values[finite]
+            new[role] = times
+            last = self._latest.get(role)
+            if last is not None:
+                times = np.concatenate(([last[0]], times))
+                values = np.concatenate((last[1][np.newaxis, :], values))
+            history[role] = (times, values)
+            if len(times):
+                self._latest[role] = (int(times[-1]), values[-1].copy())
+            if role == "target" and len(new[role]):
+                self._keep_path(values[-len(new[role]):])
+        ticks = np.unique(np.concatenate([t for t in new.values()])) if new else np.empty(0, dtype=np.int64)
+        if len(ticks):
+            self._write_due(ticks, history, new)
 
-    def _keep_path(self, rows: list[bytes]) -> None:
+    def _keep_path(self, rows: np.ndarray) -> None:
         """Keep every n-th of the target's positions (at most about 2000 points; repeats are dropped
         in `_desired_path`), counting from the run's first."""
         skip = -self._path_seen % self._path_every
-        self._path_rows += rows[skip::self._path_every]
+        self._path_rows += list(rows[skip::self._path_every, self._pick["target"]])
         self._path_seen += len(rows)
-
-    def on_values_block(self, instance: int, t_ns: np.ndarray, values: np.ndarray) -> None:
-        """`runtime.protocols.BlockObserver`: kept until the chunk's blocks are all in."""
-        self._blocks.append((instance, t_ns.copy(), row_bytes(values)))     # the rows' bytes: a copy
-
-    def on_blocks_end(self) -> None:
-        """The topics of the chunk's completed ticks, staged in the log (`McapLog.stage`) at the
-        points where `on_values` would have written them; then the state `on_values` would have left."""
-        blocks, self._blocks = self._blocks, []
-        if not blocks:
-            return
-        # the chunk's ticks, each with the first instance this view watches that is due there: where
-        # the tick before it is written
-        t_all = np.concatenate([t for _, t, _ in blocks])
-        i_all = np.concatenate([np.full(len(t), i) for i, t, _ in blocks])
-        order = np.lexsort((i_all, t_all))
-        t_all, i_all = t_all[order], i_all[order]
-        first = np.concatenate(([True], t_all[1:] != t_all[:-1]))
-        ticks, at_instance = t_all[first], i_all[first]
-        if self._tick is None:
-            done, at_ns, at_instance = ticks[:-1], ticks[1:], at_instance[1:]
-        else:
-            done, at_ns = np.concatenate(([self._tick], ticks[:-1])), ticks
-        self._tick = int(ticks[-1])
-        # per role: its points up to the chunk's end (its last one before, then the chunk's), raw rows
-        history = {role: (np.array([t], dtype=np.int64), [raw]) for role, (t, raw) in self._latest.items()}
-        for instance, t_ns, rows in blocks:
-            role = self._role[instance]
-            times, raws = history.get(role, (np.empty(0, dtype=np.int64), []))
-            history[role] = (np.concatenate((times, t_ns)), raws + rows)
-            if role == "target":
-                self._keep_path(rows)
-        self._stage(done, at_ns, at_instance, history)
-        for role, (times, raws) in history.items():
-            self._previous[role] = (int(times[-2]), raws[-2]) if len(raws) > 1 else self._previous.get(role)
-            self._latest[role] = (int(times[-1]), raws[-1])
 
     def on_status(self, t_ns: int, level: str, message: str) -> None:
         pass
 
     def on_finish(self, result) -> None:
-        self._settle()
-        if self._tick is not None:
-            self._emit(self._tick)
         self._write_scene(result.end_ns)
 
     # -- values -------------------------------------------------------------------------------
-
-    def _picked(self, raw: bytes, role: str) -> list[float]:
-        return np.frombuffer(raw, dtype=np.float64).take(self._pick[role]).tolist()
-
-    def _settle(self) -> None:
-        """Forget a last value that is not finite where this view reads it: the log refused it and the
-        run ended there, and the view shows the last finite one (the role was not updated then)."""
-        for role, (_, raw) in list(self._latest.items()):
-            if not all(map(math.isfinite, self._picked(raw, role))):
-                previous = self._previous.get(role)
-                if previous is None:
-                    del self._latest[role]
-                else:
-                    self._latest[role] = previous
-                if role == "target" and self._path_rows and self._path_rows[-1] is raw:
-                    self._path_rows.pop()
-
-    def _block(self, rows, role: str) -> np.ndarray:
-        """The values this view reads from raw rows of `role`'s instance: n x 3."""
-        values = np.frombuffer(b"".join(rows), dtype=np.float64).reshape(len(rows), self._width[role])
-        return values[:, self._pick[role]]
 
     def _desired_path(self) -> list[tuple[float, float, float]]:
         """The sampled target positions, each differing from the one before (a fixed target only once)."""
         if not self._path_rows:
             return []
-        points = self._block(self._path_rows, "target")
+        points = np.array(self._path_rows)
         keep = np.concatenate(([True], (points[1:] != points[:-1]).any(axis=1)))
         return [tuple(p) for p in points[keep].tolist()]
 
     # -- messages -----------------------------------------------------------------------------
 
-    def _due(self, role: str, t_ns: int) -> bool:
-        latest = self._latest.get(role)
-        return latest is not None and latest[0] == t_ns
-
-    def _topics_due(self, since, due) -> dict:
-        """When each topic is written, the one rule for both ways of writing: per topic (in the
-        order they are written at a tick; the annotations go with the image), whether it is due at
-        ticks `since` ns after the start, given `due(role)`: whether that role has a new point there.
-        `since` and what `due` gives are both numbers (`_emit`, one tick) or both arrays (`_stage`)."""
+    def _topics_due(self, since: np.ndarray, due) -> dict:
+        """Per topic, in the order they are written at a tick (the annotations go with the image):
+        whether it is due at the ticks `since` ns after the start, given `due(role)`: whether that
+        role has a new point there (both boolean arrays)."""
         out = {"/tf": due("plant") & (since % self.tf_step == 0)}
         if self.camera is not None:
             out["/camera/calibration"] = since % self.scene_step == 0
@@ -279,101 +218,65 @@ class FoxgloveView:
             out["/cosim/estimates"] = out["/cosim/image_error"]
         return out
 
-    def _emit(self, t_ns: int) -> None:
-        """Write (or queue) every topic due at the completed tick `t_ns`."""
-        since = t_ns - self._start
-        latest = self._latest
-        due = self._topics_due(since, lambda role: self._due(role, t_ns))
-        if due["/tf"]:
-            target = latest.get("target")
-            self.log.write(self._topics["/tf"], t_ns, (latest["plant"][1], target[1] if target else None))
-        if due.get("/camera/calibration"):
-            self._write("/camera/calibration", t_ns, dumps(fx.camera_calibration(t_ns, self.camera)))
-        if self.log.live and since % self.scene_step == 0:   # a live view only (`_stage` never is)
-            self.log.preview(self._topics["/scene"], t_ns, self._scenes([t_ns], self._desired_path())[0])
-        if due.get("/camera/image"):
-            self._write_camera(t_ns)
-        if due.get("/cosim/image_error"):
-            self.log.write(self._topics["/cosim/image_error"], t_ns, latest["visual_controller"][1])
-        if due.get("/cosim/estimates"):
-            self.log.write(self._topics["/cosim/estimates"], t_ns, (latest["visual_controller"][1],
-                                                                    self._raw("compensator")))
+    def _write_due(self, ticks: np.ndarray, history: dict, new: dict) -> None:
+        """The topics due at `ticks` (ns: where some watched instance has a point in the chunk), from
+        `history` (per role: times and values up to the chunk's end) and `new` (per role: the
+        chunk's times)."""
+        since = ticks - self._start
+        none = np.zeros(len(ticks), dtype=bool)
+        due = self._topics_due(since, lambda role: np.isin(ticks, new[role]) if role in new else none)
 
-    def _stage(self, done: np.ndarray, at_ns: np.ndarray, at_instance: np.ndarray, history: dict) -> None:
-        """`_emit` of every tick in `done` (ns) at once, into `McapLog.stage`: tick k's messages as
-        made where `on_values` of instance ``at_instance[k]`` at ``at_ns[k]`` would have made them,
-        from `history` (per role: times and raw rows up to the chunk's end)."""
-        if not len(done):
-            return
-        found = {}    # per role: the index of its latest point at each tick, and whether it is due there
-        for role, (times, _) in history.items():
-            k = np.searchsorted(times, done, side="right") - 1
-            found[role] = (k, (k >= 0) & (times[np.maximum(k, 0)] == done))
-        none = (np.full(len(done), -1), np.zeros(len(done), dtype=bool))
-        since = done - self._start
+        def values(role: str, at: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            """The values the view reads of the role's latest point at each of the times `at` (NaN
+            where it has none yet), and where it has one."""
+            times, rows = history.get(role, ((), None))
+            width = len(self._pick[role]) if role in self._pick else 0
+            if not len(times):
+                return np.full((len(at), width), np.nan), np.zeros(len(at), dtype=bool)
+            k = np.searchsorted(times, at, side="right") - 1
+            return np.where((k >= 0)[:, None], rows[np.maximum(k, 0)][:, self._pick[role]], np.nan), k >= 0
 
-        def stage(topic: str, rank: int, which: np.ndarray, items: list) -> None:
-            self.log.stage(self._topics[topic], done[which], items, at_ns[which], at_instance[which], rank)
-
-        def raws(role: str, which: np.ndarray) -> list:
-            """The role's latest raw row at each tick of `which` (None where it has none yet)."""
-            rows = history[role][1] if role in history else []
-            return [rows[j] if j >= 0 else None for j in found.get(role, none)[0][which].tolist()]
-
-        # ranks: the order in which `_emit` writes the topics
-        due = self._topics_due(since, lambda role: found.get(role, none)[1])
-        which = due["/tf"]
-        stage("/tf", 0, which, list(zip(raws("plant", which), raws("target", which))))
+        log, topics = self.log, self._topics
+        at = ticks[due["/tf"]]
+        if len(at):
+            q, _ = values("plant", at)
+            target, have = values("target", at)
+            self._write_tf(at[~have], q[~have], None)      # before the target's first point
+            self._write_tf(at[have], q[have], target[have])
         if "/camera/calibration" in due:
-            which = due["/camera/calibration"]
-            stage("/camera/calibration", 1, which,
-                  [dumps(fx.camera_calibration(t, self.camera)) for t in done[which].tolist()])
+            for t in ticks[due["/camera/calibration"]].tolist():
+                log.write(topics["/camera/calibration"], t, dumps(fx.camera_calibration(t, self.camera)))
+        if log.live:   # a live view only: the file's /scene is written at the end, with the whole path
+            for t in ticks[since % self.scene_step == 0].tolist():
+                log.preview(topics["/scene"], t, self._scenes([t], self._desired_path())[0])
         if "/camera/image" in due:
-            which = due["/camera/image"]
-            frames = [self._camera_messages(t, camera, target) for t, camera, target in
-                      zip(done[which].tolist(), raws("camera", which), raws("target_camera", which))]
-            stage("/camera/image", 2, which, [image for image, _ in frames])
-            stage("/camera/annotations", 3, which, [notes for _, notes in frames])
+            at = ticks[due["/camera/image"]]
+            cams, _ = values("camera", at)
+            targets, have = values("target_camera", at)
+            for t, s, s_d, known in zip(at.tolist(), cams.tolist(), targets.tolist(), have.tolist()):
+                image, notes = self._camera_messages(t, s, s_d if known else None)
+                log.write(topics["/camera/image"], t, image)
+                log.write(topics["/camera/annotations"], t, notes)
         if "/cosim/image_error" in due:
-            which = due["/cosim/image_error"]
-            stage("/cosim/image_error", 4, which, raws("visual_controller", which))
+            at = ticks[due["/cosim/image_error"]]
+            if len(at):
+                vc, _ = values("visual_controller", at)
+                for t, payload in zip(at.tolist(), fx.image_errors(at, vc[:, :3])):
+                    log.write(topics["/cosim/image_error"], t, payload)
         if "/cosim/estimates" in due:
-            which = due["/cosim/estimates"]
-            stage("/cosim/estimates", 5, which, list(zip(raws("visual_controller", which), raws("compensator", which))))
+            at = ticks[due["/cosim/estimates"]]
+            if len(at):
+                vision = values("visual_controller", at)[0][:, 3:5]
+                truth = (self.camera.theta, self.camera.alpha)
+                payloads = (fx.estimates(at, vision, truth, values("compensator", at)[0], self.x_true)
+                            if "compensator" in self._pick else fx.estimates(at, vision, truth))
+                for t, payload in zip(at.tolist(), payloads):
+                    log.write(topics["/cosim/estimates"], t, payload)
 
-    def _encode_tf(self, times_ns: list[int], items: list[tuple[bytes, bytes | None]]) -> list[bytes]:
-        """/tf payloads from queued (plant values, target values or None)."""
-        plant, target = zip(*items)
-        q = self._block(plant, "plant")
-        with_target = [x is not None for x in target]
-        if all(with_target):
-            return self._transforms(times_ns, q, self._block(target, "target"))
-        if not any(with_target):
-            return self._transforms(times_ns, q)
-        return [self._encode_tf([t], [item])[0] for t, item in zip(times_ns, items)]   # the target's first tick
-
-    def _encode_image_error(self, times_ns: list[int], items: list[bytes]) -> list[bytes]:
-        return fx.image_errors(times_ns, self._block(items, "visual_controller")[:, :3])
-
-    def _encode_estimates(self, times_ns: list[int], items: list[tuple[bytes, bytes | None]]) -> list[bytes]:
-        """/cosim/estimates payloads from queued (controller values, compensator values or None)."""
-        vc, comp = zip(*items)
-        vision = self._block(vc, "visual_controller")[:, 3:5]
-        truth = (self.camera.theta, self.camera.alpha)
-        if "compensator" not in self._pick:
-            return fx.estimates(times_ns, vision, truth)
-        if any(c is None for c in comp):     # no compensator value yet: not at these ticks
-            return [self._encode_estimates([t], [item])[0] if item[1] is not None else
-                    fx.estimates([t], vision[k:k + 1], truth, np.full((1, 9), np.nan), self.x_true)[0]
-                    for k, (t, item) in enumerate(zip(times_ns, items))]
-        return fx.estimates(times_ns, vision, truth, self._block(comp, "compensator"), self.x_true)
-
-    def _write(self, topic: str, t_ns: int, payload: bytes) -> None:
-        self.log.write(self._topics[topic], t_ns, payload)
-
-    def _raw(self, role: str) -> bytes | None:
-        latest = self._latest.get(role)
-        return None if latest is None else latest[1]
+    def _write_tf(self, at: np.ndarray, q: np.ndarray, target: np.ndarray | None) -> None:
+        if len(at):
+            for t, payload in zip(at.tolist(), self._transforms(at.tolist(), q, target)):
+                self.log.write(self._topics["/tf"], t, payload)
 
     def _marks(self, s: list[float] | None) -> list[tuple[float, float]]:
         """Both marks' image points (px) from a camera's delivered features (None: no marks)."""
@@ -381,26 +284,19 @@ class FoxgloveView:
             return []
         return [(float(s[0]), float(s[1])), self.camera.second_mark(s)]
 
-    def _camera_messages(self, t_ns: int, camera: bytes, target_camera: bytes | None) -> tuple:
-        """The /camera/image and /camera/annotations payloads from the two cameras' raw rows."""
-        s = self._picked(camera, "camera")
-        s_d = None if target_camera is None else self._picked(target_camera, "target_camera")
+    def _camera_messages(self, t_ns: int, s: list[float], s_d: list[float] | None) -> tuple:
+        """The /camera/image and /camera/annotations payloads from the two cameras' features."""
         measured, desired = self._marks(s), self._marks(s_d)
         enc = self._encoder
         image = fx.compressed_image(t_ns, enc.png(measured, desired), enc.format)
         error = math.dist(s, s_d) if s_d is not None else None
         return image, dumps(fx.image_annotations(t_ns, measured, desired, error))
 
-    def _write_camera(self, t_ns: int) -> None:
-        image, annotations = self._camera_messages(t_ns, self._raw("camera"), self._raw("target_camera"))
-        self._write("/camera/image", t_ns, image)
-        self._write("/camera/annotations", t_ns, annotations)
-
     def _write_scene(self, end_ns: int) -> None:
         """The /scene messages from the start to `end_ns`, each with the whole scene (so any seek shows it)."""
         start = self.system.start_ns
         path = self._desired_path()
-        if self.log.live and (end_ns - start) % self.scene_step:    # else `_emit` just sent it, path whole
+        if self.log.live and (end_ns - start) % self.scene_step:    # else `on_chunk` just sent it, path whole
             self.log.preview(self._topics["/scene"], end_ns, self._scenes([end_ns], path)[0])
         times = range(start, end_ns + 1, self.scene_step)
         for t_ns, payload in zip(times, self._scenes(times, path)):

@@ -1,24 +1,30 @@
 """The protobuf message of an instance channel: its schema, its fixed-width wire form, block coding.
 
-An instance channel (``/plant``, ``/camera``, ...) carries one message per communication point:
-``t`` (simulation time, s) and one field per logged variable, an indexed variable ``q[1]`` ..
-``q[3]`` becoming one repeated field ``q``. The message type is named after the model
-(``scara_cosim.Plant``) and built from the component's logged variables, which come from its
-``variables.toml`` through the model description, so the schema, the C code and the model
-descriptions share one source.
+An instance channel (``/plant``, ``/camera``, ...) carries one message per **block** of its
+communication points: a display step's worth (`rows_per_block`: 20 points of a 1 ms instance at
+the default 20 ms), so that no channel of the log goes out above the display rate (Foxglove warns
+of topics above 60 Hz) while every step is kept. A message holds its points as columns: ``t_ns``
+(simulation time, ns) and one field per logged variable, an indexed variable ``q[1]`` .. ``q[3]``
+being one field ``q`` whose values run point after point (q[1], q[2], q[3] of the first point,
+then of the next). The message's log time is its last point's. The message type is named after
+the model (``scara_cosim.Plant``) and built from the component's logged variables, which come
+from its ``variables.toml`` through the model description, so the schema, the C code and the
+model descriptions share one source.
 
-Every field is present in every message and has a fixed width on the wire (proto3):
+Every field is a packed repeated field (proto3) of fixed-width values:
 
-    Real      double            tag, 8 bytes            repeated: tag, length, n x 8 bytes (packed)
-    Integer   sfixed64          tag, 8 bytes            repeated: tag, length, n x 8 bytes (packed)
-    Boolean   bool              tag, 1 byte (0 or 1)    repeated: tag, length, n bytes (packed)
+    t_ns      sfixed64   tag, length, n x 8 bytes
+    Real      double     tag, length, n x k x 8 bytes   (k: 1, or an indexed variable's length)
+    Integer   sfixed64   tag, length, n x k x 8 bytes
+    Boolean   bool       tag, length, n x k bytes (0 or 1)
 
-So every message of a channel is the same number of bytes, and a block of them is one NumPy
-structured array: `InstanceSchema.encode` writes a block of rows at once, `decode` turns a block back
-into columns, with no loop over messages. Any protobuf reader decodes them as usual (``mcap`` with
-``mcap-protobuf-support``, Foxglove, ``@mcap/core`` with protobufjs). What the wire form cannot say,
-a repeated field's length and each variable's unit and description, goes into the channel's
-metadata (`channel_metadata`), which `from_channel` reads back.
+So every message of n points has the same bytes per field, and messages of n points are one
+NumPy structured array: `InstanceSchema.encode` writes many blocks at once, `decode` turns
+messages back into columns, with no loop over messages or points. Any protobuf reader decodes
+them as usual (``mcap`` with ``mcap-protobuf-support``, Foxglove, ``@mcap/core`` with
+protobufjs). What the wire form cannot say, an indexed variable's length and each variable's
+unit and description, goes into the channel's metadata (`channel_metadata`), which
+`from_channel` reads back.
 """
 
 from __future__ import annotations
@@ -31,11 +37,13 @@ from typing import Sequence
 import numpy as np
 from google.protobuf import descriptor_pb2
 
-__all__ = ["Field", "InstanceSchema", "field_layout", "SCHEMA_ENCODING", "MESSAGE_ENCODING", "METADATA_KEY"]
+__all__ = ["Field", "InstanceSchema", "field_layout", "rows_per_block", "SCHEMA_ENCODING", "MESSAGE_ENCODING",
+           "METADATA_KEY", "ROWS_KEY"]
 
 SCHEMA_ENCODING = "protobuf"       # MCAP's names: the schema is a FileDescriptorSet,
 MESSAGE_ENCODING = "protobuf"      # a message its protobuf wire form
 METADATA_KEY = "scara_cosim.fields"
+ROWS_KEY = "scara_cosim.block_rows"     # points per message (the last message of a run may have fewer)
 _INDEXED = re.compile(r"^(.*)\[(\d+)\]$")
 _IDENTIFIER = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _KIND = {"Real": "double", "Float64": "double", "Float32": "double",
@@ -66,6 +74,12 @@ def field_layout(names: Sequence[str]) -> list[tuple[str, list[int], bool]]:
     return [(key, [p for _, p in sorted(items)], key in arrays) for key, items in fields.items()]
 
 
+def rows_per_block(display_step_ns: int, step_ns: int) -> int:
+    """Points of an instance of step `step_ns` in one message: as many as fit in a display step, at
+    least one."""
+    return max(1, display_step_ns // step_ns)
+
+
 def _varint(n: int) -> bytes:
     out = bytearray()
     while True:
@@ -88,11 +102,17 @@ class Field:
     descriptions: tuple[str, ...] = ()
     positions: tuple[int, ...] = ()
 
-    def wire_prefix(self, number: int) -> bytes:
-        """The bytes before the value(s): the tag, and for a packed field its byte length."""
-        if self.length is None:
-            return _varint(number << 3 | (0 if self.kind == "bool" else 1))
-        return _varint(number << 3 | 2) + _varint(self.length * (1 if self.kind == "bool" else 8))
+    @property
+    def elements(self) -> int:
+        """Values per point: the indexed variable's length, or 1."""
+        return self.length or 1
+
+    def wire_prefix(self, number: int, rows: int) -> bytes:
+        """The bytes before the values of `rows` points: the tag and the packed field's byte length."""
+        return _varint(number << 3 | 2) + _varint(rows * self.elements * (1 if self.kind == "bool" else 8))
+
+
+_TIME = Field("t_ns", "sfixed64", None, ("ns",), ("simulation time",))
 
 
 class InstanceSchema:
@@ -103,17 +123,25 @@ class InstanceSchema:
         self.message_name = message_name
         self.fields = tuple(fields)
         self.width = sum(len(f.positions) for f in self.fields)   # logged values per row
-        parts: list[tuple] = []
-        self._prefixes: list[tuple[str, bytes]] = []
-        for number, f in enumerate((Field("t", "double", None),) + self.fields, start=1):
-            prefix = f.wire_prefix(number)
-            key = f"_{number}"
-            self._prefixes.append((key, prefix))
-            parts.append((key, f"V{len(prefix)}"))
-            parts.append((f.name, _VALUE_DTYPE[f.kind]) if f.length is None
-                         else (f.name, _VALUE_DTYPE[f.kind], (f.length,)))
-        self.dtype = np.dtype(parts)          # packed: the message's bytes, field after field
-        self.size = self.dtype.itemsize       # bytes of every message
+        self._dtypes: dict[int, tuple[np.dtype, list[tuple[str, bytes]]]] = {}
+        self._templates: dict[int, np.ndarray] = {}    # per rows: one message, its prefixes set
+
+    def layout(self, rows: int) -> tuple[np.dtype, list[tuple[str, bytes]]]:
+        """The structured dtype of a message of `rows` points (its bytes, field after field: each
+        field's prefix, then its values) and the prefixes by key."""
+        if rows not in self._dtypes:
+            parts, prefixes = [], []
+            for number, f in enumerate((_TIME,) + self.fields, start=1):
+                prefix = f.wire_prefix(number, rows)
+                prefixes.append((f"_{number}", prefix))
+                parts.append((f"_{number}", f"V{len(prefix)}"))
+                parts.append((f.name, _VALUE_DTYPE[f.kind], (rows, f.length) if f.length else (rows,)))
+            self._dtypes[rows] = (np.dtype(parts), prefixes)
+        return self._dtypes[rows]
+
+    def size(self, rows: int) -> int:
+        """Bytes of a message of `rows` points."""
+        return self.layout(rows)[0].itemsize
 
     # -- from the component, from the file ------------------------------------------------------
 
@@ -152,15 +180,17 @@ class InstanceSchema:
             if fd.number != number:
                 raise ValueError(f"field {fd.name} is number {fd.number}, not {number}")
             kind = _KIND_OF_PROTO.get(fd.type)
-            repeated = fd.label == descriptor_pb2.FieldDescriptorProto.LABEL_REPEATED
-            if kind is None or (number == 1 and (fd.name != "t" or kind != "double" or repeated)):
-                raise ValueError(f"field {fd.name} is not of the fixed-width form")
+            if kind is None or fd.label != descriptor_pb2.FieldDescriptorProto.LABEL_REPEATED or (
+                    number == 1 and (fd.name != _TIME.name or kind != _TIME.kind)):
+                raise ValueError(f"field {fd.name} is not of the fixed-width block form")
             if number == 1:
                 continue
-            meta = info.get(fd.name, {})
-            length = meta.get("length") if repeated else None
-            if repeated and not (isinstance(length, int) and 0 < length < 1 << 16):
-                raise ValueError(f"field {fd.name}: no length in the channel's metadata")
+            if fd.name not in info:
+                raise ValueError(f"field {fd.name}: not in the channel's metadata")
+            meta = info[fd.name]
+            length = meta.get("length")
+            if length is not None and not (isinstance(length, int) and 0 < length < 1 << 16):
+                raise ValueError(f"field {fd.name}: its length in the channel's metadata is not a count")
             fields.append(Field(fd.name, kind, length, tuple(meta.get("units", ())),
                                 tuple(meta.get("descriptions", ()))))
         return cls(schema_name, fields)
@@ -173,26 +203,26 @@ class InstanceSchema:
         file = descriptor_pb2.FileDescriptorProto(name=f"{self.message_name}.proto", package=package,
                                                   syntax="proto3")
         message = file.message_type.add(name=name)
-        for number, f in enumerate((Field("t", "double", None),) + self.fields, start=1):
+        for number, f in enumerate((_TIME,) + self.fields, start=1):
             message.field.add(name=f.name, number=number, type=_PROTO_TYPE[f.kind],
-                              label=(descriptor_pb2.FieldDescriptorProto.LABEL_REPEATED if f.length is not None
-                                     else descriptor_pb2.FieldDescriptorProto.LABEL_OPTIONAL))
+                              label=descriptor_pb2.FieldDescriptorProto.LABEL_REPEATED)
         return descriptor_pb2.FileDescriptorSet(file=[file]).SerializeToString(deterministic=True)
 
-    def channel_metadata(self) -> dict[str, str]:
-        """The channel's metadata: each field's length (repeated ones), units and descriptions."""
-        rows = []
+    def channel_metadata(self, rows: int) -> dict[str, str]:
+        """The channel's metadata: each field's length (indexed variables), units and descriptions,
+        and the points per message (`rows`)."""
+        fields = []
         for f in self.fields:
             row = {"name": f.name, "units": list(f.units), "descriptions": list(f.descriptions)}
             if f.length is not None:
                 row["length"] = f.length
-            rows.append(row)
-        return {METADATA_KEY: json.dumps(rows, separators=(",", ":"))}
+            fields.append(row)
+        return {METADATA_KEY: json.dumps(fields, separators=(",", ":")), ROWS_KEY: str(rows)}
 
     def json_schema(self) -> dict:
         """The message's fields as a JSON-schema object (what validation's field checks read): arrays
         with their length, each field's unit in its description."""
-        props = {"t": {"type": "number", "description": "simulation time, s"}}
+        props = {"t": {"type": "number", "description": "simulation time, s (t_ns / 1e9)"}}
         for f in self.fields:
             unit = ", ".join(dict.fromkeys(u for u in f.units if u)) or "no unit"
             if f.length is None:
@@ -204,37 +234,56 @@ class InstanceSchema:
 
     # -- blocks ---------------------------------------------------------------------------------
 
-    def encode(self, times_ns: np.ndarray, values: np.ndarray) -> np.ndarray:
-        """Messages for times `times_ns` (int64 ns of simulation time) and rows of logged values
-        (n x width float64, as the component gives them: Integer and Boolean values as numbers), as a
-        structured array whose rows are the messages' bytes. Integers are truncated toward zero,
-        Booleans are nonzero."""
-        n = len(times_ns)
-        out = np.empty(n, dtype=self.dtype)
-        for key, prefix in self._prefixes:
-            out[key] = np.void(prefix)
-        out["t"] = np.asarray(times_ns, dtype=np.int64) / 1e9
+    def encode(self, times_ns: np.ndarray, values: np.ndarray, rows: int) -> np.ndarray:
+        """Messages of `rows` points each for times `times_ns` (int64 ns of simulation time, a multiple
+        of `rows` of them) and rows of logged values (n x width float64, as the component gives them:
+        Integer and Boolean values as numbers), as a structured array whose records are the messages'
+        bytes. Integers are truncated toward zero, Booleans are nonzero."""
+        if rows not in self._templates:
+            dtype, prefixes = self.layout(rows)
+            template = np.zeros(1, dtype=dtype)
+            for key, prefix in prefixes:
+                template[key] = np.void(prefix)
+            self._templates[rows] = template
+        n = len(times_ns) // rows
+        out = np.repeat(self._templates[rows], n)
+        out[_TIME.name] = np.asarray(times_ns, dtype=np.int64).reshape(n, rows)
         for f in self.fields:
             block = values[:, list(f.positions)] if f.length is not None else values[:, f.positions[0]]
             if f.kind == "sfixed64":
                 block = block.astype(np.int64)
             elif f.kind == "bool":
                 block = block != 0.0
-            out[f.name] = block
+            out[f.name] = block.reshape(out[f.name].shape)
         return out
 
-    def decode(self, raw: np.ndarray) -> dict[str, np.ndarray] | None:
-        """The columns (float64, (n,) or (n, length)) of `raw`, n messages as a uint8 array n x size;
-        None if any message's tags or lengths are not this schema's (decode such messages one by one)."""
-        records = raw.reshape(-1).view(self.dtype)
-        for key, prefix in self._prefixes:
-            tags = raw[:, records.dtype.fields[key][1]:records.dtype.fields[key][1] + len(prefix)]
-            if not (tags == np.frombuffer(prefix, dtype=np.uint8)).all():
+    def rows_of(self, message: bytes | np.ndarray) -> int | None:
+        """The points a message holds, read from its first field's prefix (None if it has no such prefix)."""
+        head = bytes(message[:11])
+        if head[:1] != b"\x0a":
+            return None
+        length, shift = 0, 0
+        for k, byte in enumerate(head[1:], start=1):
+            length |= (byte & 0x7F) << shift
+            shift += 7
+            if not byte & 0x80:
+                return length // 8 if length % 8 == 0 else None
+        return None
+
+    def decode(self, raw: np.ndarray, rows: int) -> dict[str, np.ndarray] | None:
+        """The columns of `raw`, m messages of `rows` points as a uint8 array m x `size(rows)`: ``t_ns``
+        (int64, (m * rows,)) and each field (float64, (m * rows,) or (m * rows, length)); None if any
+        message's tags or lengths are not this schema's (decode such messages one by one)."""
+        dtype, prefixes = self.layout(rows)
+        records = raw.reshape(-1).view(dtype)
+        for key, prefix in prefixes:
+            offset = dtype.fields[key][1]
+            if not (raw[:, offset:offset + len(prefix)] == np.frombuffer(prefix, dtype=np.uint8)).all():
                 return None
-        columns = {"t": records["t"].astype(np.float64)}
+        columns = {_TIME.name: records[_TIME.name].reshape(-1)}
         for f in self.fields:
             column = records[f.name]
             if f.kind == "bool" and (column > 1).any():
                 return None        # a bool varint of more than one byte: not the fixed form
-            columns[f.name] = column.astype(np.float64)
+            columns[f.name] = column.astype(np.float64).reshape((-1, f.length) if f.length else -1)
         return columns

@@ -3,9 +3,11 @@
 `ChannelCodec.of` looks at a channel's schema record, message encoding and metadata once:
 
 - ``json`` with a ``jsonschema``: the batch decoder of `columns` (one JSON array per chunk);
-- ``protobuf`` whose schema is an instance channel's fixed-width message (`instance_schema`): a
-  chunk's messages gathered into one NumPy array and viewed as records, no loop per message;
-  messages of another length, or with other tags, are decoded one by one as below;
+- ``protobuf`` whose schema is an instance channel's block message (`instance_schema`): each run of
+  a chunk's messages of one size gathered into one NumPy array and viewed as records, no loop per
+  message or point; a message with other tags is decoded one by one as below. Either way a block
+  becomes its points: one row per point, ``t`` in seconds, and each point's log time
+  (`Columns.row_times`: the message's log time less the points' distance to its last point);
 - any other ``protobuf`` schema: message by message with the protobuf library, into dicts.
 
 A message that cannot be decoded is left out and named (as a JSON message that is not an object is),
@@ -83,6 +85,11 @@ class ChannelCodec:
             instance = None          # another protobuf message: decoded one by one
         return cls(encoding, instance.json_schema() if instance else None, instance, message_class)
 
+    @property
+    def blocks(self) -> bool:
+        """Whether a message holds several points (an instance channel): rows are points, not messages."""
+        return self.instance is not None
+
     # -- decoding -------------------------------------------------------------------------------
 
     def decode_into(self, columns: Columns, records: bytes, where) -> list[tuple[int, str]]:
@@ -95,14 +102,67 @@ class ChannelCodec:
             return bad
         if self._class is None:
             return []                # undecodable: the channel's one problem says so (`of`)
-        arrays = self._fixed(records, where)
-        if arrays is not None:
-            columns.add_arrays(arrays)
-            return []
+        if self.instance is not None:
+            return self._blocks_into(columns, records, where)
         messages, bad = self._one_by_one(records, where)
         columns.add(messages)
         return bad
 
+    def _blocks_into(self, columns: Columns, records: bytes, where) -> list[tuple[int, str]]:
+        """An instance channel's messages of one chunk, as points."""
+        bad = []
+        for first, end, arrays in self._runs(records, where):
+            if arrays is None:
+                for k in range(first, end):
+                    why = self._block_one(columns, records, where, k)
+                    if why:
+                        bad.append((k, why))
+                continue
+            self._add_points(columns, arrays, where.times[first:end])
+        return bad
+
+    def _add_points(self, columns: Columns, arrays: dict[str, np.ndarray], log_times: np.ndarray) -> None:
+        """Columns of m messages' points (`InstanceSchema.decode`) with the messages' log times."""
+        t_ns = arrays.pop("t_ns")
+        rows = len(t_ns) // len(log_times)
+        ends = t_ns[rows - 1::rows]
+        columns.add_points({"t": t_ns / 1e9, **arrays}, t_ns + np.repeat(log_times - ends, rows))
+
+    def _runs(self, records: bytes, where):
+        """(first, end, columns or None) for each run of consecutive messages of one size: columns if
+        every message of the run is the schema's fixed form, None to decode them one by one."""
+        sizes = where.ends - where.starts
+        if not len(sizes):
+            return
+        cut = np.flatnonzero(sizes[1:] != sizes[:-1]) + 1
+        bounds = np.concatenate(([0], cut, [len(sizes)])).tolist()
+        a = np.frombuffer(records, dtype=np.uint8)
+        for first, end in zip(bounds[:-1], bounds[1:]):
+            size = int(sizes[first])
+            start = int(where.starts[first])
+            rows = self.instance.rows_of(a[start:start + 11])
+            arrays = None
+            if rows and self.instance.size(rows) == size:
+                raw = a[where.starts[first:end, None] + np.arange(size)]
+                arrays = self.instance.decode(raw, rows)
+            yield first, end, arrays
+
+    def _block_one(self, columns: Columns, records: bytes, where, k: int) -> str | None:
+        """Message k of the chunk with the protobuf library, as points; why it is left out, or None."""
+        out, bad = self._one_by_one(records, _One(where, k))
+        if bad:
+            return bad[0][1]
+        m = out[0]
+        t_ns = np.asarray(m.get("t_ns", []), dtype=np.int64)
+        n = len(t_ns)
+        arrays = {}
+        for f in self.instance.fields:
+            values = np.asarray(m.get(f.name, []), dtype=np.float64)
+            if n == 0 or len(values) != n * f.elements:
+                return f"a {self.instance.message_name} block whose {f.name} has {len(values)} values for {n} points"
+            arrays[f.name] = values.reshape((n, f.length) if f.length else n)
+        self._add_points(columns, {"t_ns": t_ns, **arrays}, where.times[k:k + 1])
+        return None
     def messages(self, records: bytes, where):
         """The messages of one chunk as dicts (those that decode)."""
         if self.encoding != "protobuf":
@@ -110,22 +170,17 @@ class ChannelCodec:
             return decode_batch(parts, where.objects)[0]
         if self._class is None:
             return []
-        arrays = self._fixed(records, where)
-        if arrays is None:
+        if self.instance is None:
             return self._one_by_one(records, where)[0]
+        columns = Columns()
+        self._blocks_into(columns, records, where)
+        columns.finish()
+        if not len(columns):
+            return []
         kinds = {f.name: f.kind for f in self.instance.fields}
         lists = {k: (v.astype(bool) if kinds.get(k) == "bool" else
-                     v.astype(np.int64) if kinds.get(k) == "sfixed64" else v).tolist() for k, v in arrays.items()}
+                     v.astype(np.int64) if kinds.get(k) == "sfixed64" else v).tolist() for k, v in columns.arrays.items()}
         return [dict(zip(lists, row)) for row in zip(*lists.values())]
-
-    def _fixed(self, records: bytes, where) -> dict[str, np.ndarray] | None:
-        """The chunk's messages as columns if every one is the instance schema's fixed form, else None."""
-        schema = self.instance
-        if schema is None or not len(where.starts) or ((where.ends - where.starts) != schema.size).any():
-            return None
-        a = np.frombuffer(records, dtype=np.uint8)
-        raw = a[where.starts[:, None] + np.arange(schema.size)]
-        return schema.decode(raw)
 
     def _one_by_one(self, records: bytes, where) -> tuple[list[dict], list[tuple[int, str]]]:
         out, bad = [], []
@@ -140,6 +195,13 @@ class ChannelCodec:
                 continue
             out.append(_as_dict(message))
         return out, bad
+
+
+class _One:
+    """Message k of a chunk's `mcap_scan.Found`, as a Found of its own."""
+
+    def __init__(self, where, k: int):
+        self.starts, self.ends, self.times = where.starts[k:k + 1], where.ends[k:k + 1], where.times[k:k + 1]
 
 
 def _json_schema(schema) -> dict | None:

@@ -113,14 +113,36 @@ class StoredChannel:
         self.codec = codec
         self._raw_times: Growing | None = None     # every message record's log time, in the order read
         self._unit_counts: dict[int, int] = {}     # unit number -> message records in it
+        self._unit_rows: dict[int, int] = {}       # unit number -> decoded rows (points) of a block channel
         self._dropped: list[int] = []              # record positions whose data is not a JSON object
         self._times: np.ndarray | None = None
         self._columns: Columns | None = None
         self._messages: list[dict] | None = None
 
     @property
+    def blocks(self) -> bool:
+        """Whether its messages hold several points each (an instance channel): then its rows, times and
+        length are its points', decoded from the messages."""
+        return self.codec is not None and self.codec.blocks
+
+    @property
+    def message_count(self) -> int:
+        """Message records read (less those that could not be decoded)."""
+        raw = self._raw_times.n if self._raw_times is not None else 0
+        return raw - len(self._dropped)
+
+    @property
     def times_ns(self) -> np.ndarray:
-        """Log times (int64 ns) of the messages (once decoded: of those that are JSON objects)."""
+        """Log times (int64 ns) of the rows: of the messages (once decoded: of those that decode), or
+        of a block channel's points."""
+        if self.blocks:
+            times = self._decoded().row_times
+            return times if times is not None else np.empty(0, np.int64)
+        return self.message_times
+
+    @property
+    def message_times(self) -> np.ndarray:
+        """Log times (int64 ns) of the message records (once decoded: of those that decode)."""
         if self._times is None:
             raw = self._raw_times.result() if self._raw_times is not None else np.empty(0, np.int64)
             self._times = np.delete(raw, self._dropped) if self._dropped else raw
@@ -193,7 +215,12 @@ class StoredChannel:
         self._messages = None
         if self._columns is not None:
             rows = kept - len(self._dropped)
+            if self.blocks:
+                rows = sum(n for i, n in self._unit_rows.items() if i < units)
+                if self._columns.row_times is not None:
+                    self._columns.row_times = self._columns.row_times[:rows]
             self._columns.arrays = {k: v[:rows] for k, v in self._columns.arrays.items()}
+        self._unit_rows = {i: n for i, n in self._unit_rows.items() if i < units}
 
 
 class _Store:
@@ -221,7 +248,7 @@ class _Store:
     # ------------------------------------------------------------------ what the passes give
     def channels(self) -> dict[str, StoredChannel]:
         self.scan()
-        return {t: c for t, c in self.all.items() if len(c)}
+        return {t: c for t, c in self.all.items() if c.message_count}
 
     def scan(self) -> None:
         if not self.scanned:
@@ -275,6 +302,9 @@ class _Store:
         keep = self.keep if first else None
         columns = {t: Columns(self.expected.get(t, 0), keep) for t in decode}
         seen: dict[str, int] = {}          # message records of a decoded topic met so far this pass
+        for topic in decode:
+            if topic in self.all:
+                self.all[topic]._unit_rows = {}
         dropped: dict[str, list[int]] = {t: [] for t in decode}
         unknown: set[int] = set()
         gc_was = gc.isenabled()
@@ -309,7 +339,9 @@ class _Store:
                         if ch.topic in columns:
                             base = seen.get(ch.topic, 0)
                             seen[ch.topic] = base + len(where.times)
+                            before = len(columns[ch.topic])
                             bad = ch.codec.decode_into(columns[ch.topic], records, where)
+                            ch._unit_rows[i] = ch._unit_rows.get(i, 0) + len(columns[ch.topic]) - before
                             for k, why in bad:
                                 dropped[ch.topic].append(base + k)
                                 self.problems.append(f"{ch.topic}: message at {int(where.times[k])} ns is {why}")

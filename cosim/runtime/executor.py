@@ -5,12 +5,14 @@ plan (`master.plan_ticks`: decimation, feeds, exchange order; which instances ob
 initializes and closes the components and serves the observers. The C loop calls the FMUs' FMI
 functions (the addresses fmpy loaded) for up to `chunk_ticks` ticks, copying connections and
 writing every observed instance's logged values into preallocated rows, and returns. Python then
-hands the rows to the observers in the Python master's order (or as blocks, to observers with
-`protocols.BlockObserver.on_values_block`), relays the FMUs' logger messages where the Python
-master would have, reports progress and asks whether to stop: before each chunk, and before each
-tick it delivers row by row. A run therefore ends as the Python master's would, at the same
-tick and with the same log (tests/test_executor.py); the FMUs may have stepped up to one chunk
-further, which nothing observes.
+gives the observers those rows as `protocols.Chunk` objects, the same shape the Python master
+gives one tick at a time: the run's ticks are cut differently, never delivered differently. A
+chunk ends after a tick at which an FMU logged a message (relayed there, where the Python master
+relays it) and around a tick holding a value that is not finite (so that an observer refusing
+it ends the run at that tick, as under the Python master). A stop request is asked before each
+C call. A run therefore ends as the Python master's would, with the same log
+(tests/test_executor.py); the FMUs may have stepped up to one chunk further, which nothing
+observes, and a stop request waits for the chunk under way.
 
 `make_master` picks the engine: this one when every component is an `FMUSlave` and the
 executor compiles, else the Python master (docs/engines.md, "Two masters").
@@ -29,7 +31,7 @@ from ..errors import BuildError, ConfigError
 from ..fmu.build import build_executor
 from ..system.system import NS_PER_S, System
 from .master import Master
-from .protocols import Component, Observer, RunResult
+from .protocols import Chunk, Component, Observer, RunResult
 from .slave import FMUSlave
 
 __all__ = ["CompiledMaster", "engine_for", "make_master", "load_library", "ENGINES", "CHUNK_TICKS"]
@@ -166,18 +168,11 @@ class CompiledMaster(Master):
             raise ValueError(f"chunk_ticks must be at least 1, not {chunk_ticks}")
         self.library = library or load_library()
         self.chunk_ticks = chunk_ticks or CHUNK_TICKS
-        # per instance: (position among the observers, observer) of all that want its values, of
-        # those served row by row and of those served in blocks
+        # the longest chunk every observer accepts (`protocols.Observer`: ``chunk_ns``)
+        limits = [o.chunk_ns // system.base_step_ns for o in self.observers if getattr(o, "chunk_ns", None)]
+        self.chunk_ticks = max(1, min([self.chunk_ticks] + limits))
         n = len(self.components)
-        self.placed = [[(k, o) for k, o in enumerate(self.observers) if i in getattr(o, "instances", range(n))]
-                       for i in range(n)]
-        in_blocks = [[callable(getattr(o, "on_values_block", None)) for _, o in w] for w in self.placed]
-        self.row_watchers = [[w for w, b in zip(ws, bs) if not b] for ws, bs in zip(self.placed, in_blocks)]
-        self.block_watchers = [[w for w, b in zip(ws, bs) if b] for ws, bs in zip(self.placed, in_blocks)]
-        # the block observers told when a chunk's blocks are all given, in observer order
-        self.block_enders = [o for o in self.observers if callable(getattr(o, "on_values_block", None))
-                             and callable(getattr(o, "on_blocks_end", None))]
-        self.observed = [bool(w) for w in self.placed]
+        self.observed = [any(i in getattr(o, "instances", range(n)) for o in self.observers) for i in range(n)]
 
     def _time(self, tick: int) -> int:
         return self.system.start_ns + tick * self.system.base_step_ns
@@ -213,9 +208,9 @@ class CompiledMaster(Master):
                 reached = plan.tick
                 for i, c in enumerate(self.components):
                     result.steps[c.name] = bound.instances[i].steps
-                limit = self._observed_at_failure(plan) if failed else None
-                if not self._deliver(bound, tick, reached, limit, result, progress, progress_every, stop_requested):
-                    return
+                # a failed step comes after the observers saw its tick; a failed exchange or read before
+                seen = reached + 1 if failed and plan.failed_call == _DO_STEP else reached
+                self._deliver(bound, tick, seen, result, progress, progress_every)
                 if failed:
                     result.end_ns = self._time(reached)
                     raise self._failure(bound)
@@ -225,12 +220,6 @@ class CompiledMaster(Master):
                 c.clock = None
 
     # -- after a chunk ----------------------------------------------------------------------------
-
-    def _observed_at_failure(self, plan: _Plan) -> int:
-        """At the failing tick, the Python master had observed (and relayed) the due instances
-        below this index: none if the exchange failed, all if a step did."""
-        return {_GET_OUTPUTS: 0, _SET_INPUTS: 0, _GET_LOGGED: plan.failed_instance, _PLAN: plan.failed_instance,
-                _DO_STEP: len(self.components)}[plan.failed_call]
 
     def _failure(self, bound: _Bound):
         plan = bound.plan
@@ -248,99 +237,50 @@ class CompiledMaster(Master):
             return RuntimeError(f"tick executor: the row buffer of {slave.name} is full (a planning bug)")
         return slave.failure(plan.failed_status, call)
 
-    def _deliver(self, bound: _Bound, first: int, reached: int, limit: int | None, result: RunResult,
-                 progress, progress_every: int, stop_requested) -> bool:
-        """Give the observers ticks first .. reached - 1 and, after a failure at tick `reached`, the
-        instances below `limit` there. False if a stop request ended the run on the way."""
-        messages = any(c.has_messages for c in self.components)
-        # a value that is not finite comes row by row too: an observer refusing it (the log: NaN is not
-        # JSON) then ends the run at that point, as under the Python master (looked for only when some
-        # observer takes blocks: the others get rows anyway)
-        rowwise = messages or (any(self.block_watchers) and not all(
-            np.isfinite(rows[:inst.n_rows]).all() for rows, inst, seen in zip(bound.rows, bound.instances,
-                                                                              self.observed) if seen))
-        if not rowwise and not any(self.row_watchers):
-            self._give_blocks(bound, first, None, result)
-            result.end_ns = self._time(reached - 1)   # as after the Python master's last tick of these
-            if progress:
-                for tick in range(first + (-first % progress_every), reached, progress_every):
-                    progress(self._time(tick))
-            return True
-        # row by row, as the Python master: every observer so if a message is to be relayed
-        watchers = self.placed if rowwise else self.row_watchers
-        n = len(self.components)
-        delivered = [0] * n
-        cut = None   # (tick, instance, observer position) where delivery stopped
-        tick = first
-        try:
-            for tick in range(first, reached if limit is None else reached + 1):
-                t = self._time(tick)
-                result.end_ns = t
-                if stop_requested is not None:
-                    reason = stop_requested()
-                    if reason is not None:
-                        result.outcome, result.error = "interrupted", reason
-                        cut = (tick, 0, 0)
-                        break
-                for i in range(n if tick < reached else limit):
-                    if tick % self.decimation[i]:
-                        continue
-                    if self.observed[i]:
-                        values = bound.rows[i][delivered[i]]
-                        for position, obs in watchers[i]:
-                            cut = (tick, i, position)
-                            obs.on_values(i, t, values)
-                        delivered[i] += 1
-                    if messages:
-                        self._relay_messages(i, t, self.components[i].drain_messages(tick))
-                cut = None
-                if tick < reached and progress and tick % progress_every == 0:
-                    progress(t)
-        except BaseException:
-            result.steps = self._steps_before(tick)
-            if not rowwise:
-                self._give_blocks(bound, first, cut, result)
-            raise
-        if cut is not None:
-            result.steps = self._steps_before(cut[0])
-        if not rowwise:
-            self._give_blocks(bound, first, cut, result)
-        return cut is None
-
-    def _give_blocks(self, bound: _Bound, first: int, cut, result: RunResult) -> None:
-        """Each block observer's rows of the chunk from tick `first`: all of them, or those the
-        Python master would have delivered before `cut` (tick, instance, observer position); then
-        `on_blocks_end` to those that have it, whatever happened."""
-        try:
-            self._give_each_block(bound, first, cut, result)
-        finally:
-            for obs in self.block_enders:
-                obs.on_blocks_end()
-
-    def _give_each_block(self, bound: _Bound, first: int, cut, result: RunResult) -> None:
-        for i, watchers in enumerate(self.block_watchers):
-            if not watchers:
-                continue
+    def _deliver(self, bound: _Bound, first: int, end: int, result: RunResult, progress, progress_every: int) -> None:
+        """Give the observers ticks `first` .. `end` - 1 as chunks, as the Python master would have:
+        a chunk ends after every tick whose FMU messages are then relayed, and a tick holding a value
+        that is not finite is a chunk of its own (an observer refusing it ends the run there)."""
+        if end <= first:
+            return
+        n, base = len(self.components), self.system.base_step_ns
+        ticks, rows = [], []        # per instance: the ticks of its rows, and the rows
+        for i in range(n):
             d = self.decimation[i]
             first_due = first + (-first % d)
-            n_rows = bound.instances[i].n_rows
-            for position, obs in watchers:
-                n = n_rows
-                if cut is not None:
-                    tick, instance, at = cut
-                    n = min(n_rows, max(0, -(-(tick - first_due) // d)))
-                    if tick % d == 0 and (i < instance or (i == instance and position < at)):
-                        n = min(n_rows, n + 1)
-                if n == 0:
-                    continue
-                ticks = first_due + d * np.arange(n, dtype=np.int64)
-                t_ns = self.system.start_ns + ticks * self.system.base_step_ns
-                try:
-                    obs.on_values_block(i, t_ns, bound.rows[i][:n])
-                except BaseException:
-                    result.end_ns = int(t_ns[0])
-                    result.steps = self._steps_before(int(ticks[0]))
-                    raise
+            count = min(max(0, -(-(end - first_due) // d)), bound.instances[i].n_rows) if self.observed[i] else 0
+            ticks.append(first_due + d * np.arange(count, dtype=np.int64))
+            rows.append(bound.rows[i][:count])
+        cuts = {end - 1}            # ticks a chunk ends with
+        for c in self.components:
+            cuts.update(max(t, first) for t in c.message_ticks() if t < end)
+        for tk, r in zip(ticks, rows):
+            bad = ~np.isfinite(r).all(axis=1) if r.size else ()
+            if len(bad) and bad.any():
+                k = int(tk[int(np.argmax(bad))])
+                cuts.update((k - 1, k))
+        start = first
+        for cut in sorted(t for t in cuts if first <= t < end):
+            t0 = self._time(start)
+            result.end_ns = t0
+            parts = [(tk.searchsorted(start), tk.searchsorted(cut, side="right")) for tk in ticks]
+            chunk = Chunk(t0, self._time(cut),
+                          [self.system.start_ns + tk[a:b] * base for tk, (a, b) in zip(ticks, parts)],
+                          [r[a:b] for r, (a, b) in zip(rows, parts)])
+            try:
+                for obs in self.observers:
+                    obs.on_chunk(chunk)
+            except BaseException:
+                result.steps = self._steps_before(start)
+                raise
+            for i, c in enumerate(self.components):
+                if cut % self.decimation[i] == 0 and c.has_messages:
+                    self._relay_messages(i, self._time(cut), c.drain_messages(cut))
+            if progress:
+                for tick in range(start + (-start % progress_every), cut + 1, progress_every):
+                    progress(self._time(tick))
+            start = cut + 1
+        result.end_ns = self._time(end - 1)
 
 
 def engine_for(engine: str, components: Sequence[Component], fmu_dir=None) -> str:

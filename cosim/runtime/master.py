@@ -8,8 +8,9 @@ the exchange order is the algorithm object's (`runtime.algorithm`), and
 observers (the MCAP log is one) receive values, they never reach back.
 
 A tick at time t, over the instances due at t: exchange (the algorithm), then
-observers see each due instance's variables, then every due instance steps from
-t to t + its step (if that is within the stop time).
+the observers get the tick as a one-tick `protocols.Chunk` (every due instance's
+variables), then the components' logger messages of the tick, then every due
+instance steps from t to t + its step (if that is within the stop time).
 
 Stopping early: `run(stop_requested=...)` is asked once per tick, before the
 tick; when it answers (a reason, e.g. "interrupted by SIGTERM") the run ends
@@ -32,7 +33,7 @@ import numpy as np
 from ..errors import ComponentError, ConfigError
 from ..system.system import NS_PER_S, System, data_flow_order
 from .algorithm import ALGORITHMS
-from .protocols import Component, Observer, RunResult
+from .protocols import Chunk, Component, Observer, RunResult
 
 __all__ = ["Master", "Feed", "TickPlan", "plan_ticks"]
 
@@ -108,6 +109,9 @@ class Master:
         self.watchers = [[o for o in self.observers if i in getattr(o, "instances", range(len(self.components)))]
                          for i in range(len(self.components))]
         self.exception: Exception | None = None   # an unexpected error that ended the last run
+        # what a chunk holds for an instance with no point in it
+        self._no_times = [np.empty(0, dtype=np.int64) for _ in self.components]
+        self._no_values = [np.empty((0, len(c.logged_names))) for c in self.components]
 
     # -- one tick ---------------------------------------------------------------------------
 
@@ -189,11 +193,15 @@ class Master:
                     return
             due = [i for i, d in enumerate(self.decimation) if tick % d == 0]
             algorithm.exchange(self, due, tick == 0)
+            times, values = list(self._no_times), list(self._no_values)
             for i in due:
                 if self.watchers[i]:
-                    values = self.components[i].get_logged()
-                    for obs in self.watchers[i]:
-                        obs.on_values(i, t, values)
+                    times[i] = np.array([t], dtype=np.int64)
+                    values[i] = self.components[i].get_logged()[np.newaxis, :]
+            chunk = Chunk(t, t, times, values)
+            for obs in self.observers:
+                obs.on_chunk(chunk)
+            for i in due:
                 self._relay_messages(i, t)   # always drained: messages must not pile up
             for i in due:
                 h = sysm.instances[i].step_ns

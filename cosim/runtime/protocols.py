@@ -11,7 +11,7 @@ from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
-__all__ = ["Component", "Observer", "BlockObserver", "RunResult"]
+__all__ = ["Component", "Chunk", "Observer", "RunResult"]
 
 
 class Component(Protocol):
@@ -39,45 +39,38 @@ class Component(Protocol):
         """Free the instance; called once, whatever happened."""
 
 
+@dataclass(frozen=True)
+class Chunk:
+    """Consecutive ticks of a run as the observers see them: per instance, its communication points
+    in those ticks and its logged values there. Both masters deliver chunks: the Python master one
+    tick each, the compiled executor up to `executor.CHUNK_TICKS` (fewer where a component logged a
+    message, a value is not finite, or an observer asks for shorter ones with ``chunk_ns``). A
+    one-tick chunk is still a chunk: an observer cannot tell how the ticks were cut, and must not
+    depend on it (the log's file is the same either way)."""
+
+    first_ns: int                   # the first tick's time (ns)
+    last_ns: int                    # the last tick's time (ns)
+    times: Sequence[np.ndarray]     # per instance: int64 ns of its points in the chunk, rising (may be empty)
+    values: Sequence[np.ndarray]    # per instance: float64 (len(times[i]), len(logged_names)); an instance no
+    #                                 observer watches has none. Valid during the call only: copy what you keep
+
+
 class Observer(Protocol):
     """Receives what happens; never changes it.
 
-    An observer may have an attribute ``instances`` (a set of instance indices):
-    then it only receives those instances' values, and instances no observer
-    wants are not read at all. It may also have `BlockObserver.on_values_block`,
-    a faster way to take many communication points at once.
+    An observer may have an attribute ``instances`` (a set of instance indices): then only those
+    instances' values are read for it (instances no observer wants are not read at all; the others
+    may still appear in its chunks), and ``chunk_ns``: the longest stretch of simulated time it
+    accepts in one chunk (the pacer: so that a live view moves smoothly).
     """
 
-    def on_values(self, instance: int, t_ns: int, values: np.ndarray) -> None:
-        """Instance `instance`'s logged values at its communication point `t_ns` (ns)."""
+    def on_chunk(self, chunk: Chunk) -> None:
+        """The values of a chunk of ticks. An error raised here ends the run at the chunk's first tick."""
     def on_status(self, t_ns: int, level: str, message: str) -> None:
-        """A message from a component or from the master (level: info, warning, error)."""
+        """A message from a component (after the chunk holding its tick) or from the master (level:
+        info, warning, error)."""
     def on_finish(self, result: "RunResult") -> None:
         """The run ended (completed or not); called once."""
-
-
-class BlockObserver(Observer, Protocol):
-    """An observer that also takes values a block at a time (optional; `Observer` is enough).
-
-    The compiled executor (`runtime.executor`) runs ticks in chunks and then hands each observer
-    with this method one block per instance it watches, in instance order, after the chunk's
-    row-by-row `on_values` calls to the observers without it, and then calls `on_blocks_end` (if
-    the observer has it) once the chunk's blocks are all given. A chunk in which a component message
-    is relayed, or holding a value that is not finite, comes to every observer row by row instead,
-    so that `on_status` keeps its place among the values and a refusal of the value ends the run
-    where it would under the Python master. The Python master always calls `on_values`. If the run ends inside a chunk
-    (a stop request, another observer's error) the blocks hold the points the Python master would
-    have delivered by then. An error raised here ends the run at the block's first point.
-    """
-
-    def on_values_block(self, instance: int, t_ns: np.ndarray, values: np.ndarray) -> None:
-        """Instance `instance`'s logged values at its communication points `t_ns` (int64 ns, rising):
-        ``values[k]`` is what `on_values` would get for ``t_ns[k]``. Both arrays are only valid
-        during the call (the executor reuses them): copy what you keep."""
-
-    def on_blocks_end(self) -> None:
-        """Optional: every block of the chunk has been given (also when giving them failed), so an
-        observer that merges several instances' blocks (the log) can do so now."""
 
 
 @dataclass

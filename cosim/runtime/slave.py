@@ -122,6 +122,11 @@ class FMUSlave:
             self._messages = [m for m in self._messages if not (m[2] is None or m[2] <= until)]
         return [(LEVELS.get(s, "info"), m) for s, m, _ in taken]
 
+    def message_ticks(self) -> set[int]:
+        """The ticks (`clock` stamps) of the messages not yet drained; -1 for one that came outside the
+        compiled loop (relayed at the next tick)."""
+        return {-1 if m[2] is None else m[2] for m in self._messages}
+
     @property
     def has_messages(self) -> bool:
         return bool(self._messages)

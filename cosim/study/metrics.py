@@ -65,25 +65,14 @@ class SignalRecorder:
                     names = list(c.logged_names)
                     self.index[i] = {s: np.array([names.index(n) for n in ns]) for s, ns in series.items()}
                     self.instances.add(i)
-        # per series: blocks of (times, values), and the rows given one by one since the last block
-        self.blocks: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
-        self.rows: dict[str, list[tuple[int, np.ndarray]]] = {}
+        self.blocks: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}   # per series: (times, values)
         self.result = None
 
-    def on_values(self, instance, t_ns, values):
-        for s, idx in self.index[instance].items():
-            self.rows.setdefault(s, []).append((t_ns, values[idx]))   # fancy indexing copies
-
-    def on_values_block(self, instance, t_ns, values):
-        for s, idx in self.index[instance].items():
-            self._rows_to_block(s)
-            self.blocks.setdefault(s, []).append((t_ns.copy(), values[:, idx]))
-
-    def _rows_to_block(self, s):
-        rows = self.rows.pop(s, None)
-        if rows:
-            self.blocks.setdefault(s, []).append((np.array([t for t, _ in rows], dtype=np.int64),
-                                                  np.array([v for _, v in rows], dtype=float)))
+    def on_chunk(self, chunk):
+        for i, series in self.index.items():
+            if len(chunk.times[i]):
+                for s, idx in series.items():
+                    self.blocks.setdefault(s, []).append((chunk.times[i].copy(), chunk.values[i][:, idx]))
 
     def on_status(self, t_ns, level, message):
         pass
@@ -93,8 +82,6 @@ class SignalRecorder:
 
     def series(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """{name: (times in s, values (n, k))}."""
-        for s in list(self.rows):
-            self._rows_to_block(s)
         return {s: (np.concatenate([t for t, _ in b]).astype(float) / NS_PER_S,
                     np.concatenate([v for _, v in b]).astype(float))
                 for s, b in self.blocks.items()}

@@ -144,10 +144,12 @@ def check_message_counts(log: Log, p: dict, ctx: dict) -> Result:
     for inst in log.instances:
         topic = f"/{inst['name']}"
         expected = (stop - start) // inst["step_ns"] + 1
-        got = len(log.channels.get(topic, ()))
-        summary = (log.summary_counts or {}).get(topic, got)
-        if got != expected or summary != got:
-            bad.append(f"{topic}: {got} read, {summary} in summary, {expected} expected")
+        ch = log.channels.get(topic)
+        got = len(ch) if ch is not None else 0
+        records = getattr(ch, "message_count", got) if ch is not None else 0    # a block channel's: fewer
+        summary = (log.summary_counts or {}).get(topic, records)
+        if got != expected or summary != records:
+            bad.append(f"{topic}: {got} read ({records} messages, {summary} in summary), {expected} expected")
     # the display topics (Foxglove view) record their own expected counts
     for topic, text in log.metadata.get("foxglove", {}).items():
         if not topic.startswith("/"):
