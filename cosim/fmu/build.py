@@ -34,7 +34,7 @@ from . import codegen
 from .file_version import file_version
 from .spec import COMPONENT_FOLDERS, COMPONENTS_DIR, IN_CHECKOUT, ComponentSpec, load_component
 
-__all__ = ["BuildError", "BuiltFMU", "build_component", "build_all", "build_executor", "announce_builds", "default_fmu_dir", "fmu_file",
+__all__ = ["BuildError", "BuiltFMU", "build_component", "build_all", "build_executor", "build_image_encoder", "announce_builds", "default_fmu_dir", "fmu_file",
            "version_dir", "write_zip", "PLATFORMS", "FMI_HEADER_DIRS", "FRAMEWORK_SOURCES", "CFLAGS", "FMI_VERSIONS"]
 
 FRAMEWORK_DIR = COMPONENTS_DIR / "fmi"
@@ -53,6 +53,8 @@ PLATFORMS = {2: "linux64", 3: "x86_64-linux"}
 """binaries/ folder names of this platform: FMI 2.0 and FMI 3.0 name it differently."""
 EXECUTOR_SOURCE = Path(__file__).resolve().parents[1] / "runtime" / "tick_executor.c"
 """The compiled tick executor (`cosim.runtime.executor`): package data, like the components' sources."""
+IMAGE_SOURCE = Path(__file__).resolve().parents[1] / "record" / "image_png.c"
+"""The camera image's compiled PNG encoder (`cosim.record.image`): package data too."""
 
 
 @dataclass(frozen=True)
@@ -297,20 +299,39 @@ def build_executor(fmu_dir: Path | None = None, force: bool = False) -> BuiltFMU
 
 
 def _build_executor(out: Path, headers: list[Path], header_files: list[Path], force: bool) -> BuiltFMU:
+    return _build_library("tick_executor", EXECUTOR_SOURCE, out, headers, header_files, force)
+
+
+def build_image_encoder(fmu_dir: Path | None = None, force: bool = False) -> BuiltFMU:
+    """Compile the camera image's PNG encoder (`cosim.record.image`) into
+    ``<fmu_dir>/lib/image_png.so`` unless it is up to date; it links zlib. Built with
+    ``-ffp-contract=off``: a fused multiply-add would round the marks' distances differently from
+    the NumPy encoder, whose bytes it must give (``-fno-math-errno`` only lets sqrt be inlined)."""
+    out = Path(fmu_dir or default_fmu_dir()) / "lib"
+    return _checked_once((str(out), "image_png"), _fingerprint([IMAGE_SOURCE]), force,
+                         lambda: _build_library("image_png", IMAGE_SOURCE, out, [], [], force,
+                                                flags=["-ffp-contract=off", "-fno-math-errno"], libs=["z", "m"]))
+
+
+def _build_library(name: str, source: Path, out: Path, headers: list[Path], header_files: list[Path], force: bool,
+                   flags: list[str] = (), libs: list[str] = ()) -> BuiltFMU:
+    """Compile the one C file `source` (including from `headers`) into ``<out>/<name>.so`` unless
+    its build stamp says the sources, `header_files` and settings are those it was built from."""
     out.mkdir(parents=True, exist_ok=True)
     cc = _compiler()
-    key = _build_key(cc, ([EXECUTOR_SOURCE.read_bytes()], [h.read_bytes() for h in header_files]))
-    target = out / "tick_executor.so"
-    stamp = _stamp(out, "tick_executor")
+    key = _build_key(cc, ([source.read_bytes()], [h.read_bytes() for h in header_files], [*flags, *libs]))
+    target = out / f"{name}.so"
+    stamp = _stamp(out, name)
     if not force and _up_to_date(target, stamp, key):
-        return BuiltFMU("tick_executor", target, rebuilt=False)
-    _announce("tick_executor", target)
-    tmp = out / f".tick_executor.{os.getpid()}.so"
-    command = [*cc, *CFLAGS, *[f"-I{d}" for d in headers], str(EXECUTOR_SOURCE), "-o", str(tmp)]
+        return BuiltFMU(name, target, rebuilt=False)
+    _announce(name, target)
+    tmp = out / f".{name}.{os.getpid()}.so"
+    command = [*cc, *CFLAGS, *flags, *[f"-I{d}" for d in headers], str(source), "-o", str(tmp),
+               *[f"-l{lib}" for lib in libs]]
     result = subprocess.run(command, capture_output=True, text=True)
     if result.returncode != 0:
         tmp.unlink(missing_ok=True)
-        raise BuildError(f"compiling the tick executor failed:\n{result.stderr.strip()}")
+        raise BuildError(f"compiling {source.name} failed:\n{result.stderr.strip()}")
     os.replace(tmp, target)
     stamp.write_text(key + "\n")
-    return BuiltFMU("tick_executor", target, rebuilt=True)
+    return BuiltFMU(name, target, rebuilt=True)

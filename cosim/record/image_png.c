@@ -1,0 +1,327 @@
+/* The camera image's frames as PNG files, in C: the same bytes as ImageEncoder's Python encoder.
+ *
+ * cosim/record/image.py is the reference and says why the format is built this way. In short: the
+ * frame is the background (passed in once, with each of its rows already a deflate segment ended by
+ * a full flush) plus a few anti-aliased marks; only the rows the marks touch are compressed anew, at
+ * zlib's level 1, one segment per run of touched rows, and the stream's Adler-32 is the background's
+ * corrected by the pixels the marks changed. Every floating-point step below is the one the NumPy
+ * code takes, in the same order (no contraction into fused multiply-adds: built with
+ * -ffp-contract=off), so the pixels, and therefore the bytes, are equal.
+ *
+ * An encoder is one image size's state: image_new copies what it needs, image_png encodes a frame
+ * (one call at a time per encoder; encoders are independent), image_free releases it. Nothing here
+ * touches Python, so ctypes runs it without the GIL.
+ */
+
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+#include <zlib.h>
+
+#define EXPORT __attribute__((visibility("default")))
+
+#define ADLER_BASE 65521
+#define MAX_SIDE (1 << 24)              /* px: larger images are refused (see restore) */
+#define HEAD_BYTES (8 + 25 + 8 + 2)     /* signature, IHDR chunk, IDAT length and type, zlib header */
+#define TAIL_BYTES (2 + 4 + 4 + 12)     /* final empty block, Adler-32, IDAT's CRC, IEND chunk */
+
+/* How a mark's coverage of a pixel falls with the distance d (px) of the pixel's centre from the
+ * mark's centre: a disc covers edge - d, a ring edge - |d - radius| (clipped to [0, 1]), times peak.
+ * reach: no pixel further than this (px) is touched. */
+typedef struct {
+    double edge, radius, reach;
+    int64_t peak;                       /* a grey level, 0 to 255 */
+    int ring;
+} Shape;
+
+typedef struct {
+    int64_t width, height, stride;      /* stride: a scanline's bytes, its filter byte then its pixels */
+    uint8_t *background;                /* height x stride scanlines */
+    uint8_t *work;                      /* the same; holds a frame's marks only inside image_png */
+    uint8_t *segments;                  /* the background rows' deflate segments, back to back */
+    int64_t *offsets;                   /* height + 1: row y's segment is [offsets[y], offsets[y + 1]) */
+    uLong *crcs;                        /* height + 1: the CRC-32 of segments [0, offsets[y]) */
+    int64_t *first, *end;               /* per row, the columns a frame's marks touched: [first, end) */
+    double *scratch;                    /* width doubles, for draw */
+    int64_t sum, weighted;              /* the background's Adler-32 sums: sum(d_i), sum((n - i) d_i) */
+    Shape disc, ring;
+    z_stream zs;
+} Encoder;
+
+static void put32(uint8_t *p, uint32_t v)
+{
+    p[0] = (uint8_t)(v >> 24);
+    p[1] = (uint8_t)(v >> 16);
+    p[2] = (uint8_t)(v >> 8);
+    p[3] = (uint8_t)v;
+}
+
+static void put_chunk_crc(uint8_t *chunk, uint32_t length)      /* chunk: its length field */
+{
+    put32(chunk, length);
+    put32(chunk + 8 + length, (uint32_t)crc32(0L, chunk + 4, (uInt)(4 + length)));
+}
+
+EXPORT void image_free(Encoder *e)
+{
+    if (e == NULL)
+        return;
+    deflateEnd(&e->zs);
+    free(e->background);
+    free(e->work);
+    free(e->segments);
+    free(e->offsets);
+    free(e->crcs);
+    free(e->first);
+    free(e->end);
+    free(e->scratch);
+    free(e);
+}
+
+/* An encoder of width x height frames over `scanlines` (height x (width + 1) bytes), whose row y is
+ * compressed as segments[offsets[y], offsets[y + 1]); the two shapes as doubles {edge, radius,
+ * reach, peak} (a disc's radius is unused). NULL when memory or zlib fails, or a side is 2^24 px
+ * or more. */
+EXPORT Encoder *image_new(int64_t width, int64_t height, const uint8_t *scanlines, const uint8_t *segments,
+                          const int64_t *offsets, const double *disc, const double *ring)
+{
+    Encoder *e = calloc(1, sizeof *e);
+    if (e == NULL || width < 1 || height < 1 || width >= MAX_SIDE || height >= MAX_SIDE)
+        goto fail;
+    e->width = width;
+    e->height = height;
+    e->stride = width + 1;
+    size_t bytes = (size_t)(height * e->stride), seg_bytes = (size_t)(offsets[height] - offsets[0]);
+    e->background = malloc(bytes);
+    e->work = malloc(bytes);
+    e->segments = malloc(seg_bytes ? seg_bytes : 1);
+    e->offsets = malloc((size_t)(height + 1) * sizeof *e->offsets);
+    e->crcs = malloc((size_t)(height + 1) * sizeof *e->crcs);
+    e->first = malloc((size_t)height * sizeof *e->first);
+    e->end = malloc((size_t)height * sizeof *e->end);
+    e->scratch = malloc((size_t)width * sizeof *e->scratch);
+    if (!e->background || !e->work || !e->segments || !e->offsets || !e->crcs || !e->first || !e->end || !e->scratch)
+        goto fail;
+    memcpy(e->background, scanlines, bytes);
+    memcpy(e->work, scanlines, bytes);
+    memcpy(e->segments, segments + offsets[0], seg_bytes);
+    for (int64_t y = 0; y <= height; y++)
+        e->offsets[y] = offsets[y] - offsets[0];
+    e->crcs[0] = crc32(0L, Z_NULL, 0);
+    for (int64_t y = 0; y < height; y++)
+        e->crcs[y + 1] = crc32(e->crcs[y], e->segments + e->offsets[y], (uInt)(e->offsets[y + 1] - e->offsets[y]));
+    for (int64_t y = 0; y < height; y++) {
+        e->first[y] = width;
+        e->end[y] = 0;
+    }
+    int64_t n = height * e->stride;
+    for (int64_t i = 0; i < n; i++) {
+        e->sum += scanlines[i];
+        e->weighted = (e->weighted + (n - i) * scanlines[i]) % ADLER_BASE;
+    }
+    e->sum %= ADLER_BASE;
+    e->disc = (Shape){disc[0], disc[1], disc[2], (int64_t)disc[3], 0};
+    e->ring = (Shape){ring[0], ring[1], ring[2], (int64_t)ring[3], 1};
+    /* Python's zlib.compressobj(1, DEFLATED, -15): raw deflate, 32 kB window, memory level 8 */
+    if (deflateInit2(&e->zs, 1, Z_DEFLATED, -15, 8, Z_DEFAULT_STRATEGY) != Z_OK)
+        goto fail;
+    return e;
+fail:
+    image_free(e);          /* deflateEnd ignores a stream deflateInit2 never set up */
+    return NULL;
+}
+
+/* The bytes image_png may write at most: the background's segments plus, for every row, as much as
+ * deflate can make of it as a segment of its own (runs of rows compress to no more than that). */
+EXPORT int64_t image_capacity(Encoder *e)
+{
+    int64_t row_bound = (int64_t)deflateBound(&e->zs, (uLong)e->stride) + 16;
+    return HEAD_BYTES + e->offsets[e->height] + e->height * row_bound + TAIL_BYTES;
+}
+
+/* floor/ceil of a box edge, then clipped to [0, limit] in double: a mark far off the image (or at a
+ * coordinate no integer can hold) clips like Python's integers would, with no overflow. */
+static int64_t clip_edge(double v, int64_t limit)
+{
+    return v <= 0.0 ? 0 : v >= (double)limit ? limit : (int64_t)v;
+}
+
+/* rint(v) for 0 <= v < 2^51 in the default rounding mode (to nearest, ties to even, as NumPy's
+ * rint): adding 1.5 * 2^52 leaves no fraction bits, so the sum is rounded to an integer. Not folded
+ * away: without -ffast-math the compiler keeps floating-point sums as written. */
+static double round_even(double v)
+{
+    const double shift = 6755399441055744.0;
+    return (v + shift) - shift;
+}
+
+/* How much of a pixel d px from a mark's centre the mark covers, as a grey level: the NumPy
+ * encoder's rint(clip(edge - d, 0, 1) * peak) (for a ring, |d - radius| for d). Clipped after the
+ * rounding, in integers, which gives the same level (rounding is monotone and peak an integer) and
+ * no branch. */
+static int64_t disc_level(double d, double edge, int64_t peak)
+{
+    int64_t level = (int64_t)round_even((edge - d) * (double)peak);
+    level = level < 0 ? 0 : level;
+    return level > peak ? peak : level;
+}
+
+static int64_t ring_level(double d, double edge, double radius, int64_t peak)
+{
+    return disc_level(fabs(d - radius), edge, peak);
+}
+
+/* Draw one mark centred at (cx, cy) px into the work frame and widen the touched rows' spans. Non-
+ * finite centres draw nothing (the Python encoder skips them too). */
+static void draw(Encoder *e, const Shape *s, double cx, double cy)
+{
+    if (!isfinite(cx) || !isfinite(cy))
+        return;
+    int64_t x0 = clip_edge(floor(cx - s->reach) - 1.0, e->width), x1 = clip_edge(ceil(cx + s->reach) + 1.0, e->width);
+    int64_t y0 = clip_edge(floor(cy - s->reach) - 1.0, e->height), y1 = clip_edge(ceil(cy + s->reach) + 1.0, e->height);
+    if (x0 >= x1 || y0 >= y1)
+        return;
+    /* locals, not e->..., in the loops: a store through uint8_t * may alias anything, so the
+     * compiler would reload every field after each pixel */
+    const double edge = s->edge, radius = s->radius;
+    const int64_t peak = s->peak;
+    const int ring = s->ring;
+    const int64_t n = x1 - x0;
+    double *dx2 = e->scratch;           /* the columns' squared distances, once per mark */
+    for (int64_t k = 0; k < n; k++) {
+        double dx = (double)(x0 + k) + (0.5 - cx);
+        dx2[k] = dx * dx;
+    }
+    for (int64_t y = y0; y < y1; y++) {
+        double dy = (double)y + (0.5 - cy), dy2 = dy * dy;
+        uint8_t *row = e->work + y * e->stride + 1 + x0;
+        for (int64_t k = 0; k < n; k++) {
+            double d = sqrt(dy2 + dx2[k]);
+            uint8_t v = (uint8_t)(ring ? ring_level(d, edge, radius, peak) : disc_level(d, edge, peak));
+            row[k] = v > row[k] ? v : row[k];
+        }
+        if (x0 < e->first[y])
+            e->first[y] = x0;
+        if (x1 > e->end[y])
+            e->end[y] = x1;
+    }
+}
+
+/* rows [y0, y1) of the work frame as one deflate segment (full flush) at out; its length, or -1 when
+ * it does not fit in `room` bytes */
+static int64_t deflate_rows(Encoder *e, int64_t y0, int64_t y1, uint8_t *out, int64_t room)
+{
+    z_stream *zs = &e->zs;
+    deflateReset(zs);
+    zs->next_in = e->work + y0 * e->stride;
+    zs->avail_in = (uInt)((y1 - y0) * e->stride);
+    zs->next_out = out;
+    zs->avail_out = (uInt)room;
+    int status = deflate(zs, Z_FULL_FLUSH);
+    if (status != Z_OK || zs->avail_in != 0 || zs->avail_out == 0)
+        return -1;
+    return room - (int64_t)zs->avail_out;
+}
+
+/* Undo rows [y0, y1)'s marks, adding what they changed to the Adler-32 sums: row by row, the
+ * changes c_x at scanline offset base + x weigh n - base - x, so the row adds
+ * (n - base) sum(c_x) - sum(x c_x); no product overflows for widths below 2^24. */
+static void restore(Encoder *e, int64_t y0, int64_t y1, int64_t *sum, int64_t *weighted)
+{
+    const int64_t n = e->height * e->stride;
+    uint8_t *const work = e->work;
+    const uint8_t *const background = e->background;
+    for (int64_t y = y0; y < y1; y++) {
+        const int64_t base = y * e->stride + 1, first = e->first[y], end = e->end[y];
+        int64_t row_sum = 0, row_moment = 0;
+        for (int64_t x = first; x < end; x++) {
+            int64_t change = (int64_t)work[base + x] - background[base + x];
+            row_sum += change;
+            row_moment += x * change;
+        }
+        memcpy(work + base + first, background + base + first, (size_t)(end - first));
+        *sum += row_sum;
+        *weighted = (*weighted + (n - base) % ADLER_BASE * (row_sum % ADLER_BASE) - row_moment % ADLER_BASE)
+                    % ADLER_BASE;
+        e->first[y] = e->width;
+        e->end[y] = 0;
+    }
+}
+
+static int64_t mod_adler(int64_t v)
+{
+    v %= ADLER_BASE;
+    return v < 0 ? v + ADLER_BASE : v;
+}
+
+/* Append the background's segments of rows [y0, y1) at out + *pos; *crc, the CRC-32 of what the
+ * IDAT chunk holds so far, then covers them too, from the prefixes' CRCs (crc32_combine: the CRC of
+ * A B is M(|B|) crc(A) ^ crc(B), so that of S B is M(|B|) (crc(S) ^ crcs[y0]) ^ crcs[y1]) rather
+ * than by reading them again. */
+static void put_background(const Encoder *e, int64_t y0, int64_t y1, uint8_t *out, int64_t *pos, uLong *crc)
+{
+    int64_t bytes = e->offsets[y1] - e->offsets[y0];
+    memcpy(out + *pos, e->segments + e->offsets[y0], (size_t)bytes);
+    *pos += bytes;
+    *crc = crc32_combine(*crc ^ e->crcs[y0], e->crcs[y1], (z_off_t)bytes);
+}
+
+/* The PNG of the frame with tool marks (discs) and target marks (rings) at the given (x, y) px pairs,
+ * written to out; its length, or -1 when `capacity` (image_capacity is enough) is too small. */
+EXPORT int64_t image_png(Encoder *e, const double *tool, int64_t n_tool, const double *target, int64_t n_target,
+                         uint8_t *out, int64_t capacity)
+{
+    static const uint8_t signature[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
+    static const uint8_t iend[12] = {0, 0, 0, 0, 'I', 'E', 'N', 'D', 0xae, 0x42, 0x60, 0x82};
+    const int64_t height = e->height, n = height * e->stride;
+    if (capacity < HEAD_BYTES + e->offsets[height] + TAIL_BYTES)
+        return -1;
+    for (int64_t k = 0; k < n_tool; k++)
+        draw(e, &e->disc, tool[2 * k], tool[2 * k + 1]);
+    for (int64_t k = 0; k < n_target; k++)
+        draw(e, &e->ring, target[2 * k], target[2 * k + 1]);
+
+    memcpy(out, signature, 8);
+    memcpy(out + 12, "IHDR", 4);
+    put32(out + 16, (uint32_t)e->width);
+    put32(out + 20, (uint32_t)height);
+    memcpy(out + 24, "\x08\x00\x00\x00\x00", 5);       /* 8 bits, grey, deflate, no filter, no interlace */
+    put_chunk_crc(out + 8, 13);
+    uint8_t *idat = out + 33;
+    memcpy(idat + 4, "IDAT\x78\x01", 6);               /* zlib header: deflate, 32 kB window, fastest */
+    uLong crc = crc32(0L, idat + 4, 6);
+    int64_t pos = HEAD_BYTES, sum = e->sum, weighted = e->weighted, done = 0, failed = 0;
+    for (int64_t y = 0; y < height;) {
+        if (e->end[y] == 0) {
+            y++;
+            continue;
+        }
+        int64_t y1 = y;                 /* rows [y, y1): a run of touched rows, one segment */
+        while (y1 < height && e->end[y1] > 0)
+            y1++;
+        put_background(e, done, y, out, &pos, &crc);
+        int64_t made = failed ? -1 : deflate_rows(e, y, y1, out + pos, capacity - pos - TAIL_BYTES
+                                                  - (e->offsets[height] - e->offsets[y1]));
+        failed |= made < 0;
+        if (made > 0) {
+            crc = crc32(crc, out + pos, (uInt)made);
+            pos += made;
+        }
+        restore(e, y, y1, &sum, &weighted);     /* always: the next frame starts from the background */
+        done = y = y1;
+    }
+    if (failed)
+        return -1;
+    put_background(e, done, height, out, &pos, &crc);
+    out[pos] = 0x03;                    /* an empty final block, fixed codes: 1, 01, end of block */
+    out[pos + 1] = 0x00;
+    put32(out + pos + 2, (uint32_t)(mod_adler(n + weighted) << 16 | mod_adler(1 + sum)));
+    crc = crc32(crc, out + pos, 6);
+    pos += 6;
+    put32(idat, (uint32_t)(pos - 33 - 8));
+    put32(out + pos, (uint32_t)crc);
+    pos += 4;
+    memcpy(out + pos, iend, 12);
+    return pos + 12;
+}
