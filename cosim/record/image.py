@@ -21,17 +21,32 @@ be put together in any order), and per frame compresses only the rows the
 marks touch. The stream's Adler-32 is the background's, corrected by the
 pixels the marks changed: A = 1 + sum(d_i), B = n + sum((n - i) d_i) mod 65521
 over the n bytes d_i of the scanlines.
+
+Two encoders give the same bytes: ``image_png.c`` (`fmu.build.build_image_encoder`
+compiles it on first use, next to the tick executor; ctypes calls it without the
+GIL), which `ImageEncoder.png` uses, and the NumPy code below, the readable
+reference, which takes over when the C one cannot be built (no compiler, no
+zlib header). A mark with a NaN or infinite coordinate draws nothing in either.
+Where a frame's time goes (``benchmarks/bench_image.py``): C is @RATIO@ times
+faster than NumPy, and zlib's level-1 deflate of the rows under the marks (about
+30 kB in two to four runs, some 1 us for each row a mark crosses) is @SHARE@ of
+what is left; no encoder of these bytes can skip it.
 """
 
 from __future__ import annotations
 
+import ctypes
 import functools
 import math
 import struct
+import weakref
 import zlib
 from typing import Iterable
 
 import numpy as np
+
+from ..errors import BuildError
+from ..fmu.build import build_image_encoder
 
 __all__ = ["ImageEncoder", "TOOL_RADIUS_PX", "TARGET_RADIUS_PX"]
 
@@ -42,6 +57,11 @@ TARGET_LEVEL = 128
 _RING_WIDTH_PX = 2.0
 _GRID_PX = 80
 _GRID_LEVEL = 40
+# each mark's shape as (edge, radius, reach, peak): a disc covers edge - d of a pixel whose centre is
+# d px from the mark's, a ring edge - |d - radius| (clipped to [0, 1]), times peak; no pixel further
+# than reach is touched. Both encoders draw from these.
+_DISC = (TOOL_RADIUS_PX + 0.5, TOOL_RADIUS_PX, TOOL_RADIUS_PX + 1, float(TOOL_LEVEL))
+_RING = (_RING_WIDTH_PX / 2 + 0.5, TARGET_RADIUS_PX, TARGET_RADIUS_PX + _RING_WIDTH_PX, float(TARGET_LEVEL))
 
 
 def _background(width: int, height: int) -> np.ndarray:
@@ -91,15 +111,68 @@ def _png_background(width: int, height: int) -> tuple:
     return scanlines, segments, weights, sums, _png_chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0))
 
 
+@functools.lru_cache(maxsize=None)
+def _library() -> ctypes.CDLL | None:
+    """image_png.c compiled (`fmu.build.build_image_encoder`, once per process and then only when
+    its source changed), or None when it cannot be: no compiler, no zlib header. ctypes releases
+    the GIL for each call."""
+    try:
+        lib = ctypes.CDLL(str(build_image_encoder().path))
+    except (BuildError, OSError):
+        return None
+    p, i64 = ctypes.c_void_p, ctypes.c_int64
+    lib.image_new.argtypes, lib.image_new.restype = [i64, i64, p, p, p, p, p], p
+    lib.image_free.argtypes, lib.image_free.restype = [p], None
+    lib.image_capacity.argtypes, lib.image_capacity.restype = [p], i64
+    lib.image_png.argtypes, lib.image_png.restype = [p, ctypes.c_char_p, i64, ctypes.c_char_p, i64, p, i64], i64
+    return lib
+
+
+class _CompiledFrames:
+    """One image size's encoder in C (image_png.c), over the background's scanlines and row segments."""
+
+    def __init__(self, lib: ctypes.CDLL, scanlines: np.ndarray, segments: tuple):
+        height, stride = scanlines.shape
+        offsets = np.cumsum([0, *map(len, segments)], dtype=np.int64)
+        shapes = [np.array(shape, dtype=np.float64) for shape in (_DISC, _RING)]
+        handle = lib.image_new(stride - 1, height, scanlines.ctypes.data, b"".join(segments), offsets.ctypes.data,
+                               shapes[0].ctypes.data, shapes[1].ctypes.data)
+        if not handle:
+            raise MemoryError("the compiled image encoder could not allocate its frame")
+        self._lib, self._handle = lib, handle
+        self._finalizer = weakref.finalize(self, lib.image_free, handle)
+        self._capacity = lib.image_capacity(handle)
+        self._out = ctypes.create_string_buffer(self._capacity)
+        self._out_address = ctypes.addressof(self._out)
+
+    def png(self, tool_marks, target_marks) -> bytes:
+        tool = [c for cx, cy in tool_marks for c in (float(cx), float(cy))]
+        target = [c for cx, cy in target_marks for c in (float(cx), float(cy))]
+        size = self._lib.image_png(self._handle, struct.pack(f"{len(tool)}d", *tool), len(tool) // 2,
+                                   struct.pack(f"{len(target)}d", *target), len(target) // 2,
+                                   self._out_address, self._capacity)
+        if size < 0:        # cannot happen: image_capacity bounds what deflate can make of every row
+            raise RuntimeError("the compiled image encoder ran out of its output buffer")
+        return ctypes.string_at(self._out_address, size)
+
+
 class ImageEncoder:
-    """Renders frames of a `width` x `height` 8-bit grey camera image and encodes them as PNG."""
+    """Renders frames of a `width` x `height` 8-bit grey camera image and encodes them as PNG.
+
+    `compiled`: encode in C (image_png.c) when True, in NumPy when False; None (the default): in C
+    when it compiles here, else in NumPy. Both give the same bytes. One frame at a time per encoder."""
 
     format = "png"
 
-    def __init__(self, width: int, height: int):
+    def __init__(self, width: int, height: int, compiled: bool | None = None):
         self.width, self.height = int(width), int(height)
         (self._scanlines, self._row_segments, self._weights, self._sums,
          self._ihdr) = _png_background(self.width, self.height)
+        lib = _library() if compiled is not False else None
+        if compiled and lib is None:
+            raise BuildError("the compiled image encoder (cosim/record/image_png.c) could not be built")
+        self._compiled = None if lib is None else _CompiledFrames(lib, self._scanlines, self._row_segments)
+        self.compiled = self._compiled is not None
         self._background = self._scanlines[:, 1:]        # read-only, shared by every encoder of this size
         self._work = self._background.copy()             # the background plus this frame's marks
         self._cols = np.arange(self.width, dtype=np.float64)    # pixel indices, for the distances
@@ -119,11 +192,13 @@ class ImageEncoder:
     def _draw(self, tool_marks, target_marks) -> list[tuple[int, int, int, int]]:
         """Draw the marks into the working frame; return the pixel boxes they changed."""
         boxes = []
+        (disc_edge, _, disc_reach, disc_peak), (ring_edge, ring_radius, ring_reach, ring_peak) = _DISC, _RING
         for marks, peak, coverage, reach in (
-                (tool_marks, TOOL_LEVEL, lambda d: TOOL_RADIUS_PX + 0.5 - d, TOOL_RADIUS_PX + 1),
-                (target_marks, TARGET_LEVEL, lambda d: _RING_WIDTH_PX / 2 + 0.5 - np.abs(d - TARGET_RADIUS_PX),
-                 TARGET_RADIUS_PX + _RING_WIDTH_PX)):
+                (tool_marks, disc_peak, lambda d: disc_edge - d, disc_reach),
+                (target_marks, ring_peak, lambda d: ring_edge - np.abs(d - ring_radius), ring_reach)):
             for cx, cy in marks:
+                if not (math.isfinite(cx) and math.isfinite(cy)):
+                    continue            # a mark nowhere: nothing to draw
                 patch = self._patch(cx, cy, reach)
                 if patch is None:
                     continue
@@ -152,6 +227,12 @@ class ImageEncoder:
     def png(self, tool_marks, target_marks) -> bytes:
         """The PNG file (8-bit grey) of the frame `render` draws: the background's compressed rows where
         the marks changed nothing, rows compressed anew where they did (see the module's docstring)."""
+        if self._compiled is not None:
+            return self._compiled.png(tool_marks, target_marks)
+        return self._png(tool_marks, target_marks)
+
+    def _png(self, tool_marks, target_marks) -> bytes:
+        """`png` in NumPy: the reference the C encoder's bytes are tested against."""
         boxes = self._draw(tool_marks, target_marks)
         runs: list[list[int]] = []          # the rows the marks touch, as merged [first, end) runs,
         for y0, y1, x0, x1 in sorted(boxes):    # and the columns they touch there

@@ -116,11 +116,17 @@ EXPORT Encoder *image_new(int64_t width, int64_t height, const uint8_t *scanline
         e->end[y] = 0;
     }
     int64_t n = height * e->stride;
-    for (int64_t i = 0; i < n; i++) {
-        e->sum += scanlines[i];
-        e->weighted = (e->weighted + (n - i) * scanlines[i]) % ADLER_BASE;
+    for (int64_t y = 0; y < height; y++) {      /* as in restore: row by row, one modulo a row */
+        const uint8_t *row = scanlines + y * e->stride;
+        int64_t row_sum = 0, row_moment = 0;
+        for (int64_t x = 0; x < e->stride; x++) {
+            row_sum += row[x];
+            row_moment += x * row[x];
+        }
+        e->sum = (e->sum + row_sum) % ADLER_BASE;
+        e->weighted = (e->weighted + (n - y * e->stride) % ADLER_BASE * (row_sum % ADLER_BASE)
+                       - row_moment % ADLER_BASE) % ADLER_BASE;
     }
-    e->sum %= ADLER_BASE;
     e->disc = (Shape){disc[0], disc[1], disc[2], (int64_t)disc[3], 0};
     e->ring = (Shape){ring[0], ring[1], ring[2], (int64_t)ring[3], 1};
     /* Python's zlib.compressobj(1, DEFLATED, -15): raw deflate, 32 kB window, memory level 8 */
