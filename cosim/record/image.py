@@ -27,10 +27,13 @@ compiles it on first use, next to the tick executor; ctypes calls it without the
 GIL), which `ImageEncoder.png` uses, and the NumPy code below, the readable
 reference, which takes over when the C one cannot be built (no compiler, no
 zlib header). A mark with a NaN or infinite coordinate draws nothing in either.
-Where a frame's time goes (``benchmarks/bench_image.py``): C is @RATIO@ times
-faster than NumPy, and zlib's level-1 deflate of the rows under the marks (about
-30 kB in two to four runs, some 1 us for each row a mark crosses) is @SHARE@ of
-what is left; no encoder of these bytes can skip it.
+Where a frame's time goes (``benchmarks/bench_image.py``, frames like
+tracking-compensated's): zlib. Its level-1 deflate of the rows under the marks
+(about 30 kB in two to four runs of rows, most of it for the few dozen bytes
+each mark puts on a row) is 80-85 % of the C encoder's time, and no encoder of
+these bytes can skip it; drawing, splicing and checksums are the rest. In NumPy
+the per-mark array work and the Python around it cost twice the deflate again,
+so C is about 3 times faster a frame, not 20.
 """
 
 from __future__ import annotations
