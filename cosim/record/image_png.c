@@ -178,8 +178,33 @@ static int64_t ring_level(double d, double edge, double radius, int64_t peak)
     return disc_level(fabs(d - radius), edge, peak);
 }
 
-/* Draw one mark centred at (cx, cy) px into the work frame and widen the touched rows' spans. Non-
- * finite centres draw nothing (the Python encoder skips them too). */
+/* Pixels [k0, k1) of a mark's row (row: its first, dx2: the columns' squared distances from the
+ * centre, dy2: the row's) at their coverage, where it beats what the row holds. */
+static void draw_span(uint8_t *row, const double *dx2, int64_t k0, int64_t k1, double dy2, const Shape *s)
+{
+    /* locals, not s->..., in the loop: a store through uint8_t * may alias anything, so the
+     * compiler would reload every field after each pixel */
+    const double edge = s->edge, radius = s->radius;
+    const int64_t peak = s->peak;
+    const int ring = s->ring;
+    for (int64_t k = k0; k < k1; k++) {
+        double d = sqrt(dy2 + dx2[k]);
+        uint8_t v = (uint8_t)(ring ? ring_level(d, edge, radius, peak) : disc_level(d, edge, peak));
+        row[k] = v > row[k] ? v : row[k];
+    }
+}
+
+static int64_t clip_index(double v, int64_t n)
+{
+    return v <= 0.0 ? 0 : v >= (double)n ? n : (int64_t)v;
+}
+
+/* Draw one mark centred at (cx, cy) px into the work frame and widen the touched rows' spans to its
+ * box (the NumPy encoder's: the rows and columns it compresses anew and restores). Inside the box
+ * only pixels that can be covered are computed: those less than `outer` (+1 px) from the centre,
+ * and for a ring not less than its inner edge (-1 px); the others' coverage is 0, which changes
+ * nothing, and the pixel margin is far beyond any rounding. Non-finite centres draw nothing (the
+ * NumPy encoder skips them too). */
 static void draw(Encoder *e, const Shape *s, double cx, double cy)
 {
     if (!isfinite(cx) || !isfinite(cy))
@@ -188,12 +213,9 @@ static void draw(Encoder *e, const Shape *s, double cx, double cy)
     int64_t y0 = clip_edge(floor(cy - s->reach) - 1.0, e->height), y1 = clip_edge(ceil(cy + s->reach) + 1.0, e->height);
     if (x0 >= x1 || y0 >= y1)
         return;
-    /* locals, not e->..., in the loops: a store through uint8_t * may alias anything, so the
-     * compiler would reload every field after each pixel */
-    const double edge = s->edge, radius = s->radius;
-    const int64_t peak = s->peak;
-    const int ring = s->ring;
     const int64_t n = x1 - x0;
+    const double outer = s->ring ? s->radius + s->edge : s->edge, inner = s->ring ? s->radius - s->edge : 0.0;
+    const double centre = cx - 0.5 - (double)x0;     /* the centre's column, counted from x0 */
     double *dx2 = e->scratch;           /* the columns' squared distances, once per mark */
     for (int64_t k = 0; k < n; k++) {
         double dx = (double)(x0 + k) + (0.5 - cx);
@@ -202,10 +224,19 @@ static void draw(Encoder *e, const Shape *s, double cx, double cy)
     for (int64_t y = y0; y < y1; y++) {
         double dy = (double)y + (0.5 - cy), dy2 = dy * dy;
         uint8_t *row = e->work + y * e->stride + 1 + x0;
-        for (int64_t k = 0; k < n; k++) {
-            double d = sqrt(dy2 + dx2[k]);
-            uint8_t v = (uint8_t)(ring ? ring_level(d, edge, radius, peak) : disc_level(d, edge, peak));
-            row[k] = v > row[k] ? v : row[k];
+        double reach = outer * outer - dy2, hole = inner * inner - dy2;
+        if (reach > 0.0) {
+            double w = sqrt(reach) + 1.0, h = hole > 0.0 ? sqrt(hole) - 1.0 : 0.0;
+            int64_t k0 = clip_index(floor(centre - w), n), k1 = clip_index(ceil(centre + w) + 1.0, n);
+            int64_t h0 = k1, h1 = k1;   /* the hole's columns [h0, h1) within [k0, k1) */
+            if (h > 0.0) {
+                h0 = clip_index(ceil(centre - h), n);
+                h1 = clip_index(floor(centre + h) + 1.0, n);
+                h0 = h0 < k0 ? k0 : h0 > k1 ? k1 : h0;
+                h1 = h1 < h0 ? h0 : h1 > k1 ? k1 : h1;
+            }
+            draw_span(row, dx2, k0, h0, dy2, s);
+            draw_span(row, dx2, h1, k1, dy2, s);
         }
         if (x0 < e->first[y])
             e->first[y] = x0;
