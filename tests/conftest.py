@@ -39,13 +39,15 @@ def _locked(folder: Path):
 
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory) -> Path:
-    """A folder holding freshly built FMI 2.0 FMUs of every component and the tick executor (which a
-    run with this folder loads from it): the first worker builds them, the others find them up to date."""
+    """A folder holding freshly built FMI 2.0 FMUs of every component, the tick executor and the
+    camera image's encoder (which a run with this folder loads from it; the encoder when it is also
+    $SCARA_COSIM_FMU_DIR): the first worker builds them, the others find them up to date."""
     out = _session_folder(tmp_path_factory, "fmus")
     with _locked(out), ThreadPoolExecutor(max_workers=2) as pool:   # two compilers: both cores busy
-        executor = pool.submit(build.build_executor, out)
+        libraries = [pool.submit(build.build_executor, out), pool.submit(build.build_image_encoder, out)]
         list(pool.map(lambda f: build.build_component(f, out), COMPONENT_FOLDERS))
-        executor.result()
+        for library in libraries:
+            library.result()
     return out
 
 

@@ -46,6 +46,7 @@ def test_the_wheel_ships_the_c_sources_and_runs_from_them(installed):
     assert "site-packages" in folder and in_checkout == "False"
     assert (Path(folder) / "plant" / "model.c").is_file() and (Path(folder) / "fmi" / "fmi_instance.c").is_file()
     assert (Path(folder).parent / "runtime" / "tick_executor.c").is_file()   # the compiled master's source
+    assert (Path(folder).parent / "record" / "image_png.c").is_file()        # the camera image's encoder
 
 
 def test_an_installed_run_builds_into_the_user_cache_and_writes_its_log(installed):
@@ -59,5 +60,6 @@ def test_an_installed_run_builds_into_the_user_cache_and_writes_its_log(installe
     assert "engine            compiled" in run.stdout   # built from the wheel's source, into the cache
     built = {p.name for p in (root / "cache").glob("scara-cosim/*/fmus/*.fmu")}
     assert built == {"Plant.fmu", "Camera.fmu", "Target.fmu", "VisualController.fmu", "Compensator.fmu"}
+    assert [p.name for p in (root / "cache").glob("scara-cosim/*/fmus/lib/image_png.so")] == ["image_png.so"]
     check = sh(bin_dir / "scara-cosim", "validate", work / "pk.mcap", env=env, cwd=work)
     assert check.returncode in (0, 1) and "readable" in check.stdout and "Traceback" not in check.stderr
