@@ -134,14 +134,17 @@ def _library() -> ctypes.CDLL | None:
 class _CompiledFrames:
     """One image size's encoder in C (image_png.c), over the background's scanlines and row segments."""
 
-    def __init__(self, lib: ctypes.CDLL, scanlines: np.ndarray, segments: tuple):
+    @classmethod
+    def open(cls, lib: ctypes.CDLL, scanlines: np.ndarray, segments: tuple) -> "_CompiledFrames | None":
+        """The encoder, or None when C refuses the size (a side of 2^24 px or more) or has no memory."""
         height, stride = scanlines.shape
         offsets = np.cumsum([0, *map(len, segments)], dtype=np.int64)
         shapes = [np.array(shape, dtype=np.float64) for shape in (_DISC, _RING)]
         handle = lib.image_new(stride - 1, height, scanlines.ctypes.data, b"".join(segments), offsets.ctypes.data,
                                shapes[0].ctypes.data, shapes[1].ctypes.data)
-        if not handle:
-            raise MemoryError("the compiled image encoder could not allocate its frame")
+        return cls(lib, handle) if handle else None
+
+    def __init__(self, lib: ctypes.CDLL, handle: int):
         self._lib, self._handle = lib, handle
         self._finalizer = weakref.finalize(self, lib.image_free, handle)
         self._capacity = lib.image_capacity(handle)
@@ -174,7 +177,9 @@ class ImageEncoder:
         lib = _library() if compiled is not False else None
         if compiled and lib is None:
             raise BuildError("the compiled image encoder (cosim/record/image_png.c) could not be built")
-        self._compiled = None if lib is None else _CompiledFrames(lib, self._scanlines, self._row_segments)
+        self._compiled = None if lib is None else _CompiledFrames.open(lib, self._scanlines, self._row_segments)
+        if compiled and self._compiled is None:
+            raise MemoryError(f"the compiled image encoder could not set up a {self.width} x {self.height} frame")
         self.compiled = self._compiled is not None
         self._background = self._scanlines[:, 1:]        # read-only, shared by every encoder of this size
         self._work = self._background.copy()             # the background plus this frame's marks

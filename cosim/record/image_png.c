@@ -224,9 +224,10 @@ static void draw(Encoder *e, const Shape *s, double cx, double cy)
     for (int64_t y = y0; y < y1; y++) {
         double dy = (double)y + (0.5 - cy), dy2 = dy * dy;
         uint8_t *row = e->work + y * e->stride + 1 + x0;
-        double reach = outer * outer - dy2, hole = inner * inner - dy2;
-        if (reach > 0.0) {
-            double w = sqrt(reach) + 1.0, h = hole > 0.0 ? sqrt(hole) - 1.0 : 0.0;
+        /* the squared half-chords of the outer edge's circle and the inner's on this row */
+        double chord2 = outer * outer - dy2, hole2 = inner * inner - dy2;
+        if (chord2 > 0.0) {
+            double w = sqrt(chord2) + 1.0, h = hole2 > 0.0 ? sqrt(hole2) - 1.0 : 0.0;
             int64_t k0 = clip_index(floor(centre - w), n), k1 = clip_index(ceil(centre + w) + 1.0, n);
             int64_t h0 = k1, h1 = k1;   /* the hole's columns [h0, h1) within [k0, k1) */
             if (h > 0.0) {
@@ -250,6 +251,8 @@ static void draw(Encoder *e, const Shape *s, double cx, double cy)
 static int64_t deflate_rows(Encoder *e, int64_t y0, int64_t y1, uint8_t *out, int64_t room)
 {
     z_stream *zs = &e->zs;
+    if (room <= 0)
+        return -1;
     deflateReset(zs);
     zs->next_in = e->work + y0 * e->stride;
     zs->avail_in = (uInt)((y1 - y0) * e->stride);
