@@ -24,3 +24,14 @@ def test_bench_ratios_quick_prints_every_row():
     table = r.stdout[r.stdout.index("ratio / measure"):]
     for row in ROWS:
         assert any(line.startswith(row) for line in table.splitlines()), row
+
+
+def test_bench_image_runs_both_encoders_on_the_same_frames_and_prints_every_row(fmu_dir):
+    """bench_image.py checks the two encoders' bytes agree on its frames before it times them."""
+    env = {**os.environ, "PYTHONPATH": str(REPO), "SCARA_COSIM_FMU_DIR": str(fmu_dir)}
+    r = subprocess.run([sys.executable, str(REPO / "benchmarks" / "bench_image.py"), "--frames", "30", "--repeat", "1",
+                        "--runs", "1", "--stop", "0.2"], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    lines = [line.split()[0] for line in r.stdout.splitlines() if line.startswith("  ")]
+    assert lines == ["numpy", "c", "empty", "deflate", "rle", "stored", "numpy", "no", "c", "numpy", "run"]
+    assert "numpy / c: x" in r.stdout and "run numpy / run c: x" in r.stdout
