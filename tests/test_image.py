@@ -141,6 +141,13 @@ def test_the_numpy_encoder_takes_over_when_c_cannot_be_built(monkeypatch, tmp_pa
     assert ImageEncoder(64, 48).compiled
 
 
+def test_the_compiled_encoder_is_built_into_the_folder_asked_for(tmp_path):
+    encoder = ImageEncoder(64, 48, fmu_dir=tmp_path)
+    assert encoder.compiled and (tmp_path / "lib" / "image_png.so").is_file()
+    assert encoder.png([(10.0, 10.0)], [(30.0, 20.0)]) == ImageEncoder(64, 48, compiled=False).png(
+        [(10.0, 10.0)], [(30.0, 20.0)])
+
+
 def test_encoders_in_two_threads_at_once_each_give_their_frames():
     """The C calls run without the GIL; each encoder's state is its own."""
     rng = np.random.default_rng(11)

@@ -44,6 +44,7 @@ import math
 import struct
 import weakref
 import zlib
+from pathlib import Path
 from typing import Iterable
 
 import numpy as np
@@ -115,12 +116,12 @@ def _png_background(width: int, height: int) -> tuple:
 
 
 @functools.lru_cache(maxsize=None)
-def _library() -> ctypes.CDLL | None:
-    """image_png.c compiled (`fmu.build.build_image_encoder`, once per process and then only when
-    its source changed), or None when it cannot be: no compiler, no zlib header. ctypes releases
-    the GIL for each call."""
+def _library(fmu_dir: Path | None = None) -> ctypes.CDLL | None:
+    """image_png.c compiled into `fmu_dir`'s lib/ (`fmu.build.build_image_encoder`; None: the
+    default FMU folder), once per process and folder, or None when it cannot be: no compiler, no
+    zlib header. ctypes releases the GIL for each call."""
     try:
-        lib = ctypes.CDLL(str(build_image_encoder().path))
+        lib = ctypes.CDLL(str(build_image_encoder(fmu_dir).path))
     except (BuildError, OSError):
         return None
     p, i64 = ctypes.c_void_p, ctypes.c_int64
@@ -166,15 +167,16 @@ class ImageEncoder:
     """Renders frames of a `width` x `height` 8-bit grey camera image and encodes them as PNG.
 
     `compiled`: encode in C (image_png.c) when True, in NumPy when False; None (the default): in C
-    when it compiles here, else in NumPy. Both give the same bytes. One frame at a time per encoder."""
+    when it compiles here, else in NumPy. Both give the same bytes. One frame at a time per encoder.
+    `fmu_dir`: the folder whose lib/ holds the compiled encoder (None: `fmu.build.default_fmu_dir`)."""
 
     format = "png"
 
-    def __init__(self, width: int, height: int, compiled: bool | None = None):
+    def __init__(self, width: int, height: int, compiled: bool | None = None, fmu_dir: Path | None = None):
         self.width, self.height = int(width), int(height)
         (self._scanlines, self._row_segments, self._weights, self._sums,
          self._ihdr) = _png_background(self.width, self.height)
-        lib = _library() if compiled is not False else None
+        lib = _library(None if fmu_dir is None else Path(fmu_dir)) if compiled is not False else None
         if compiled and lib is None:
             raise BuildError("the compiled image encoder (cosim/record/image_png.c) could not be built")
         self._compiled = None if lib is None else _CompiledFrames.open(lib, self._scanlines, self._row_segments)
