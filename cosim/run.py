@@ -258,7 +258,8 @@ def _run(scenario: Scenario, options: RunOptions, progress, stop) -> RunSummary:
                 if scenario.log.foxglove and roles.plant is not None:
                     # before the log: the view's last messages must precede the log's end
                     parameters = {name: json.loads(v) for name, v in metadata["parameters"].items()}
-                    observers.append(FoxgloveView(log, system, components, roles, parameters, scenario.log))
+                    observers.append(FoxgloveView(log, system, components, roles, parameters, scenario.log,
+                                                  fmu_dir=scenario.fmu_dir))
                 observers.append(log)
             master = make_master(engine, system, components, observers, scenario.fmu_dir)
             start = time.perf_counter()

@@ -31,6 +31,7 @@ websockets = pytest.importorskip("websockets")
 from mcap.reader import make_reader  # noqa: E402
 
 from cosim.runtime.pacing import Pacer  # noqa: E402
+from cosim.runtime.protocols import Chunk  # noqa: E402
 
 # a paced 2 s run served over WebSocket to a client: CI runs it (slow)
 pytestmark = pytest.mark.slow
@@ -234,8 +235,9 @@ def test_pacer_holds_simulated_time_to_the_wall_clock():
     pacer = Pacer(2.0, [5_000_000, 1_000_000, 20_000_000])
     assert pacer.instances == {1}   # the instance with the smallest step
     start = time.perf_counter()
+    assert pacer.chunk_ns == 20_000_000       # it asks for chunks of a display step at most
     for k in range(101):                      # 0.1 s simulated at factor 2: at least 0.05 s
-        pacer.on_values(1, 1_000_000 * k, None)
+        pacer.on_chunk(Chunk(1_000_000 * k, 1_000_000 * k, [], []))
     assert 0.05 <= time.perf_counter() - start < 1.0
     with pytest.raises(ValueError):
         Pacer(0, [1])

@@ -21,14 +21,14 @@ from cosim.errors import ScenarioError
 from cosim.record.files import OutputTaken, create_exclusive, publish, write_new
 from cosim.run import default_log_path
 from cosim.system.scenario import load_scenario
-from logread import counted_messages, outcome_record
+from logread import counted_messages, outcome_record, read_log
 
 # many concurrent runs, a SIGKILLed run and its recovery: subprocesses each; CI runs them (slow)
 pytestmark = pytest.mark.slow
 
 REPO = Path(__file__).resolve().parents[1]
 SHORT = ["--set", "stop_time=0.2", "--no-foxglove"]
-PLANT_POINTS = 201   # /plant messages of a complete 0.2 s run (1 ms steps, both ends)
+PLANT_POINTS = 201   # /plant points of a complete 0.2 s run (1 ms steps, both ends), 20 a message
 
 
 def _env(fmu_dir, **extra):
@@ -50,7 +50,8 @@ def _own_complete_log(path: Path) -> None:
     outcome = outcome_record(path)
     assert outcome["outcome"] == "complete"
     claimed = {t: n for t, n in json.loads(outcome["message_counts"]).items() if n}
-    assert counted_messages(path) == claimed and claimed["/plant"] == PLANT_POINTS, (path, claimed)
+    assert counted_messages(path) == claimed and claimed["/plant"] == -(-PLANT_POINTS // 20), (path, claimed)
+    assert read_log(path)["points"]["/plant"] == PLANT_POINTS
 
 
 def _refused_before_simulating(stdout: str, stderr: str) -> None:
@@ -227,7 +228,7 @@ def test_sigkill_loses_less_than_0_1_s_and_recover_makes_a_log(fmu_dir, tmp_path
     assert end_s >= reported - 0.1 - 0.001, (end_s, reported)
     counts = counted_messages(recovered)
     assert counts == {t: n for t, n in json.loads(outcome["message_counts"]).items() if n}
-    assert counts["/plant"] >= round(end_s * 1000)
+    assert read_log(recovered)["points"]["/plant"] >= round(end_s * 1000)
     # recover never replaces its output
     again = _cli(fmu_dir, "recover", str(partial))
     assert again.returncode == 2 and "exists already" in again.stderr

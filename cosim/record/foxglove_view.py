@@ -77,7 +77,8 @@ class FoxgloveView:
     time (the log orders a window's messages by time), from the values each instance had then."""
 
     def __init__(self, log: McapLog, system: System, components, roles: Roles,
-                 parameters: dict[str, dict], options: LogSettings = LogSettings()):
+                 parameters: dict[str, dict], options: LogSettings = LogSettings(), fmu_dir=None):
+        """`fmu_dir`: the folder whose lib/ holds the compiled image encoder (None: the default)."""
         self.log, self.system, self.roles = log, system, roles
         index = {c.name: i for i, c in enumerate(components)}
         step = {i.name: i.step_ns for i in system.instances}
@@ -121,7 +122,7 @@ class FoxgloveView:
         self._path_rows: list[np.ndarray] = []     # every `_path_every`-th target point's values
         self._static = [self.camera.transform()] if self.camera else []     # the camera does not move
         self._transforms = fx.FrameTransformsBatch(self.plant, self._static)
-        self._encoder = ImageEncoder(self.camera.width, self.camera.height) if self.image else None
+        self._encoder = ImageEncoder(self.camera.width, self.camera.height, fmu_dir=fmu_dir) if self.image else None
         self._topics = self._register()
 
     def _register(self) -> dict[str, int]:
