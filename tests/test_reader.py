@@ -509,3 +509,64 @@ def test_load_reports_its_pass_chunk_by_chunk_and_later_passes_to_no_one(small_l
     assert n > 5 and calls == [(k, n) for k in range(1, n + 1)]
     log.channel("camera").array("s")           # a pass of its own, after load returned
     assert len(calls) == n
+
+
+def test_a_spilled_column_reads_back_every_block_as_written(monkeypatch):
+    from cosim.record import columns
+    monkeypatch.setattr(columns, "_BLOCK_BYTES", 1000)       # many blocks, each a write of its own
+    rng = np.random.default_rng(3)
+    blocks = [rng.normal(size=(int(n), 3)) for n in rng.integers(1, 90, size=40)]
+    for spill in (columns.Spill(), _memory_spill(columns)):
+        col = columns.SpilledColumn(spill, blocks[0])
+        for b in blocks[1:]:
+            col.append(b)
+        whole = np.concatenate(blocks)
+        assert np.array_equal(col.load(), whole) and col.nbytes == whole.nbytes
+        col.truncate(101)
+        assert np.array_equal(col.load(), whole[:101])
+        with pytest.raises(ValueError):
+            col.append(np.zeros((2, 4)))                     # a ragged field, as in memory
+    empty = columns.SpilledColumn(columns.Spill(), np.zeros((5, 0)))
+    assert empty.load().shape == (5, 0)
+
+
+def _memory_spill(columns):
+    """A spill that could not make its temporary file: the blocks stay in memory."""
+    spill = columns.Spill()
+    spill._pid, spill._memory, spill._fd = os.getpid(), {}, None
+    return spill
+
+
+def test_columns_read_back_through_a_small_memory_budget_are_the_same(small_log, monkeypatch):
+    whole = reader.read_log(small_log)
+    whole.load([i["name"] for i in whole.instances])
+    fields = [(t, k) for t, ch in whole.channels.items() if ch.decoded for k in ch.fields]
+    expected = {(t, k): whole.channels[t].array(k).copy() for t, k in fields}
+    monkeypatch.setattr(reader, "RECENT_BYTES", 4096)        # holds about one field: the rest is re-read
+    small = reader.read_log(small_log)
+    small.load([i["name"] for i in small.instances])
+    for _ in range(2):
+        for t, k in fields:
+            assert np.array_equal(small.channels[t].array(k), expected[(t, k)], equal_nan=True), (t, k)
+    assert small._store.recent._bytes <= 4096
+
+
+def test_a_forked_copy_decoding_more_leaves_the_parents_columns_intact(small_log):
+    """Figures are drawn in forked copies, each of which may decode a channel of its own: its columns
+    must not land where the parent's are (the two share the spill file's descriptor)."""
+    log = reader.read_log(small_log)
+    log.load(["plant"])
+    go_read, go_write = os.pipe()
+    pid = os.fork()
+    if pid == 0:                                  # the copy: once the parent has spilled, spill more
+        try:
+            os.read(go_read, 1)
+            log.channel("target_camera").array("s")
+        finally:
+            os._exit(0)
+    expected = reader.read_log(small_log).channel("camera").array("s")
+    log.channel("camera").array("s")              # spilled by the parent after the fork
+    os.write(go_write, b"x")
+    os.waitpid(pid, 0)
+    log._store.recent.forget("/camera")           # read it back from the spill
+    assert np.array_equal(log.channel("camera").array("s"), expected)

@@ -1,8 +1,11 @@
-"""JSON messages of one channel, decoded batch by batch into one NumPy column per field.
+"""The messages of one channel, decoded batch by batch into one NumPy column per field, kept on disk.
 
-A batch (a chunk's messages of the channel) is decoded in one call, as one JSON array, and its
-dicts are turned into columns and dropped, so what stays is the columns: a channel costs 8 bytes
-per number it logged, however many messages it has. A field's column is exactly what
+A batch (a chunk's messages of the channel) is decoded in one call (JSON: as one JSON array) and
+its dicts are turned into columns and dropped. The columns do not stay in memory either: each
+field's rows go, a block at a time, to a `Spill` (an unlinked temporary file, in TMPDIR), and
+`Columns.column` reads one field back whole when it is asked for. So reading a log costs memory
+for the fields in use, not for the log's length: a 600 s log decodes to about 600 MB of columns,
+of which a check holds a few. A field's column is exactly what
 ``np.array([m[field] for m in messages], dtype=float)`` over all messages gives, or the error that
 expression raises (KeyError when a message lacks the field, ValueError for a string or a ragged
 array, ...), raised when the field is asked for.
@@ -11,6 +14,8 @@ array, ...), raised when the field is asked for.
 from __future__ import annotations
 
 import json
+import os
+import tempfile
 from itertools import chain
 
 import numpy as np
@@ -20,9 +25,10 @@ try:
 except ImportError:  # pragma: no cover
     loads = json.loads
 
-__all__ = ["Columns", "Growing", "decode_batch", "loads"]
+__all__ = ["Columns", "Growing", "Spill", "SpilledColumn", "decode_batch", "loads"]
 
 _FLUSH = 1024    # dicts held before they become columns: enough to make np.array cheap per message
+_BLOCK_BYTES = 256 << 10   # a column's rows held before they go to the spill: one write, few extents
 
 
 def decode_batch(parts: list[bytes], objects: bool | None = None) -> tuple[list, list[tuple[int, str]]]:
@@ -107,13 +113,125 @@ class Growing:
         return self.data
 
 
+class Spill:
+    """Where decoded columns wait to be asked for: an unlinked temporary file (in TMPDIR; gone when the
+    process ends, however it ends), written and read at explicit offsets. If no temporary file can be
+    made, the blocks stay in memory instead (the same answers, without the saving).
+
+    A forked copy of the process (figures are drawn in several) that spills more gets a file of its
+    own: the parent's blocks stay readable to it, and neither overwrites the other's."""
+
+    def __init__(self):
+        self._pid = None
+        self._file = None
+        self._fd: int | None = None
+        self._end = 0
+        self._memory: dict[int, bytes] | None = None
+
+    def _target(self) -> tuple[int | None, dict | None]:
+        if self._pid != os.getpid():            # first write, or first write in a forked copy
+            self._pid, self._end, self._memory = os.getpid(), 0, None
+            try:
+                self._file = tempfile.TemporaryFile(prefix="scara-cosim-columns-")
+                self._fd = self._file.fileno()
+            except OSError:
+                self._file, self._fd, self._memory = None, None, {}
+        return self._fd, self._memory
+
+    def write(self, data: np.ndarray) -> tuple:
+        """Store `data` (C-contiguous); the place to `read` it from."""
+        fd, memory = self._target()
+        raw = memoryview(np.ascontiguousarray(data)).cast("B")
+        at = self._end
+        self._end += len(raw)
+        if memory is not None:
+            memory[at] = bytes(raw)
+            return memory, at
+        done = 0
+        while done < len(raw):
+            done += os.pwrite(fd, raw[done:], at + done)
+        return self._file, at
+
+    @staticmethod
+    def read(place: tuple, out: np.ndarray) -> None:
+        """Fill `out` (C-contiguous) from `place`, as many bytes as it holds."""
+        where, at = place
+        raw = memoryview(out).cast("B")
+        if isinstance(where, dict):
+            raw[:] = where[at][:len(raw)]
+            return
+        done = 0
+        while done < len(raw):
+            n = os.preadv(where.fileno(), [raw[done:]], at + done)
+            if n <= 0:
+                raise OSError(f"the column spill file ends at {at + done} bytes")
+            done += n
+
+
+class SpilledColumn:
+    """One field's rows, appended block by block and kept in a `Spill`; `load` reads them back whole
+    (a new array each time). Rows of another shape than the first block's are a ValueError (a
+    ragged field)."""
+
+    def __init__(self, spill: Spill, first: np.ndarray):
+        self._spill = spill
+        self.dtype, self.shape = first.dtype, first.shape[1:]
+        self._row_bytes = max(1, first.dtype.itemsize * int(np.prod(self.shape, dtype=np.int64)))
+        self._extents: list[tuple[tuple | None, int]] = []     # (place in the spill, rows)
+        self._pending: list[np.ndarray] = []
+        self._pending_rows = 0
+        self.n = 0
+        self.append(first)
+
+    def append(self, rows: np.ndarray) -> None:
+        if rows.shape[1:] != self.shape:
+            raise ValueError(f"rows of shape {rows.shape[1:]} after rows of shape {self.shape}")
+        self._pending.append(np.asarray(rows, dtype=self.dtype))
+        self._pending_rows += len(rows)
+        self.n += len(rows)
+        if self._pending_rows * self._row_bytes >= _BLOCK_BYTES:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self._pending:
+            return
+        block = self._pending[0] if len(self._pending) == 1 else np.concatenate(self._pending)
+        place = self._spill.write(block) if block.nbytes else None    # rows of no values: nothing to keep
+        self._extents.append((place, len(block)))
+        self._pending, self._pending_rows = [], 0
+
+    @property
+    def nbytes(self) -> int:
+        return self.n * self._row_bytes
+
+    def truncate(self, rows: int) -> None:
+        """Keep the first `rows` rows only (a later pass found damage after them)."""
+        self.n = min(self.n, rows)
+
+    def load(self) -> np.ndarray:
+        """The rows, read from the spill into a new array."""
+        self.flush()
+        out = np.empty((self.n,) + self.shape, dtype=self.dtype)
+        pos = 0
+        for place, rows in self._extents:
+            if pos >= self.n:
+                break
+            take = min(rows, self.n - pos)
+            if place is not None:
+                Spill.read(place, out[pos:pos + take])
+            pos += take
+        return out
+
+
 class Columns:
     """The columns of one channel, filled batch by batch (`add`) and closed by `finish`; `expected` is
     how many messages the caller expects (a capacity, not a limit); `keep`, if given, the only fields
-    to make columns of (the others are parsed, and dropped)."""
+    to make columns of (the others are parsed, and dropped). With a `spill`, the columns are kept
+    there (`SpilledColumn`), else in memory."""
 
-    def __init__(self, expected: int = 0, keep: frozenset | None = None):
+    def __init__(self, expected: int = 0, keep: frozenset | None = None, spill: Spill | None = None):
         self._expected = expected
+        self._spill = spill
         self.keep = keep
         self._pending: list[dict] = []
         self._parts: dict[str, Growing] = {}
@@ -121,7 +239,7 @@ class Columns:
         self._n = 0               # messages turned into columns so far
         self._field_counts: dict[int, int] = {}
         self.first: dict | None = None
-        self.arrays: dict[str, np.ndarray] = {}
+        self.arrays: dict[str, np.ndarray | SpilledColumn] = {}
 
     def add(self, messages: list) -> None:
         if messages and self.first is None:
@@ -168,6 +286,8 @@ class Columns:
                 column = column_of(key)
                 if key in self._parts:
                     self._parts[key].append(column)
+                elif self._spill is not None:
+                    self._parts[key] = SpilledColumn(self._spill, column)
                 else:
                     self._parts[key] = Growing(column, self._expected)
             except (KeyError, ValueError, TypeError, OverflowError) as exc:
@@ -179,15 +299,30 @@ class Columns:
         self._parts.pop(key, None)
 
     def finish(self) -> None:
-        """Make the columns (one concatenation per field)."""
+        """Close the columns: in memory, one array per field; spilled, the last rows written."""
         self._flush()
         for key in list(self._parts):
-            self.arrays[key] = self._parts.pop(key).result()
+            part = self._parts.pop(key)
+            if isinstance(part, SpilledColumn):
+                part.flush()
+                self.arrays[key] = part
+            else:
+                self.arrays[key] = part.result()
 
     def column(self, key: str) -> np.ndarray:
+        """Field `key`'s column (read from the spill: a new array each call), or the error it has."""
         if key in self.arrays:
-            return self.arrays[key]
+            found = self.arrays[key]
+            return found.load() if isinstance(found, SpilledColumn) else found
         raise self._errors.get(key, KeyError(key))
+
+    def truncate(self, rows: int) -> None:
+        """Keep the first `rows` messages of every column."""
+        for key, found in list(self.arrays.items()):
+            if isinstance(found, SpilledColumn):
+                found.truncate(rows)
+            else:
+                self.arrays[key] = found[:rows]
 
     @property
     def field_counts(self) -> dict[int, int]:

@@ -8,11 +8,16 @@ needed. A damaged file is read as far as it goes and the damage is recorded in
 `read_log` reads the summary and the metadata only. The messages are read when
 first asked for, chunk by chunk (`cosim.record.mcap_scan`: every declared length
 checked, chunks above `MAX_CHUNK_BYTES` refused), in one pass that takes every
-channel's log times and decodes the JSON of only the channels asked for, into one
-column per field (`cosim.record.columns`): a channel nobody asks for (the camera
-image, /tf, /scene) is never decoded, and memory grows with the channels decoded,
-not with the messages read. `Log.load` names the channels to decode in the first
+channel's log times and decodes only the channels asked for, into one column per
+field (`cosim.record.columns`): a channel nobody asks for (the camera image, /tf,
+/scene) is never decoded. `Log.load` names the channels to decode in the first
 pass; a channel asked for later costs a pass over the chunks that hold it.
+
+The decoded columns wait in a temporary file (`columns.Spill`, in TMPDIR: as many
+bytes as the decoded numbers, 8 a value) and are read back one field at a time when
+asked for; the last ones read stay in memory up to `RECENT_BYTES`. Memory then grows
+with the fields a caller holds at once and with the channels' log times (8 bytes a
+message), not with the log's length times its width.
 
 The channels of a file are read up to its first damaged chunk (a record that is not
 what it claims, data that cannot be decompressed to its declared size, a CRC
@@ -27,7 +32,7 @@ import gc
 import json
 import os
 import struct
-from collections import deque
+from collections import OrderedDict, deque
 from concurrent.futures import ThreadPoolExecutor
 from functools import cached_property
 from itertools import islice
@@ -40,15 +45,48 @@ from ..errors import LogError
 from ..roles import Roles, find_roles
 from ..system.system import NS_PER_S
 from . import mcap_scan as scan
-from .columns import Columns, Growing
+from .columns import Columns, Growing, Spill
 from .mcap_scan import MAX_CHUNK_BYTES, ChunkTooLarge
 from .message_codec import ChannelCodec
 
-__all__ = ["Channel", "StoredChannel", "Log", "LogError", "ChunkTooLarge", "MAX_CHUNK_BYTES", "read_log",
-           "read_run_log", "iter_chunk_messages"]
+__all__ = ["Channel", "StoredChannel", "Log", "LogError", "ChunkTooLarge", "MAX_CHUNK_BYTES", "RECENT_BYTES",
+           "read_log", "read_run_log", "iter_chunk_messages"]
 
 _WORKERS = max(1, min(4, os.cpu_count() or 1))   # threads reading, decompressing and checking chunks
 _AHEAD = 2 * _WORKERS                            # chunks in flight: bounds the memory of a pass
+RECENT_BYTES = 96 << 20
+"""Bytes of columns kept in memory after they were read back (a 60 s log's instance channels are ~60 MB:
+all of them); the checks ask for the same fields several times."""
+
+
+class _Recent:
+    """The columns read back lately, the oldest dropped past `budget` bytes (an array a caller still
+    holds stays alive with it, of course)."""
+
+    def __init__(self, budget: int):
+        self.budget = budget
+        self._arrays: OrderedDict[tuple[str, str], np.ndarray] = OrderedDict()
+        self._bytes = 0
+
+    def get(self, topic: str, name: str, load) -> np.ndarray:
+        key = (topic, name)
+        found = self._arrays.get(key)
+        if found is not None:
+            self._arrays.move_to_end(key)
+            return found
+        found = load()
+        if found.nbytes <= self.budget:
+            self._arrays[key] = found
+            self._bytes += found.nbytes
+            while self._bytes > self.budget:
+                _, old = self._arrays.popitem(last=False)
+                self._bytes -= old.nbytes
+        return found
+
+    def forget(self, topic: str) -> None:
+        """Drop what is kept of `topic` (its columns were decoded again, or cut short)."""
+        for key in [k for k in self._arrays if k[0] == topic]:
+            self._bytes -= self._arrays.pop(key).nbytes
 
 
 class Channel:
@@ -143,12 +181,13 @@ class StoredChannel:
     def array(self, name: str) -> np.ndarray:
         """Field `name` of every message as an array (n,) or (n, k); KeyError if a message lacks it.
 
-        Decoded once per channel (every field at once); do not modify it."""
+        Decoded once per channel (every field at once), read back from the spill when asked for and
+        kept a while (`RECENT_BYTES`): the same array to the next caller, so do not modify it."""
         columns = self._decoded()
         if columns.keep is not None and name not in columns.keep:
             self._columns = None            # decoded for some fields only (Log.load): now all of them
             columns = self._decoded()
-        return columns.column(name)
+        return self._store.recent.get(self.topic, name, lambda: columns.column(name))
 
     @property
     def fields(self) -> tuple[str, ...]:
@@ -192,8 +231,8 @@ class StoredChannel:
         self._times = None
         self._messages = None
         if self._columns is not None:
-            rows = kept - len(self._dropped)
-            self._columns.arrays = {k: v[:rows] for k, v in self._columns.arrays.items()}
+            self._columns.truncate(kept - len(self._dropped))
+            self._store.recent.forget(self.topic)
 
 
 class _Store:
@@ -217,6 +256,8 @@ class _Store:
         self.keep: frozenset | None = None   # the fields Log.load asked for (None: all)
         self.expected: dict[str, int] = {}    # messages per topic the summary counts: capacities, not limits
         self.progress = None                  # Log.load's progress(done, total), for the pass it starts
+        self.spill = Spill()                  # where the decoded columns wait (columns.Spill)
+        self.recent = _Recent(RECENT_BYTES)   # the columns read back lately
 
     # ------------------------------------------------------------------ what the passes give
     def channels(self) -> dict[str, StoredChannel]:
@@ -273,7 +314,7 @@ class _Store:
         todo = [(i, u) for i, u in enumerate(self.units[:self.extent])
                 if first or check_crc or u.channels is None or u.channels & ids]
         keep = self.keep if first else None
-        columns = {t: Columns(self.expected.get(t, 0), keep) for t in decode}
+        columns = {t: Columns(self.expected.get(t, 0), keep, self.spill) for t in decode}
         seen: dict[str, int] = {}          # message records of a decoded topic met so far this pass
         dropped: dict[str, list[int]] = {t: [] for t in decode}
         unknown: set[int] = set()
@@ -330,6 +371,7 @@ class _Store:
                 continue
             cols.finish()
             ch._columns = cols
+            self.recent.forget(topic)
             if dropped[topic]:
                 ch._dropped = dropped[topic]
                 ch._times = None
