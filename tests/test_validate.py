@@ -196,6 +196,26 @@ BROKEN = {
 }
 
 
+@pytest.mark.parametrize("case", [None, "wrong delay", "delay recorded wrong", "rate off the Jacobian"])
+def test_checks_done_block_by_block_find_what_one_block_finds(paper_logs, case, monkeypatch):
+    """camera_delay and image_jacobian derive their per-sample arrays `row_blocks` at a time (their
+    memory is then that of the columns they read): a block of 1000 samples gives the measurements
+    and the details (the worst frame's time) of the whole log taken as one block."""
+    from cosim.analysis.checks import base
+    scenario, edit, meta, _ = BROKEN[case] if case else ("tracking-dynamic", None, None, None)
+    log = edited(paper_logs[scenario].log, edit, meta) if case else paper_logs[scenario].log
+    rules = {k: r for k, r in log.scenario["validation"].items() if r["check"] in ("camera_delay", "image_jacobian")}
+    found = {}
+    for rows in (10 ** 9, 1000):
+        monkeypatch.setattr(base, "BLOCK_ROWS", rows)
+        found[rows] = validate_log(log, check_rules(rules)).findings
+    assert len(log.channel("camera")) > 10_000 and len(found[1000]) == 2
+    for whole, blocks in zip(found[10 ** 9], found[1000]):
+        assert (whole.status, whole.detail) == (blocks.status, blocks.detail)
+        assert [m.value for m in whole.measurements] == pytest.approx([m.value for m in blocks.measurements],
+                                                                      rel=1e-12, abs=1e-15)
+
+
 @pytest.mark.parametrize("case", list(BROKEN))
 def test_rule_fails_on_a_log_broken_for_it(paper_logs, case):
     source, edit, meta, expected = BROKEN[case]    # the unbroken logs pass: see the first test

@@ -11,7 +11,10 @@ from ... import geometry
 from ...errors import Skip
 from ...record.reader import Log
 
-__all__ = ["CHECKS", "Check", "Skip", "check", "REQUIRED", "REQUIRED_TEXT"]
+__all__ = ["CHECKS", "Check", "Skip", "check", "REQUIRED", "REQUIRED_TEXT", "BLOCK_ROWS", "row_blocks"]
+
+BLOCK_ROWS = 1 << 16
+"""Samples a check computes per-sample arrays for at a time (`row_blocks`)."""
 
 
 class _Required:
@@ -68,12 +71,25 @@ def require(log: Log, instance: str):
     return ch
 
 
-def held(src_times: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
-    """Zero-order hold: the value at the last source time <= each time in `at`."""
+def held_index(src_times: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """Zero-order hold as indices: the last source sample at or before each time in `at`."""
     idx = np.searchsorted(src_times, at, side="right") - 1
     if (idx < 0).any():
         raise ValueError("a target time precedes the first source sample")
-    return values[idx]
+    return idx
+
+
+def held(src_times: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """Zero-order hold: the value at the last source time <= each time in `at`."""
+    return values[held_index(src_times, at)]
+
+
+def row_blocks(n: int, rows: int | None = None) -> list[slice]:
+    """`n` samples as slices of at most `rows` (default `BLOCK_ROWS`): a check that derives several
+    arrays per sample (a projection, a Jacobian) derives them block by block, so that its memory is
+    the columns it reads and not a multiple of them."""
+    rows = rows or BLOCK_ROWS
+    return [slice(a, min(a + rows, n)) for a in range(0, n, rows)]
 
 
 def _field(name: str) -> tuple[str, int | None]:

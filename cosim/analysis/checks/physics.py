@@ -9,7 +9,7 @@ from ...fmu.spec import parameter_enum
 from ...record.reader import Log
 from ...roles import captured_frames
 from ..report import Measurement, Result
-from .base import REQUIRED, Skip, camera_truth, check, held, require, source
+from .base import REQUIRED, Skip, camera_truth, check, held_index, require, row_blocks, source
 from .sensor import measured_frames
 
 __all__ = ["check_forward_kinematics", "check_image_jacobian"]
@@ -56,16 +56,18 @@ def check_image_jacobian(log: Log, p: dict, ctx: dict) -> Result:
         l1, l2, h = _plant_geometry(log, src)
         t_cam = require(log, cam).times_ns
         s_ch = require(log, src)
-        q = held(s_ch.times_ns, s_ch.array("q"), t_cam)
-        q_dot = held(s_ch.times_ns, s_ch.array("q_dot"), t_cam)
-        captured = captured_frames(len(t_cam), log.parameter(cam, "delay_frames"))
-        J = geometry.image_jacobian(q[captured], l1, l2, h, truth.t_c, truth.d_x)
+        at = held_index(s_ch.times_ns, t_cam)[captured_frames(len(t_cam), log.parameter(cam, "delay_frames"))]
+        q, q_dot = s_ch.array("q"), s_ch.array("q_dot")
         D = truth.alpha * geometry.camera_rotation(truth.theta)
-        expected = np.einsum("ij,njk,nk->ni", D, J, q_dot[captured])
         s_dot = require(log, cam).array("s_dot")
-        scale = p["tolerance_px_s"] + p["tolerance_rel"] * np.abs(expected)
-        ratio = (np.abs(s_dot - expected) / scale)[measured_frames(log, cam)]   # a held frame keeps its old s'
-        worst = max(worst, float(ratio.max(initial=0.0)))
+        compared = measured_frames(log, cam)      # a held frame keeps its old s'
+        largest = [0.0]
+        for rows in row_blocks(len(t_cam)):      # the Jacobians a block at a time: memory of the columns
+            J = geometry.image_jacobian(q[at[rows]], l1, l2, h, truth.t_c, truth.d_x)
+            expected = np.einsum("ij,njk,nk->ni", D, J, q_dot[at[rows]])
+            scale = p["tolerance_px_s"] + p["tolerance_rel"] * np.abs(expected)
+            largest.append((np.abs(s_dot[rows] - expected) / scale)[compared[rows]].max(initial=0.0))
+        worst = max(worst, float(np.max(largest)))     # NaN, as the whole array's maximum would be
         checked += 1
     if not checked:
         raise Skip("no camera with the exact rate watches a Plant" + (f" ({'; '.join(details)})" if details else ""))

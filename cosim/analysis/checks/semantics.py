@@ -9,10 +9,30 @@ from ...record.reader import Log
 from ...roles import captured_frames
 from ...system.system import NS_PER_S
 from ..report import Measurement, Result
-from .base import REQUIRED, Skip, camera_truth, check, held, require, signal, source
+from .base import REQUIRED, Skip, camera_truth, check, held, held_index, require, row_blocks, signal, source
 from .sensor import measured_frames
 
 __all__ = ["check_step_rate", "check_camera_delay", "check_held_inputs"]
+
+
+class _FirstLargest:
+    """Where the largest value of a sequence given block by block first is, NaN left out: what
+    np.nanargmax of the whole sequence gives (ValueError, as there, if every value is NaN)."""
+
+    def __init__(self):
+        self._value, self._at = None, None
+
+    def add(self, values: np.ndarray, start: int) -> None:
+        if np.isnan(values).all():
+            return
+        k = int(np.nanargmax(values))
+        if self._value is None or values[k] > self._value:
+            self._value, self._at = values[k], start + k
+
+    def index(self) -> int:
+        if self._at is None:
+            raise ValueError("All-NaN slice encountered")
+        return self._at
 
 
 @check("step_rate")
@@ -52,20 +72,26 @@ def check_camera_delay(log: Log, p: dict, ctx: dict) -> Result:
         delay = int(log.parameter(cam, "delay_frames"))
         noise = float(log.parameter(cam, "noise_std"))
         t_cam = require(log, cam).times_ns
-        p_src = held(require(log, src).times_ns, require(log, src).array(out), t_cam)
-        captured = captured_frames(len(t_cam), delay)
-        expected = geometry.project(p_src[captured], truth.theta, truth.alpha, truth.o, truth.t_c,
-                                    truth.d_x)
+        source_at = held_index(require(log, src).times_ns, t_cam)[captured_frames(len(t_cam), delay)]
+        p_src = require(log, src).array(out)
         s = require(log, cam).array("s")
-        resid = np.abs(s - expected)[measured_frames(log, cam)]   # held, flagged or outlier frames are not
+        compared = measured_frames(log, cam)           # held, flagged or outlier frames are not
         if bool(log.parameter(cam, "clip")):
-            resid = resid[require(log, cam).array("in_view")[measured_frames(log, cam)] > 0.5]
-        resid = resid[np.isfinite(resid)]
+            compared = compared & (require(log, cam).array("in_view") > 0.5)
+        m, worst_row = 0.0, _FirstLargest()
+        for rows in row_blocks(len(t_cam)):      # the projection a block at a time: memory of the columns
+            expected = geometry.project(p_src[source_at[rows]], truth.theta, truth.alpha, truth.o, truth.t_c,
+                                        truth.d_x)
+            off = np.abs(s[rows] - expected)
+            resid = off[compared[rows]]
+            resid = resid[np.isfinite(resid)]
+            if resid.size:
+                m = max(m, float(resid.max()))
+            worst_row.add(off.max(axis=1), rows.start)
         limit = p["tolerance_px"] + p["noise_sigmas"] * noise
-        m = float(resid.max()) if resid.size else 0.0
         measurements.append(Measurement(m, "px", limit, "<=", name=cam))
         if m > limit:
-            k = int(np.nanargmax(np.abs(s - expected).max(axis=1)))
+            k = worst_row.index()
             details.append(f"{cam}: |s - projection of {src}.{out} {delay} frame(s) earlier| up to {m:.3g} px "
                            f"(first worst at t = {t_cam[k] / NS_PER_S:.6g} s)")
         else:
