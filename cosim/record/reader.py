@@ -54,9 +54,10 @@ __all__ = ["Channel", "StoredChannel", "Log", "LogError", "ChunkTooLarge", "MAX_
 
 _WORKERS = max(1, min(4, os.cpu_count() or 1))   # threads reading, decompressing and checking chunks
 _AHEAD = 2 * _WORKERS                            # chunks in flight: bounds the memory of a pass
-RECENT_BYTES = 96 << 20
-"""Bytes of columns kept in memory after they were read back (a 60 s log's instance channels are ~60 MB:
-all of them); the checks ask for the same fields several times."""
+RECENT_BYTES = 32 << 20
+"""Bytes of columns kept in memory after they were read back: the checks ask for the same fields several
+times in a row. Reading one back again costs little (a 600 s log's 3-vector field, 14 MB, comes from the
+page cache in milliseconds), so this is kept small: memory is for what the caller computes."""
 
 
 class _Recent:
