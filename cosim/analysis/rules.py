@@ -15,18 +15,20 @@ a rules file sets only what has no default or differs from it.
 from __future__ import annotations
 
 import math
+from importlib import resources
 from pathlib import Path
 
 from .. import config
 from ..errors import LogError, RuleError, ScenarioError
 from ..record.reader import Log
-from ..system.scenario import SCENARIO_DIR
 from .checks import CHECKS
 from .checks.base import _Required
 
 __all__ = ["CHECKS", "RULES_FILE", "check_rules", "check_scenario_rules", "rules_for", "load_rules_file"]
 
-RULES_FILE = SCENARIO_DIR / "_rules.toml"
+# the shipped scenarios' folder, named without importing cosim.system.scenario (and the FMU build
+# and fmpy with it): validating a log needs neither
+RULES_FILE = Path(str(resources.files("cosim.scenarios") / "_rules.toml"))
 """The generic rules, for a log that recorded none (e.g. one written by another tool)."""
 
 
