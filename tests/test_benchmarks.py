@@ -24,3 +24,18 @@ def test_bench_ratios_quick_prints_every_row():
     table = r.stdout[r.stdout.index("ratio / measure"):]
     for row in ROWS:
         assert any(line.startswith(row) for line in table.splitlines()), row
+
+
+@pytest.mark.slow
+def test_bench_tools_memory_quick_prints_both_tools_on_both_logs():
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    r = subprocess.run([sys.executable, str(REPO / "benchmarks" / "bench_tools_memory.py"), "--quick"],
+                       capture_output=True, text=True, env=env, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    rows = [line.split() for line in r.stdout.splitlines() if line.startswith(("validate ", "plot "))]
+    assert [(row[0], row[1], row[2]) for row in rows] == [
+        ("validate", "positioning-dynamic", "2"), ("validate", "tracking-compensated", "20"),
+        ("plot", "positioning-dynamic", "2"), ("plot", "tracking-compensated", "20")]
+    for row in rows:     # wall s, CPU s, peak MB: numbers, the peak that of a Python process at least
+        wall, cpu, peak = (float(v) for v in row[4:7])
+        assert wall > 0 and cpu > 0 and 30 < peak < 2000, row
