@@ -324,19 +324,20 @@ class _Store:
         fd = os.open(self.path, os.O_RDONLY)
         try:
             with ThreadPoolExecutor(_WORKERS) as pool:
-                for done, ((i, unit), result) in enumerate(_in_order(pool, fd, todo, check_crc), start=1):
+                for done, ((i, unit), result) in enumerate(_in_order(pool, fd, todo, check_crc, self.indexed),
+                                                           start=1):
                     if self.progress is not None:
                         self.progress(done, len(todo))
                     if isinstance(result, scan.Damage):
                         self._damaged(i, unit, result)
                         break
-                    records, index = result
-                    definitions = None if self.indexed else self._define
-                    try:
-                        found = scan.locate_messages(records, index, definitions)
-                    except (scan.Damage, struct.error, UnicodeDecodeError) as exc:
-                        self._damaged(i, unit, exc)
-                        break
+                    records, index, found = result
+                    if found is None:      # channels defined inside the chunks: located here, in order
+                        try:
+                            found = scan.locate_messages(records, index, self._define)
+                        except (scan.Damage, struct.error, UnicodeDecodeError) as exc:
+                            self._damaged(i, unit, exc)
+                            break
                     for cid, where in found.items():
                         ch = self._channel(cid) if first else self.all.get(self.topics.get(cid, ("",))[0])
                         if ch is None:
@@ -405,16 +406,31 @@ class _Store:
             os.close(fd)
 
 
-def _in_order(pool, fd: int, todo, check_crc: bool):
-    """(item, (records, index) or Damage) for each (number, unit) of `todo`, in order, loaded by the
-    pool's threads a few units ahead (zstd, zlib and pread let go of the GIL while they work)."""
+def _load_located(fd: int, unit: scan.Unit, check_crc: bool, locate: bool):
+    """(records, message index, messages per channel or None) of `unit`: `locate` finds its messages
+    too (not for a file whose channels are defined inside its chunks: those definitions are read in
+    order). Damage for a unit that does not load, or whose records cannot be walked."""
+    records, index = scan.load_unit(fd, unit, check_crc)
+    if not locate:
+        return records, index, None
+    try:
+        return records, index, scan.locate_messages(records, index)
+    except (struct.error, UnicodeDecodeError) as exc:
+        raise scan.Damage(str(exc)) from None
+
+
+def _in_order(pool, fd: int, todo, check_crc: bool, locate: bool):
+    """(item, (records, index, found) or Damage) for each (number, unit) of `todo`, in order, loaded (and
+    located, see `_load_located`) by the pool's threads a few units ahead (zstd, zlib, pread and much
+    of NumPy let go of the GIL while they work)."""
     it = iter(todo)
-    pending = deque((item, pool.submit(scan.load_unit, fd, item[1], check_crc)) for item in islice(it, _AHEAD))
+    pending = deque((item, pool.submit(_load_located, fd, item[1], check_crc, locate))
+                    for item in islice(it, _AHEAD))
     while pending:
         item, future = pending.popleft()
         nxt = next(it, None)
         if nxt is not None:
-            pending.append((nxt, pool.submit(scan.load_unit, fd, nxt[1], check_crc)))
+            pending.append((nxt, pool.submit(_load_located, fd, nxt[1], check_crc, locate)))
         try:
             yield item, future.result()
         except scan.Damage as exc:
