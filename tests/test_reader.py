@@ -392,8 +392,24 @@ def test_a_record_claiming_more_than_the_file_holds_is_read_as_short(tmp_path):
     path.write_bytes(b"x" * 100)
     with open(path, "rb") as f:
         bounded = mcap_scan.Bounded(f, 100)
-        f.seek(90)
+        bounded.seek(90)
         assert bounded.read(1 << 40) == b"x" * 10
+
+
+def test_the_bounded_view_reads_what_the_file_holds_in_its_tail_and_before(tmp_path, monkeypatch):
+    monkeypatch.setattr(mcap_scan.Bounded, "TAIL_BYTES", 300)     # the file's last 300 bytes from memory
+    data = bytes(range(256)) * 4
+    path = tmp_path / "f.bin"
+    path.write_bytes(data)
+    with open(path, "rb") as f:
+        bounded = mcap_scan.Bounded(f, len(data))
+        for start in (0, 5, 699, 700, 701, 1000, 1023, 1024):
+            for n in (0, 1, 7, 400, -1):
+                assert bounded.seek(start) == start
+                expected = data[start:] if n < 0 else data[start:start + n]
+                assert bounded.read(n) == expected and bounded.tell() == start + len(expected), (start, n)
+        bounded.seek(-10, os.SEEK_END)
+        assert bounded.read(4) == data[-10:-6] and bounded.seek(2, os.SEEK_CUR) == len(data) - 4
 
 
 def test_a_json_log_of_version_0_1_reads_to_the_same_columns(small_log, tmp_path):

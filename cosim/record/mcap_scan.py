@@ -48,10 +48,20 @@ _MESSAGE_DATA = 9 + _MESSAGE_HEAD.size    # a message's data starts this far int
 class Bounded:
     """A read-only view of a file that never reads (or allocates) past its end, whatever length is asked
     for: what mcap's own record parser gets, so a record claiming gigabytes costs nothing. (Not an
-    io.RawIOBase: mcap would put a read-ahead buffer in front of it.)"""
+    io.RawIOBase: mcap would put a read-ahead buffer in front of it.)
+
+    The file's last `TAIL_BYTES` are read once and served from memory: the summary section, which
+    mcap's parser reads in pieces of a few bytes (a 600 s log's 6,575 chunk indexes are 200,000 reads),
+    is there unless it is larger than that."""
+
+    TAIL_BYTES = 8 << 20
 
     def __init__(self, f, size: int):
-        self._f, self._size = f, size
+        self._f, self._size, self._pos = f, size, 0
+        self._tail_at = max(0, size - self.TAIL_BYTES)
+        f.seek(self._tail_at)
+        self._tail = f.read(size - self._tail_at)
+        self._tail_at = size - len(self._tail)      # a file shorter than it was said to be: what is there
 
     def readable(self) -> bool:
         return True
@@ -60,14 +70,25 @@ class Bounded:
         return True
 
     def seek(self, offset, whence=io.SEEK_SET):
-        return self._f.seek(offset, whence)
+        base = {io.SEEK_SET: 0, io.SEEK_CUR: self._pos, io.SEEK_END: self._size}[whence]
+        if base + offset < 0:
+            raise OSError(f"seek to {base + offset}, before the start of the file")
+        self._pos = base + offset
+        return self._pos
 
     def tell(self) -> int:
-        return self._f.tell()
+        return self._pos
 
     def read(self, n=-1) -> bytes:
-        left = max(0, self._size - self._f.tell())
-        return self._f.read(left if n is None or n < 0 else min(n, left))
+        left = max(0, self._size - self._pos)
+        n = left if n is None or n < 0 else min(n, left)
+        if self._pos >= self._tail_at:
+            out = self._tail[self._pos - self._tail_at:self._pos - self._tail_at + n]
+        else:
+            self._f.seek(self._pos)
+            out = self._f.read(n)
+        self._pos += len(out)
+        return out
 
 
 @dataclass
