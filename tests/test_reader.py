@@ -546,6 +546,21 @@ def test_a_spilled_column_reads_back_every_block_as_written(monkeypatch):
     assert empty.load().shape == (5, 0)
 
 
+def test_a_spill_whose_disk_fills_keeps_the_rest_in_memory(monkeypatch):
+    from cosim.record import columns
+    monkeypatch.setattr(columns, "_BLOCK_BYTES", 1000)
+    blocks = [np.arange(300.0).reshape(100, 3) + k for k in range(6)]
+    col = columns.SpilledColumn(columns.Spill(), blocks[0])
+    col.append(blocks[1])                            # written to the file
+
+    def full(*args):
+        raise OSError(28, "No space left on device")
+    monkeypatch.setattr(columns.os, "pwrite", full)
+    for b in blocks[2:]:
+        col.append(b)
+    assert np.array_equal(col.load(), np.concatenate(blocks))
+
+
 def _memory_spill(columns):
     """A spill that could not make its temporary file: the blocks stay in memory."""
     spill = columns.Spill()

@@ -116,7 +116,8 @@ class Growing:
 class Spill:
     """Where decoded columns wait to be asked for: an unlinked temporary file (in TMPDIR; gone when the
     process ends, however it ends), written and read at explicit offsets. If no temporary file can be
-    made, the blocks stay in memory instead (the same answers, without the saving).
+    made, or it cannot be written (a full disk), the blocks from then on stay in memory instead (the
+    same answers, without the saving).
 
     A forked copy of the process (figures are drawn in several) that spills more gets a file of its
     own: the parent's blocks stay readable to it, and neither overwrites the other's."""
@@ -136,7 +137,7 @@ class Spill:
                 self._fd = self._file.fileno()
             except OSError:
                 self._file, self._fd, self._memory = None, None, {}
-        return self._fd, self._memory
+        return (None, self._memory) if self._memory is not None else (self._fd, None)
 
     def write(self, data: np.ndarray) -> tuple:
         """Store `data` (C-contiguous); the place to `read` it from."""
@@ -148,8 +149,13 @@ class Spill:
             memory[at] = bytes(raw)
             return memory, at
         done = 0
-        while done < len(raw):
-            done += os.pwrite(fd, raw[done:], at + done)
+        try:
+            while done < len(raw):
+                done += os.pwrite(fd, raw[done:], at + done)
+        except OSError:
+            self._memory = memory = {}          # this block and the later ones: in memory
+            memory[at] = bytes(raw)
+            return memory, at
         return self._file, at
 
     @staticmethod
