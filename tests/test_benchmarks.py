@@ -35,3 +35,18 @@ def test_bench_image_runs_both_encoders_on_the_same_frames_and_prints_every_row(
     lines = [line.split()[0] for line in r.stdout.splitlines() if line.startswith("  ")]
     assert lines == ["numpy", "c", "empty", "deflate", "rle", "stored", "numpy", "no", "c", "numpy", "run"]
     assert "numpy / c: x" in r.stdout and "run numpy / run c: x" in r.stdout
+
+
+@pytest.mark.slow
+def test_bench_tools_memory_quick_prints_both_tools_on_both_logs():
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    r = subprocess.run([sys.executable, str(REPO / "benchmarks" / "bench_tools_memory.py"), "--quick"],
+                       capture_output=True, text=True, env=env, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    rows = [line.split() for line in r.stdout.splitlines() if line.startswith(("validate ", "plot "))]
+    assert [(row[0], row[1], row[2]) for row in rows] == [
+        ("validate", "positioning-dynamic", "2"), ("validate", "tracking-compensated", "20"),
+        ("plot", "positioning-dynamic", "2"), ("plot", "tracking-compensated", "20")]
+    for row in rows:     # wall s, CPU s, peak MB: numbers, the peak that of a Python process at least
+        wall, cpu, peak = (float(v) for v in row[4:7])
+        assert wall > 0 and cpu > 0 and 30 < peak < 2000, row
