@@ -24,6 +24,7 @@ from cosim.geometry import CameraModel, Transform
 from cosim.record import messages as fx
 from cosim.record.batch_json import Template, numbers, rows
 from cosim.record.instance_schema import InstanceSchema, field_layout
+from cosim.record import mcap_log
 from cosim.record.mcap_log import McapLog
 from cosim.runtime.protocols import Chunk
 from cosim.record.mcap_writer import ChunkWriter
@@ -413,3 +414,21 @@ def test_the_live_server_thins_a_thinned_channel_on_log_time_alone():
         server._server = None
         server._channels = []
         server.close()
+
+
+def test_a_window_of_more_than_chunk_bytes_goes_into_several_file_chunks(tmp_path):
+    """The /scene messages are written at the end, all into the last window: 9 of 1.5 MiB make five
+    file chunks of at most 4 MiB, in order, whatever else the window holds."""
+    log = McapLog(tmp_path / "x.mcap", [_component("a", ["u"])], {}, block_rows=[1])
+    scene = log.add_topic("/scene", "S", b"{}")
+    log.on_chunk(_chunk(0, 0, {0: ([0], [[1.0]])}, n=1))
+    big = [b'"' + bytes([65 + k]) * (3 << 19) + b'"' for k in range(9)]
+    for k, payload in enumerate(big):
+        log.write(scene, k * 1_000_000, payload, live=False)
+    _Result.end_ns = 0
+    log.on_finish(_Result)
+    with open(log.final_path, "rb") as f:
+        reader = make_reader(f)
+        sizes = [c.uncompressed_size for c in reader.get_summary().chunk_indexes]
+        data = [m.data for _, c, m in reader.iter_messages(log_time_order=False) if c.topic == "/scene"]
+    assert data == big and len(sizes) == 5 and max(sizes) <= mcap_log.CHUNK_BYTES

@@ -50,11 +50,12 @@ from .files import check_free, create_exclusive, publish
 from .instance_schema import MESSAGE_ENCODING, SCHEMA_ENCODING, InstanceSchema, field_layout
 from .mcap_writer import ChunkWriter
 
-__all__ = ["McapLog", "field_layout", "dumps", "STATUS_TOPIC", "PROFILE", "FLUSH_EVERY_NS"]
+__all__ = ["McapLog", "field_layout", "dumps", "STATUS_TOPIC", "PROFILE", "FLUSH_EVERY_NS", "CHUNK_BYTES"]
 
 STATUS_TOPIC = "/cosim/status"
 PROFILE = "scara-cosim"
 FLUSH_EVERY_NS = 100_000_000   # a killed run loses less than this much simulated time (plus a chunk)
+CHUNK_BYTES = 4 << 20          # a window holding more bytes of payloads goes into several file chunks
 
 # the finiteness check below multiplies by zero: an inf there is reported as a ValueError, not a warning
 warnings.filterwarnings("ignore", "invalid value encountered in dot", RuntimeWarning, __name__)
@@ -94,6 +95,24 @@ class _Block:
         self.times, self.values, self.n = [times[count:]], [values[count:]], len(times) - count
         size = len(raw) // (count // rows)
         return list(zip(times[rows - 1:count:rows].tolist(), (raw[k:k + size] for k in range(0, len(raw), size))))
+
+
+def _file_chunks(ready: np.ndarray, windows: np.ndarray, payloads: list) -> list[np.ndarray]:
+    """The messages `ready` (queue positions, in file order) cut into file chunks: one per window,
+    a window of more than CHUNK_BYTES of payloads (the /scene, written at the end) cut before the
+    message that would take it over (so a chunk stays far below what a reader accepts)."""
+    out = []
+    for w in np.unique(windows[ready]).tolist():
+        picked = ready[windows[ready] == w]
+        sizes = np.fromiter((len(payloads[k]) for k in picked.tolist()), dtype=np.int64, count=len(picked))
+        start, total = 0, 0
+        for k, size in enumerate(sizes.tolist()):
+            if k > start and total + size > CHUNK_BYTES:
+                out.append(picked[start:k])
+                start, total = k, 0
+            total += size
+        out.append(picked[start:])
+    return out
 
 
 def _ranks(channels: list[int]) -> list[int]:
@@ -272,8 +291,7 @@ class McapLog:
         payloads = self._q_payloads
         done = np.zeros(len(times), dtype=bool)
         try:
-            for w in np.unique(windows[ready]).tolist():
-                picked = ready[windows[ready] == w]
+            for picked in _file_chunks(ready, windows, payloads):
                 chans = channels[picked].tolist()
                 sequences = [self._sequence[c] for c in chans]
                 self._writer.write_chunk(chans, [s + k for k, s in zip(_ranks(chans), sequences)],
