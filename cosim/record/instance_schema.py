@@ -124,7 +124,7 @@ class InstanceSchema:
         self.fields = tuple(fields)
         self.width = sum(len(f.positions) for f in self.fields)   # logged values per row
         self._dtypes: dict[int, tuple[np.dtype, list[tuple[str, bytes]]]] = {}
-        self._templates: dict[int, np.ndarray] = {}    # per rows: one message, its prefixes set
+        self._templates: dict = {}     # per rows: one message with its prefixes set; per -rows: the prefixes' bytes
 
     def layout(self, rows: int) -> tuple[np.dtype, list[tuple[str, bytes]]]:
         """The structured dtype of a message of `rows` points (its bytes, field after field: each
@@ -138,6 +138,27 @@ class InstanceSchema:
                 parts.append((f.name, _VALUE_DTYPE[f.kind], (rows, f.length) if f.length else (rows,)))
             self._dtypes[rows] = (np.dtype(parts), prefixes)
         return self._dtypes[rows]
+
+    def _spans(self, rows: int) -> list[tuple[Field, int, int]]:
+        """Each field (``t_ns`` first) of a message of `rows` points with its values' offset and bytes
+        (`np.dtype.fields` builds a new mapping at every access: asked once)."""
+        key = ("spans", rows)
+        if key not in self._templates:
+            fields = self.layout(rows)[0].fields
+            self._templates[key] = [(f, fields[f.name][1], fields[f.name][0].itemsize)
+                                    for f in (_TIME,) + self.fields]
+        return self._templates[key]
+
+    def _prefix_bytes(self, rows: int) -> tuple[np.ndarray, np.ndarray]:
+        """Where a message of `rows` points has its fields' prefixes (byte offsets), and those bytes."""
+        key = -rows
+        if key not in self._templates:
+            dtype, prefixes = self.layout(rows)
+            fields = dtype.fields
+            offsets = [fields[k][1] + j for k, prefix in prefixes for j in range(len(prefix))]
+            data = b"".join(prefix for _, prefix in prefixes)
+            self._templates[key] = (np.array(offsets, dtype=np.intp), np.frombuffer(data, dtype=np.uint8))
+        return self._templates[key]
 
     def size(self, rows: int) -> int:
         """Bytes of a message of `rows` points."""
@@ -274,16 +295,20 @@ class InstanceSchema:
         """The columns of `raw`, m messages of `rows` points as a uint8 array m x `size(rows)`: ``t_ns``
         (int64, (m * rows,)) and each field (float64, (m * rows,) or (m * rows, length)); None if any
         message's tags or lengths are not this schema's (decode such messages one by one)."""
-        dtype, prefixes = self.layout(rows)
-        records = raw.reshape(-1).view(dtype)
-        for key, prefix in prefixes:
-            offset = dtype.fields[key][1]
-            if not (raw[:, offset:offset + len(prefix)] == np.frombuffer(prefix, dtype=np.uint8)).all():
-                return None
-        columns = {_TIME.name: records[_TIME.name].reshape(-1)}
-        for f in self.fields:
-            column = records[f.name]
-            if f.kind == "bool" and (column > 1).any():
-                return None        # a bool varint of more than one byte: not the fixed form
-            columns[f.name] = column.astype(np.float64).reshape((-1, f.length) if f.length else -1)
+        where, expected = self._prefix_bytes(rows)
+        if not (raw[:, where] == expected).all():
+            return None
+        m = len(raw)
+        columns = {}
+        for f, offset, nbytes in self._spans(rows):   # each field's bytes: a slice of every message, a view
+            block = raw[:, offset:offset + nbytes]
+            if f.kind == "bool":
+                if (block > 1).any():
+                    return None        # a bool varint of more than one byte: not the fixed form
+                column = block.astype(np.float64)
+            else:
+                column = np.ascontiguousarray(block).view("<f8" if f.kind == "double" else "<i8")
+                if f.kind == "sfixed64" and f is not _TIME:
+                    column = column.astype(np.float64)
+            columns[f.name] = column.reshape((m * rows, f.length) if f.length else m * rows)
         return columns

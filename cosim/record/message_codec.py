@@ -130,22 +130,22 @@ class ChannelCodec:
 
     def _runs(self, records: bytes, where):
         """(first, end, columns or None) for each run of consecutive messages of one size: columns if
-        every message of the run is the schema's fixed form, None to decode them one by one."""
-        sizes = where.ends - where.starts
-        if not len(sizes):
-            return
-        cut = np.flatnonzero(sizes[1:] != sizes[:-1]) + 1
-        bounds = np.concatenate(([0], cut, [len(sizes)])).tolist()
-        a = np.frombuffer(records, dtype=np.uint8)
-        for first, end in zip(bounds[:-1], bounds[1:]):
-            size = int(sizes[first])
-            start = int(where.starts[first])
-            rows = self.instance.rows_of(a[start:start + 11])
+        every message of the run is the schema's fixed form, None to decode them one by one. (A
+        chunk holds a few messages of a channel: plain lists beat NumPy on so few.)"""
+        starts, ends = where.starts.tolist(), where.ends.tolist()
+        first = 0
+        while first < len(starts):
+            size = ends[first] - starts[first]
+            end = first + 1
+            while end < len(starts) and ends[end] - starts[end] == size:
+                end += 1
+            rows = self.instance.rows_of(records[starts[first]:starts[first] + 11])
             arrays = None
             if rows and self.instance.size(rows) == size:
-                raw = a[where.starts[first:end, None] + np.arange(size)]
-                arrays = self.instance.decode(raw, rows)
+                raw = np.frombuffer(b"".join([records[s:s + size] for s in starts[first:end]]), dtype=np.uint8)
+                arrays = self.instance.decode(raw.reshape(end - first, size), rows)
             yield first, end, arrays
+            first = end
 
     def _block_one(self, columns: Columns, records: bytes, where, k: int) -> str | None:
         """Message k of the chunk with the protobuf library, as points; why it is left out, or None."""
