@@ -248,6 +248,11 @@ class Columns:
         self.arrays: dict[str, np.ndarray | SpilledColumn] = {}
         self._row_times: Growing | None = None
         self.row_times: np.ndarray | None = None   # with `add_points`: each row's log time (int64 ns)
+        # messages a decoder holds to decode together (rows, raw, log times), and how it releases them
+        self.held: list[tuple] = []
+        self.held_messages = 0
+        self._held_rows = 0
+        self.release = None
 
     def add(self, messages: list) -> None:
         if messages and self.first is None:
@@ -277,6 +282,16 @@ class Columns:
             self._row_times = Growing(log_times, self._expected)
         else:
             self._row_times.append(log_times)
+
+    def hold(self, rows: int, raw: np.ndarray, log_times: np.ndarray) -> None:
+        """Keep messages of `rows` points (their bytes, m x size) for the decoder to release later;
+        they count as rows already."""
+        self.held.append((rows, raw, log_times))
+        self.held_messages += len(raw)
+        self._held_rows += rows * len(raw)
+
+    def unhold(self) -> None:
+        self.held, self.held_messages, self._held_rows = [], 0, 0
 
     def _flush(self) -> None:
         batch, self._pending = self._pending, []
@@ -319,6 +334,8 @@ class Columns:
 
     def finish(self) -> None:
         """Close the columns: in memory, one array per field; spilled, the last rows written."""
+        if self.release is not None:
+            self.release(self)
         self._flush()
         for key in list(self._parts):
             part = self._parts.pop(key)
@@ -353,4 +370,4 @@ class Columns:
         return dict(self._field_counts)
 
     def __len__(self) -> int:
-        return self._n + len(self._pending)
+        return self._n + len(self._pending) + self._held_rows

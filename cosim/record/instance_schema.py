@@ -291,12 +291,17 @@ class InstanceSchema:
                 return length // 8 if length % 8 == 0 else None
         return None
 
-    def decode(self, raw: np.ndarray, rows: int) -> dict[str, np.ndarray] | None:
+    def well_formed(self, raw: np.ndarray, rows: int) -> bool:
+        """Whether every message of `raw` (m x `size(rows)` uint8) has this schema's tags and lengths."""
+        where, expected = self._prefix_bytes(rows)
+        return bool((raw[:, where] == expected).all())
+
+    def decode(self, raw: np.ndarray, rows: int, checked: bool = False) -> dict[str, np.ndarray] | None:
         """The columns of `raw`, m messages of `rows` points as a uint8 array m x `size(rows)`: ``t_ns``
         (int64, (m * rows,)) and each field (float64, (m * rows,) or (m * rows, length)); None if any
-        message's tags or lengths are not this schema's (decode such messages one by one)."""
-        where, expected = self._prefix_bytes(rows)
-        if not (raw[:, where] == expected).all():
+        message's tags or lengths are not this schema's (decode such messages one by one); `checked`:
+        `well_formed` said so already."""
+        if not checked and not self.well_formed(raw, rows):
             return None
         m = len(raw)
         columns = {}

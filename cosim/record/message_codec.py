@@ -26,6 +26,8 @@ from .instance_schema import InstanceSchema
 
 __all__ = ["ChannelCodec"]
 
+_HELD = 256     # an instance channel's messages decoded together (5 s of a 1 ms instance)
+
 
 def _message_class(name: str, data: bytes):
     """The protobuf message class of `name` in a FileDescriptorSet (ValueError, KeyError or a
@@ -109,17 +111,36 @@ class ChannelCodec:
         return bad
 
     def _blocks_into(self, columns: Columns, records: bytes, where) -> list[tuple[int, str]]:
-        """An instance channel's messages of one chunk, as points."""
+        """An instance channel's messages of one chunk, as points. Messages of the fixed form wait in
+        `columns` (`Columns.held`) until _HELD of them, or the pass's end, decode together: a chunk
+        holds a few messages of a channel, and most of a decode's cost is per call."""
         bad = []
-        for first, end, arrays in self._runs(records, where):
-            if arrays is None:
+        if columns.release is None:
+            columns.release = self._release
+        for first, end, rows, raw in self._runs(records, where):
+            if raw is None:
+                self._release(columns)      # the points in order: those held first
                 for k in range(first, end):
                     why = self._block_one(columns, records, where, k)
                     if why:
                         bad.append((k, why))
                 continue
-            self._add_points(columns, arrays, where.times[first:end])
+            if columns.held and columns.held[-1][0] != rows:
+                self._release(columns)
+            columns.hold(rows, raw, where.times[first:end])
+            if columns.held_messages >= _HELD:
+                self._release(columns)
         return bad
+
+    def _release(self, columns: Columns) -> None:
+        """Decode the messages `columns` holds (all of one block size, tags checked) into points."""
+        if not columns.held:
+            return
+        rows = columns.held[0][0]
+        raw = np.concatenate([r for _, r, _ in columns.held]) if len(columns.held) > 1 else columns.held[0][1]
+        log_times = np.concatenate([t for _, _, t in columns.held])
+        columns.unhold()
+        self._add_points(columns, self.instance.decode(raw, rows, checked=True), log_times)
 
     def _add_points(self, columns: Columns, arrays: dict[str, np.ndarray], log_times: np.ndarray) -> None:
         """Columns of m messages' points (`InstanceSchema.decode`) with the messages' log times."""
@@ -129,9 +150,9 @@ class ChannelCodec:
         columns.add_points({"t": t_ns / 1e9, **arrays}, t_ns + np.repeat(log_times - ends, rows))
 
     def _runs(self, records: bytes, where):
-        """(first, end, columns or None) for each run of consecutive messages of one size: columns if
-        every message of the run is the schema's fixed form, None to decode them one by one. (A
-        chunk holds a few messages of a channel: plain lists beat NumPy on so few.)"""
+        """(first, end, rows, raw) for each run of consecutive messages of one size: raw (m x size
+        uint8) if every message of the run is the schema's fixed form of `rows` points, else None
+        (decode them one by one). Plain lists: a chunk holds a few messages of a channel."""
         starts, ends = where.starts.tolist(), where.ends.tolist()
         first = 0
         while first < len(starts):
@@ -140,11 +161,13 @@ class ChannelCodec:
             while end < len(starts) and ends[end] - starts[end] == size:
                 end += 1
             rows = self.instance.rows_of(records[starts[first]:starts[first] + 11])
-            arrays = None
+            raw = None
             if rows and self.instance.size(rows) == size:
-                raw = np.frombuffer(b"".join([records[s:s + size] for s in starts[first:end]]), dtype=np.uint8)
-                arrays = self.instance.decode(raw.reshape(end - first, size), rows)
-            yield first, end, arrays
+                raw = np.frombuffer(b"".join([records[s:s + size] for s in starts[first:end]]),
+                                    dtype=np.uint8).reshape(end - first, size)
+                if not self.instance.well_formed(raw, rows):
+                    raw = None
+            yield first, end, rows, raw
             first = end
 
     def _block_one(self, columns: Columns, records: bytes, where, k: int) -> str | None:
@@ -174,7 +197,7 @@ class ChannelCodec:
             return self._one_by_one(records, where)[0]
         columns = Columns()
         self._blocks_into(columns, records, where)
-        columns.finish()
+        columns.finish()        # releases what it holds
         if not len(columns):
             return []
         kinds = {f.name: f.kind for f in self.instance.fields}
