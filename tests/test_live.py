@@ -53,10 +53,11 @@ def _live_url(proc) -> str:
     return m.group(1)
 
 
-async def _watch(url: str, proc, deadline: float):
+async def _watch(url: str, proc, deadline: float, hold: float | None = None):
     """Subscribe to every advertised channel (as they come) and collect the messages until the server
-    goes away. Returns (channels by id, [(channel id, log time, payload, while the run was going on)],
-    the server's capabilities, the times it sent as its clock)."""
+    goes away (or `hold` seconds after connecting: then disconnect). Returns (channels by id, [(channel
+    id, log time, payload, while the run was going on)], the server's capabilities, the times it sent as
+    its clock, each with how many messages had come before it)."""
     channels, received, next_sub, sub_to_chan, capabilities, clock = {}, [], 1, {}, [], []
     while True:     # the server listens from the run's first message on: retry until then
         try:
@@ -65,6 +66,8 @@ async def _watch(url: str, proc, deadline: float):
         except OSError:
             assert time.monotonic() < deadline and proc.poll() is None, "the live server never listened"
             await asyncio.sleep(0.05)
+    if hold is not None:
+        deadline = min(deadline, time.monotonic() + hold)
     async with ws:
         assert ws.subprotocol in SUBPROTOCOLS
         try:
@@ -89,6 +92,9 @@ async def _watch(url: str, proc, deadline: float):
                     clock.append((len(received), struct.unpack_from("<Q", frame, 1)[0]))
         except websockets.ConnectionClosed:
             pass   # the run ended and the server stopped
+        except asyncio.TimeoutError:
+            if hold is None:
+                raise
     return channels, received, capabilities, clock
 
 
@@ -156,7 +162,11 @@ def test_live_serves_what_the_log_holds(fmu_dir, tmp_path):
     # (the Foxglove topics of a time go out when the run has moved on; the clock bypasses queued messages)
     assert "time" in capabilities
     ticks = [t for _, t in clock]
-    assert ticks and ticks == sorted(ticks) and set(ticks) <= {t for (_, t) in logged}
+    assert ticks and set(ticks) <= {t for (_, t) in logged}
+    # in order, but for the run's start, sent first (see test_every_client_gets_the_runs_start)
+    start = min(t for (_, t) in logged)
+    assert ticks[0] == start or ticks[1] == start, ticks[:4]
+    assert [t for t in ticks if t != start] == sorted(t for t in ticks if t != start)
     current, k = [], 0
     for i in range(len(received)):
         while k < len(clock) and clock[k][0] <= i:
@@ -185,6 +195,48 @@ def test_live_serves_what_the_log_holds(fmu_dir, tmp_path):
                 due = t + 200_000_000
         live = [log_time for cid, log_time, _, _ in received if channels[cid]["topic"] == topic]
         assert live and live == served[served.index(live[0]):], (topic, live, served)
+
+
+def test_every_client_gets_the_runs_start(fmu_dir, tmp_path):
+    """Lichtblick's live player counts its start time, the origin of the plots' time axes, from the first
+    time the server sends after connecting (cosim/record/live.py): each client, also one that connects
+    mid-run or comes back, must get the run's start as the least of its times, at its first messages."""
+    out = tmp_path / "live.mcap"
+    proc = _start(["--set", "stop_time=4", "--out", str(out), "--live", "0", "--realtime", "1"], fmu_dir)
+
+    async def clients(url):
+        end = time.monotonic() + 30
+        first = await _watch(url, proc, end, hold=1.0)              # from the start, for a second
+        joining = asyncio.create_task(_watch(url, proc, end))        # mid-run, to the end
+        await asyncio.sleep(0.5)
+        back = await _watch(url, proc, end, hold=1.0)               # the first one again, while it watches
+        return {"first": first, "joining": await joining, "back": back}
+    try:
+        seen = asyncio.run(clients(_live_url(proc)))
+        _, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == 0, err
+    with open(out, "rb") as f:
+        start = min(message.log_time for _, _, message in make_reader(f).iter_messages())
+
+    for name, (_, received, _, clock) in seen.items():
+        ticks = [t for _, t in clock]
+        assert received and min(ticks) == start, (name, ticks[:4])
+        # before its first message or among its first few: the SDK can route a message to a new
+        # subscription before its callback, which sends the start, has run (measured: at most 2)
+        assert next(n for n, t in clock if t == start) <= 5, (name, clock[:4])
+        # after it, the clock goes only forward, but back to the start when another client joins
+        after = ticks[ticks.index(start):]
+        assert all(b >= a or b == start for a, b in zip(after, after[1:])), (name, after)
+        if name != "first":     # it did join mid-run: its first message is well after the start
+            assert received[0][1] - start >= 500_000_000, (name, received[0][1])
+    # the one watching when the first came back saw the start again, then the time it had
+    joining = [t for _, t in seen["joining"][3]]
+    assert joining.count(start) >= 2
+    later = joining[joining.index(start, joining.index(start) + 1) + 1]
+    assert later >= seen["back"][1][0][1] - 100_000_000, (later, seen["back"][1][0][1])
 
 
 def _untimed(entity: dict) -> dict:

@@ -23,11 +23,38 @@ of their live plots' time axis: the display step, 20 ms, on which the display
 topics come (a finer clock only fills the clients' control queue: a time message
 is control-plane, and a client whose control queue fills is disconnected).
 
+What makes a plot's time axis the run's: Lichtblick's live (foxglove-websocket)
+player takes as its start time the first time message it gets after the server's
+`serverInfo` (and lowers it to any earlier time it gets later); a plot's x is a
+message's receive time minus that start, computed once, when the message arrives.
+So a client that connected mid-run counted its axes from its connection, and one
+that reconnected kept the points it had and drew the new ones from a new origin,
+back in time (a live plot never drops its points, not even on a seek). The
+protocol has no "start time" of its own (the SDK's `playback_time_range` goes
+with playback control, which Lichtblick 1.28's live player ignores), and
+foxglove-sdk 0.30 sends a time only to every client at once (`broadcast_time`).
+So when a client the server has not seen subscribes (one that reconnects is a new
+client), the server sends the run's start (the log time of its first message)
+and then the current time, from the SDK's callback, so before any message on the
+subscription: the client's first time is the run's start, and its axes are
+simulated time from it. A client already connected sees
+the time go back to the start and on again, which the app takes for a seek: it
+drops the messages it had not yet handed to its panels (at most a display step's
+worth) and keeps its plots and their axes.
+
 Backlog: `BACKLOG` messages per client (the SDK's `message_backlog_size`, set here
-on purpose). A client that does not keep up loses the oldest data messages, never
-the connection; at real time the display stream is about 300 messages a second
-(five topics at 50 Hz, the image and its annotations thinned), so a client may
-fall about 3 s behind before it loses any.
+on purpose), in each of the SDK's two queues: data (the messages) and control (the
+clock). At real time a client gets about 160 data messages a second (/tf,
+/cosim/estimates and /cosim/image_error at 50 Hz, the image and its marks at 5,
+the calibration and the scene at 1) and 50 clock messages. A client that stops
+reading, measured on 127.0.0.1 with one that paused for a time in a paced run:
+first the sockets' buffers fill (several MB; a 38 s pause lost nothing, far less
+over a network), then, by the SDK's rule, the server drops the oldest data
+messages and keeps the latest 1024 (about 6 s of the stream), and when the
+control queue is full too (1024 clock messages, 20 s at real time) it disconnects
+the client ("Disconnected because the message backlog on the server is full": a
+60 s pause got that). Lichtblick then reconnects within 3 s, with the axes as
+above. The run never waits for a client.
 
 The camera image is the exception to "every message": when it was raw pixels (1.2 MB of
 JSON a frame), 50 frames a second at real time were more than a browser decodes and draws,
@@ -79,6 +106,8 @@ class LiveServer:
         self._next_ns: list[int] = []        # per channel: the log time its next message must reach
         self.image_step_ns = image_step_ns
         self._clock_ns = -CLOCK_STEP_NS      # the last time sent as the server's clock
+        self._start_ns = 0                   # the run's start: the log time of its first message
+        self._listener = _Joins(self._welcome)
 
     @property
     def url(self) -> str:
@@ -101,6 +130,7 @@ class LiveServer:
     def publish(self, handle: int, log_time_ns: int, payload: bytes) -> None:
         """One message, already encoded, if anyone listens on its channel."""
         if self._server is None:
+            self._start_ns = log_time_ns
             self._start()
         step = self._steps[handle]
         if step:   # thinned on log time alone, so every client and the file's reader can tell which
@@ -121,11 +151,17 @@ class LiveServer:
         fx = self._foxglove
         try:
             self._server = fx.start_server(name=self.name, host=self.host, port=self.port, context=self._context,
-                                           message_backlog_size=BACKLOG,
+                                           message_backlog_size=BACKLOG, server_listener=self._listener,
                                            capabilities=[fx.websocket.Capability.Time])
         except RuntimeError as exc:   # FoxgloveError: Failed to bind port: Address already in use
             raise LiveError(f"cannot serve on {self.host}:{self.port}: "
                             f"{str(exc).removeprefix('FoxgloveError: ')}") from exc
+
+    def _welcome(self) -> None:
+        """A client the server has not seen subscribes (on the SDK's thread, before any message can reach
+        it): the run's start, then the current time, so that the start is its first time."""
+        self._server.broadcast_time(self._start_ns)
+        self._server.broadcast_time(max(self._clock_ns, self._start_ns))
 
     def close(self) -> None:
         """Stop serving (the clients are disconnected); called once, whatever happened."""
@@ -133,6 +169,23 @@ class LiveServer:
             channel.close()
         if self._server is not None:
             self._server.stop()
+
+
+class _Joins:
+    """The server's listener: calls `welcome` at the first subscription of each client (a client that comes
+    back is a new client to the server, with a new id). The SDK calls it on a thread of its own."""
+
+    def __init__(self, welcome):
+        self._welcome = welcome
+        self._seen: set[int] = set()
+
+    def on_subscribe(self, client, channel) -> None:
+        if client.id not in self._seen:
+            self._seen.add(client.id)
+            self._welcome()
+
+    def on_unsubscribe(self, client, channel) -> None:
+        pass
 
 
 def _free_port(host: str, port: int) -> int:
