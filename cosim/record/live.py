@@ -34,10 +34,12 @@ protocol has no "start time" of its own (the SDK's `playback_time_range` goes
 with playback control, which Lichtblick 1.28's live player ignores), and
 foxglove-sdk 0.30 sends a time only to every client at once (`broadcast_time`).
 So when a client the server has not seen subscribes (one that reconnects is a new
-client), the server sends the run's start (the log time of its first message)
-and then the current time, from the SDK's callback, so before any message on the
-subscription: the client's first time is the run's start, and its axes are
-simulated time from it. A client already connected sees
+client), the next message is preceded by the run's start (the log time of its
+first message) and then its own log time, sent on the run's thread, so that the
+clock goes back only to the start: the client's first time is the run's start,
+and its axes are simulated time from it. (The SDK can route a message or two to
+a new subscription before it tells the listener; sent from the listener's own
+thread, they could come out of order with the clock: a trace back by a step.) A client already connected sees
 the time go back to the start and on again, which the app takes for a seek: it
 drops the messages it had not yet handed to its panels (at most a display step's
 worth) and keeps its plots and their axes.
@@ -107,6 +109,7 @@ class LiveServer:
         self.image_step_ns = image_step_ns
         self._clock_ns = -CLOCK_STEP_NS      # the last time sent as the server's clock
         self._start_ns = 0                   # the run's start: the log time of its first message
+        self._joined = False                 # a client subscribed that has not had the start yet
         self._listener = _Joins(self._welcome)
 
     @property
@@ -139,6 +142,10 @@ class LiveServer:
             self._next_ns[handle] = log_time_ns + step
         channel = self._channels[handle]
         if channel.has_sinks():
+            if self._joined:    # a new client: the run's start first, then the time (see the module's doc)
+                self._joined = False
+                self._server.broadcast_time(self._start_ns)
+                self._clock_ns = log_time_ns - CLOCK_STEP_NS
             if log_time_ns >= self._clock_ns + CLOCK_STEP_NS:
                 self._server.broadcast_time(log_time_ns)
                 self._clock_ns = log_time_ns
@@ -158,10 +165,9 @@ class LiveServer:
                             f"{str(exc).removeprefix('FoxgloveError: ')}") from exc
 
     def _welcome(self) -> None:
-        """A client the server has not seen subscribes (on the SDK's thread, before any message can reach
-        it): the run's start, then the current time, so that the start is its first time."""
-        self._server.broadcast_time(self._start_ns)
-        self._server.broadcast_time(max(self._clock_ns, self._start_ns))
+        """A client the server has not seen subscribes (called on the SDK's thread): the next message sends
+        the run's start and then its own time first, on the run's thread, in order with the clock."""
+        self._joined = True
 
     def close(self) -> None:
         """Stop serving (the clients are disconnected); called once, whatever happened."""
