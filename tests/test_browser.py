@@ -445,7 +445,8 @@ JOIN_AT_S = 3.0        # the second page's connection goes through then (it was 
 CUT_AT_S = 6.0         # and is cut then, as a network drops it: the app reconnects 3 s later
 CSV_AT_S = 10.5        # both pages' plot data is read then
 # what the app says when a server drops it: never, while the run goes on
-DISCONNECTED = r"Disconnected|message backlog|ws:connection-failed|Connection failed"
+BACKLOG_FULL = r"Disconnected|message backlog"        # the server's, never
+DISCONNECTED = r"ws:connection-failed|Connection failed|WebSocket error"
 # and what it says, harmless, when a second page connects and its panels set up while the first draws
 WHOLE_IGNORED = [r"called render done function twice", r"Disposing renderer",
                  r"Panel action resulted in identical config"]
@@ -453,7 +454,7 @@ WHOLE_IGNORED = [r"called render done function twice", r"Disposing renderer",
 
 @pytest.mark.xfail(strict=False, reason=(
     "measured on the 2-core machine shared by several sessions (load 7 to 13): Lichtblick's main thread "
-    "is blocked for 15 to 50 s once the stream starts, creating its WebGL renderers and compiling their "
+    "is blocked for 15 to 50 s (19 s at load 3) once the stream starts, creating its WebGL renderers and compiling their "
     "shaders in software (SwiftShader: getContext, getExtension, getProgramInfoLog in a CPU profile), so "
     "it draws nothing within the 12.6 s run; the server side (cosim/record/live.py, tests/test_live.py) "
     "holds. A machine with a GPU, or an idle one, may pass it"))
@@ -481,6 +482,7 @@ def test_the_shipped_layout_shows_a_whole_live_run_at_real_time(app, shots, fmu_
             # the app gives up a connection not open in 10 s and tries again 3 s later: start the run
             # just after a fresh try, so that its connection is waiting when the server listens
             first.wait_for_client(60, fresh=True)
+            page.wait_for_timeout(200)       # what the app said so far (on the try it gave up) is heard now
             _listen(page, [], said)          # from here on, each line's time too
             loaded = len(lines)
             proc = subprocess.Popen([sys.executable, "-m", "cosim", "run", "tracking-compensated", "--quiet",
@@ -493,6 +495,8 @@ def test_the_shipped_layout_shows_a_whole_live_run_at_real_time(app, shots, fmu_
             threading.Thread(target=proc.stderr.read, daemon=True).start()    # never a full pipe that stops it
             first.upstream = int(found.group(1))
             start = first.wait_for_server(60, proc)      # the run's first message: the server listens from it
+            stopped: list[float] = []    # when the run ended (the screenshots may wait past it)
+            threading.Thread(target=lambda: (proc.wait(), stopped.append(time.monotonic())), daemon=True).start()
             # on the test's clock, not the page's: a screenshot waits for the page to draw
             timers = [threading.Timer(JOIN_AT_S, setattr, (second, "upstream", first.upstream)),
                       threading.Timer(CUT_AT_S, second.cut)]
@@ -509,8 +513,10 @@ def test_the_shipped_layout_shows_a_whole_live_run_at_real_time(app, shots, fmu_
                 asked = time.monotonic() - start
                 shot = _shoot(page, panels, f"whole-{len(looks)}", jpeg=True)
                 looks.append((asked, time.monotonic() - start, _drawing(config, shot), shot["3D!robot"][::2, ::2]))
-            ended = first.closed_at or time.monotonic()
             assert proc.wait() == 0
+            while not stopped:
+                time.sleep(0.01)
+            ended = stopped[0]
             if not csv:     # the pages did not answer while the run went on: what they hold now
                 csv = {"first": (time.monotonic() - start, _plot_csv(page, panels["Plot!theta"])),
                        "second": (time.monotonic() - start, _plot_csv(other, other_panels["Plot!theta"]))}
@@ -549,11 +555,13 @@ def test_the_shipped_layout_shows_a_whole_live_run_at_real_time(app, shots, fmu_
     moved = max(((np.abs(a - b).max(axis=2) > 40).mean() for a in drawn for b in drawn), default=0)
     if moved < 0.005:
         failed.append(f"the robot did not move in {len(drawn)} looks that drew it ({moved:.4f} of the panel)")
-    # never disconnected while the run went on (after it, the app says it lost the server)
+    # never disconnected while the run went on: the server never said so, the app never lost it (after the
+    # run, the app says it lost the server; each line's time is when the test heard it, a little later)
     during = [x for x, t in zip(lines[loaded:], said) if t < ended]
-    if first.opened != 1 or [x for x in during if re.search(DISCONNECTED, x)]:
-        failed.append(f"the first page connected {first.opened} times; it was told: "
-                      f"{[x for x in during if re.search(DISCONNECTED, x)]}")
+    told = [x for x in lines[loaded:] if re.search(BACKLOG_FULL, x)] + \
+        [x for x in during if re.search(DISCONNECTED, x)]
+    if first.opened != 1 or told:
+        failed.append(f"the first page connected {first.opened} times; it was told: {told}")
     try:
         _no_problems(during, {}, [], IGNORED + LIVE_IGNORED + WHOLE_IGNORED)
     except AssertionError as exc:

@@ -39,10 +39,10 @@ first message) and then its own log time, sent on the run's thread, so that the
 clock goes back only to the start: the client's first time is the run's start,
 and its axes are simulated time from it. (The SDK can route a message or two to
 a new subscription before it tells the listener; sent from the listener's own
-thread, they could come out of order with the clock: a trace back by a step.) A client already connected sees
-the time go back to the start and on again, which the app takes for a seek: it
-drops the messages it had not yet handed to its panels (at most a display step's
-worth) and keeps its plots and their axes.
+thread, they could come out of order with the clock: a trace back by a step.)
+A client already connected sees the time go back to the start and on again,
+which the app takes for a seek: it drops the messages it had not yet handed to
+its panels (at most a display step's worth) and keeps its plots and their axes.
 
 Backlog: `BACKLOG` messages per client (the SDK's `message_backlog_size`, set here
 on purpose), in each of the SDK's two queues: data (the messages) and control (the
