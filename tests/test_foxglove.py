@@ -1,8 +1,7 @@
-"""The Foxglove topics: official schemas, transforms against the plant, the rendered image against the
+"""The Foxglove topics: Foxglove's own protobuf schemas, transforms against the plant, the rendered image against the
 camera's features, counts read by the official TypeScript reader, the layout, the on/off switches."""
 
 import base64
-import hashlib
 import io
 import json
 import math
@@ -15,7 +14,6 @@ import zlib
 from importlib import resources
 from pathlib import Path
 
-import jsonschema
 import numpy as np
 import pytest
 from PIL import Image
@@ -28,11 +26,11 @@ from cosim.geometry import CameraModel, quat_from_matrix
 from cosim.run import RunOptions, run_scenario
 from cosim.errors import ScenarioError
 from cosim.system.scenario import load_scenario
-from logread import read_log
+from logread import as_dict, read_log
+from mcap.reader import make_reader
 
 REPO = Path(__file__).resolve().parent.parent
 NODE_DIR = REPO / "tests" / "node"
-SCHEMA_DIR = Path(str(resources.files("cosim.record") / "schemas"))
 FOXGLOVE_TOPICS = {"/tf": "foxglove.FrameTransforms", "/scene": "foxglove.SceneUpdate",
                    "/camera/image": "foxglove.CompressedImage", "/camera/annotations": "foxglove.ImageAnnotations",
                    "/camera/calibration": "foxglove.CameraCalibration"}
@@ -69,63 +67,131 @@ def _params(log, instance):
 
 # -- schemas ------------------------------------------------------------------------------------
 
-def test_shipped_schemas_are_the_official_files():
-    """The README's SHA-256 table pins every schema file to the foxglove-sdk commit it names."""
-    table = dict(re.findall(r"\| (\w+\.json) \| ([0-9a-f]{64}) \|", (SCHEMA_DIR / "README.md").read_text()))
-    files = {p.name for p in SCHEMA_DIR.glob("*.json")}
-    assert set(table) == files == {f"{s.split('.')[1]}.json" for s in FOXGLOVE_TOPICS.values()}
-    for name, digest in table.items():
-        assert hashlib.sha256((SCHEMA_DIR / name).read_bytes()).hexdigest() == digest, name
+def _types(descriptor_set: bytes) -> dict:
+    """{file name: FileDescriptorProto} of a FileDescriptorSet, without the json_name that only some
+    compilers fill in (protobuf readers derive it from the field name)."""
+    from google.protobuf import descriptor_pb2
+    files = {}
+    for f in descriptor_pb2.FileDescriptorSet.FromString(descriptor_set).file:
+        for m in f.message_type:
+            for field in m.field:
+                field.ClearField("json_name")
+        files[f.name] = f
+    return files
+
+
+def _sdk_class(name: str):
+    """Foxglove's message class of `name`, made from foxglove-sdk's own descriptor set (its
+    ``get_schema()``), independently of the package's."""
+    from google.protobuf import descriptor_pool, message_factory
+    pool = descriptor_pool.DescriptorPool()
+    for f in _types(_sdk_schema(name).data).values():
+        pool.Add(f)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(name))
+
+
+def _sdk_schema(name: str):
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        import foxglove.messages
+    return getattr(foxglove.messages, name.split(".")[1]).get_schema()
+
+
+def test_foxglove_topics_carry_foxglove_sdk_s_descriptors(logs):
+    """Each Foxglove topic is a protobuf channel whose schema record holds the message types foxglove-sdk
+    ships, every file they import included (google/protobuf/timestamp.proto), dependencies first."""
+    with open(logs["path"], "rb") as f:
+        summary = make_reader(f).get_summary()
+    channels = {c.topic: c for c in summary.channels.values()}
+    for topic, name in FOXGLOVE_TOPICS.items():
+        channel, schema = channels[topic], summary.schemas[channels[topic].schema_id]
+        assert (channel.message_encoding, schema.encoding, schema.name) == ("protobuf", "protobuf", name)
+        sdk = _sdk_schema(name)
+        assert (sdk.name, sdk.encoding) == (name, "protobuf")
+        mine, theirs = _types(schema.data), _types(sdk.data)
+        assert mine == theirs, topic
+        assert "google/protobuf/timestamp.proto" in mine
+        seen = set()
+        for f in mine.values():
+            assert set(f.dependency) <= seen, f.name
+            seen.add(f.name)
+
+
+def _unset_submessages(message, where="") -> list[str]:
+    """The singular message fields left unset anywhere in a decoded protobuf message (Foxglove's
+    schemas require them: a timestamp, a pose, a colour)."""
+    out = []
+    for fd in message.DESCRIPTOR.fields:
+        if fd.message_type is None:
+            continue
+        if fd.label == fd.LABEL_REPEATED if not hasattr(fd, "is_repeated") else fd.is_repeated:
+            for k, item in enumerate(getattr(message, fd.name)):
+                out += _unset_submessages(item, f"{where}.{fd.name}[{k}]")
+        elif not message.HasField(fd.name):
+            out.append(f"{where}.{fd.name}")
+        else:
+            out += _unset_submessages(getattr(message, fd.name), f"{where}.{fd.name}")
+    return out
 
 
 @pytest.mark.parametrize("topic", list(FOXGLOVE_TOPICS))
-def test_messages_validate_against_the_official_schema(logs, topic):
-    log = logs["log"]
-    official = json.loads((SCHEMA_DIR / f"{FOXGLOVE_TOPICS[topic].split('.')[1]}.json").read_text())
-    assert log["schemas"][topic] == official            # the log carries the official schema itself
-    validator = jsonschema.Draft202012Validator(official)
-    messages = log["messages"][topic]
-    sample = messages[:: max(1, len(messages) // 7)] + [messages[-1]]
-    for _, msg in sample:
-        validator.validate(msg)
-        assert set(official["required"]) <= set(msg)
+def test_messages_decode_with_the_official_types_and_set_every_part(logs, topic):
+    """Every message parses with foxglove-sdk's type, has no field that type lacks, and sets every
+    sub-message at every level; the same values as the file's own descriptors give."""
+    from google.protobuf.unknown_fields import UnknownFieldSet
+    cls = _sdk_class(FOXGLOVE_TOPICS[topic])
+    raws = [d for tp, _, d in logs["log"]["raw"] if tp == topic]
+    assert raws
+    for raw, (_, decoded) in zip(raws, logs["log"]["messages"][topic]):
+        message = cls.FromString(raw)
+        assert not len(UnknownFieldSet(message)), topic
+        assert _unset_submessages(message) == [], topic
+        assert as_dict(message) == decoded
 
 
-def test_every_required_field_is_present_at_every_level(logs):
-    """jsonschema checks the required fields; this checks the whole tree of one /scene message,
-    including array items that the official schema would accept empty."""
+def test_every_kind_of_scene_primitive_is_drawn(logs):
     scene = logs["log"]["messages"]["/scene"][-1][1]
-    schema = json.loads((SCHEMA_DIR / "SceneUpdate.json").read_text())
     kinds = set()
-
-    def walk(value, sub):
-        if sub.get("type") == "object" and isinstance(value, dict):
-            assert set(sub.get("required", [])) <= set(value), sub.get("title")
-            for k, v in value.items():
-                walk(v, sub["properties"][k])
-        elif sub.get("type") == "array" and isinstance(value, list):
-            for item in value:
-                walk(item, sub["items"])
-    walk(scene, schema)
     for entity in scene["entities"]:
         kinds |= {k for k in ("cubes", "spheres", "cylinders", "lines") if entity[k]}
+        assert entity["frame_locked"] and entity["lifetime"] == {"seconds": 0, "nanos": 0}
     assert kinds == {"cubes", "spheres", "cylinders", "lines"}
     ids = {e["id"] for e in scene["entities"]}
     assert {"robot/link1", "robot/link2", "robot/tool", "camera", "target", "desired_path"} <= ids
 
 
+def test_timestamps_are_the_log_times(logs):
+    """Every Foxglove timestamp inside a message is its log time (simulation time, ns)."""
+    def stamps(value):
+        if isinstance(value, dict):
+            if set(value) == {"seconds", "nanos"}:
+                yield value["seconds"] * 1_000_000_000 + value["nanos"]
+            else:
+                for k, v in value.items():
+                    if k != "lifetime":
+                        yield from stamps(v)
+        elif isinstance(value, list):
+            for v in value:
+                yield from stamps(v)
+    for topic in FOXGLOVE_TOPICS:
+        for t, msg in logs["log"]["messages"][topic][::7]:
+            found = set(stamps(msg))
+            assert found == {t}, (topic, t, found)
+
+
 def _frame(msg) -> np.ndarray:
     """The pixels of a /camera/image message, decoded by Pillow (height x width uint8)."""
-    image = Image.open(io.BytesIO(base64.b64decode(msg["data"], validate=True)))
+    image = Image.open(io.BytesIO(msg["data"]))
     assert (image.format, image.mode) == ("PNG", "L")
     return np.array(image)
 
 
-def test_image_data_is_base64_of_a_640x480_grey_png(logs):
+def test_image_data_is_a_640x480_grey_png(logs):
     for _, msg in logs["log"]["messages"]["/camera/image"][::10]:
         assert msg["format"] == "png" and msg["frame_id"] == "camera"
         assert _frame(msg).shape == (480, 640)
-        data = base64.b64decode(msg["data"])
+        data = msg["data"]
         assert len(data) < 20_000                                     # not 307 kB of raw pixels
         zlib.decompress(data[33 + 8:-12 - 4])                         # the IDAT's zlib stream: its Adler-32 holds
 
@@ -429,6 +495,34 @@ def test_official_typescript_reader_decodes_the_instance_channels_to_the_python_
             want = ch.array(name)
             got = np.array(values, dtype=float)
             assert got.shape == want.shape and np.array_equal(got, want), (topic, name)
+
+
+def _json_form(value):
+    """A decoded protobuf value as protobufjs's toObject writes it in JSON: bytes as base64."""
+    if isinstance(value, dict):
+        return {k: _json_form(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_json_form(v) for v in value]
+    if isinstance(value, bytes):
+        return base64.b64encode(value).decode()
+    return value
+
+
+def test_official_typescript_reader_decodes_every_display_topic_to_the_python_readers_values(logs):
+    """@mcap/core with protobufjs decodes the Foxglove topics and the plot topics from the descriptors
+    in the file to exactly what mcap-protobuf-support gives (every field, nested, defaults included)."""
+    node = _node()
+    topics = list(FOXGLOVE_TOPICS) + ["/cosim/image_error", "/cosim/estimates"]
+    out = subprocess.run([node, str(NODE_DIR / "read_values.mjs"), str(logs["path"]), *topics], capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    decoded = json.loads(out.stdout)
+    for topic in topics:
+        messages = [_json_form(m) for _, m in logs["log"]["messages"][topic]]
+        assert messages, topic
+        assert set(decoded[topic]) == set(messages[0]), topic
+        for name, values in decoded[topic].items():
+            assert values == [m[name] for m in messages], (topic, name)
 
 
 def test_typescript_reader_rejects_a_damaged_file(logs, tmp_path):

@@ -1,10 +1,8 @@
 """The log's batch encoding gives what each message means: the instance channels' protobuf decodes,
-with the protobuf library, to each row's values; the Foxglove topics' JSON is, byte for byte, what
-encoding each message's dict gives. Its MCAP writer makes files that mcap's readers (indexed and
-streaming, CRCs checked) read back whole.
-
-The JSON references build one dict per message and hand it to orjson, as the log did before it
-encoded in batches."""
+with the protobuf library, to each row's values; the Foxglove topics' batches give what each
+message's single builder gives (tests/test_display_messages.py checks those against the protobuf
+library). Its MCAP writer makes files that mcap's readers (indexed and streaming, CRCs checked) read
+back whole."""
 
 from __future__ import annotations
 
@@ -20,11 +18,14 @@ from mcap.stream_reader import StreamReader
 from mcap.records import Message
 
 from cosim.geometry import CameraModel, Transform
-from cosim.record import messages as fx
+from cosim.record import display_schema, messages as fx
+from cosim.record import protobuf_wire as pb
 from cosim.record.batch_json import Template, numbers, rows
 from cosim.record.instance_schema import InstanceSchema, field_layout
 from cosim.record.mcap_log import InstanceEncoder, McapLog
 from cosim.record.mcap_writer import ChunkWriter
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from logread import as_dict
 
 RNG = np.random.default_rng(11)
@@ -130,25 +131,35 @@ def _camera():
 
 @pytest.mark.parametrize("with_target", [True, False])
 def test_transform_batches_equal_encoding_each_frame_transforms(with_target):
+    """A batch of /tf gives each message's values as the single-message builder does (the template
+    writes a zero the builder leaves out; both mean 0), at batch sizes on both sides of the template's
+    NumPy threshold."""
     plant, static = _plant(), [_camera().transform()]
     n = 200
     q = np.column_stack([RNG.uniform(-4, 4, n), RNG.uniform(-4, 4, n), RNG.uniform(-0.3, 0.3, n)])
     q[0] = (0.0, -0.0, 0.0)
     x = RNG.uniform(-1, 1, (n, 3))
     times = [0, 999_999_999, 1_000_000_000] + sorted(RNG.integers(0, 10**11, n - 3).tolist())
-    got = fx.FrameTransformsBatch(plant, static)(times, q, x if with_target else None)
+    batch = fx.FrameTransformsBatch(plant, static)
+    got = batch(times, q, x if with_target else None)
+    assert batch(times[:5], q[:5], x[:5] if with_target else None) == got[:5]
     want = []
     for t, qk, xk in zip(times, q.tolist(), x.tolist()):
         extra = [Transform("world", "target", tuple(xk), (0.0, 0.0, 0.0, 1.0))] if with_target else []
-        want.append(orjson.dumps(fx.frame_transforms(t, fx.robot_transforms(qk, plant) + static + extra)))
-    assert got == want
+        want.append(fx.frame_transforms(t, fx.robot_transforms(qk, plant) + static + extra))
+    assert [as_dict(FrameTransforms.FromString(g)) for g in got] == [as_dict(FrameTransforms.FromString(w))
+                                                                     for w in want]
+    assert got[1:] == want[1:]             # no zero among the holes past the first: the same bytes
 
 
-def test_image_errors_and_timestamps_equal_their_single_message_builders():
-    e = _floats(600).reshape(200, 3)
+def test_image_errors_are_the_norms_at_their_times():
+    e = _floats(600).reshape(200, 3)[:, :3] / 1e150
     times = sorted(RNG.integers(0, 10**11, 200).tolist())
-    assert fx.image_errors(times, e) == [orjson.dumps(fx.image_error(t, ek)) for t, ek in zip(times, e.tolist())]
-    assert fx.timestamps(times) == [orjson.dumps(fx.timestamp(t)) for t in times]
+    cls = _protobuf_class(display_schema.IMAGE_ERROR)
+    for k in (1, 20, 200):          # both sides of the template's NumPy threshold
+        decoded = [as_dict(cls.FromString(m)) for m in fx.image_errors(times[:k], e[:k])]
+        assert decoded == [{"t": t / 1e9, "norm": math.hypot(*ek)} for t, ek in zip(times[:k], e[:k].tolist())]
+    assert fx.image_error(times[3], e[3]) == fx.image_errors(times, e)[3]
 
 
 # -- the writer -------------------------------------------------------------------------------------
@@ -276,11 +287,17 @@ def test_the_log_flushes_every_n_messages_and_every_0_1_s_in_the_order_they_came
 @pytest.mark.parametrize("camera", [True, False])
 def test_scene_updates_equal_encoding_each_scene(camera):
     path = RNG.uniform(-1, 1, (50, 3)).tolist()
-    times = [0, 1_000_000_000, 12_500_000_000]
+    times = [0, 1_000_000_000, 12_500_000_000, 12_520_000_000]
     cam = _camera() if camera else None
     got = fx.scene_updates(times, _plant(), cam, path, with_target=camera)
-    assert got == [orjson.dumps(fx.scene_update(fx.scene_entities(t, _plant(), cam, path, with_target=camera)))
+    assert got == [pb.joined(fx.scene_update(fx.scene_entities(pb.stamp(t), _plant(), cam, path, with_target=camera)))
                    for t in times]
+    decoded = SceneUpdate.FromString(got[2])
+    assert decoded.SerializeToString(deterministic=True) == got[2]          # the protobuf library's own bytes
+    assert [(e.timestamp.seconds, e.timestamp.nanos) for e in decoded.entities] == [(12, 500_000_000)] * len(
+        decoded.entities)
+    line = next(e for e in decoded.entities if e.id == "desired_path").lines[0]
+    assert [[p.x, p.y, p.z] for p in line.points] == path
 
 
 class _Live:

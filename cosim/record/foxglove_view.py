@@ -1,6 +1,7 @@
 """The Foxglove view: an observer adding 3-D, camera-image and plot topics to the MCAP log.
 
-Topics (JSON, official Foxglove schemas; `cosim.record.messages` builds the messages):
+Topics (protobuf: Foxglove's own schemas and the project's plot types, `display_schema`;
+`cosim.record.messages` builds the messages):
 
     /tf                   foxglove.FrameTransforms  world, base, link1, link2, tool, camera, target;
                                                     every `display_step` (default 20 ms, whole plant steps)
@@ -40,9 +41,10 @@ from ..geometry import CameraModel
 from ..roles import ROBOT_PARAMETERS, Roles
 from ..system.scenario import DEFAULT_DISPLAY_STEP_NS, DEFAULT_IMAGE_STEP_NS, LogSettings
 from ..system.system import System
+from . import display_schema
 from . import messages as fx
 from .image import ImageEncoder
-from .mcap_log import McapLog, dumps, row_bytes
+from .mcap_log import McapLog, row_bytes
 
 __all__ = ["FoxgloveView"]
 
@@ -148,11 +150,14 @@ class FoxgloveView:
                                         self._encode_estimates)
         topics, record = {}, {}
         span = self.system.stop_ns - self.system.start_ns
+        plots = {"scara_cosim.ImageError": display_schema.IMAGE_ERROR,
+                 "scara_cosim.Estimates": display_schema.estimates_type("compensator" in self._pick)}
         for topic, (schema, step_ns, source, encoder) in plan.items():
-            data = (json.dumps(fx.IMAGE_ERROR_SCHEMA).encode() if schema == "scara_cosim.ImageError"
-                    else json.dumps(fx.estimates_schema("compensator" in self._pick)).encode()
-                    if schema == "scara_cosim.Estimates" else fx.schema_bytes(schema))
-            topics[topic] = self.log.add_topic(topic, schema, data, encoder, live_thinned=topic in _IMAGE_TOPICS)
+            plot = plots.get(schema)
+            data = plot.descriptor_set() if plot else display_schema.foxglove_descriptor_set(schema)
+            topics[topic] = self.log.add_topic(topic, schema, data, encoder, live_thinned=topic in _IMAGE_TOPICS,
+                                               encoding=display_schema.ENCODING,
+                                               metadata=plot.channel_metadata() if plot else None)
             record[topic] = json.dumps({"schema": schema, "step_ns": step_ns, "first_ns": self.system.start_ns,
                                         "expected_count": span // step_ns + 1, "source": source or ""})
         record["image_source"] = (f"{self.roles.camera}.s (as delivered: delay and noise included) and "
@@ -288,7 +293,7 @@ class FoxgloveView:
             target = latest.get("target")
             self.log.write(self._topics["/tf"], t_ns, (latest["plant"][1], target[1] if target else None))
         if due.get("/camera/calibration"):
-            self._write("/camera/calibration", t_ns, dumps(fx.camera_calibration(t_ns, self.camera)))
+            self._write("/camera/calibration", t_ns, fx.camera_calibration(t_ns, self.camera))
         if self.log.live and since % self.scene_step == 0:   # a live view only (`_stage` never is)
             self.log.preview(self._topics["/scene"], t_ns, self._scenes([t_ns], self._desired_path())[0])
         if due.get("/camera/image"):
@@ -327,7 +332,7 @@ class FoxgloveView:
         if "/camera/calibration" in due:
             which = due["/camera/calibration"]
             stage("/camera/calibration", 1, which,
-                  [dumps(fx.camera_calibration(t, self.camera)) for t in done[which].tolist()])
+                  [fx.camera_calibration(t, self.camera) for t in done[which].tolist()])
         if "/camera/image" in due:
             which = due["/camera/image"]
             frames = [self._camera_messages(t, camera, target) for t, camera, target in
@@ -389,7 +394,7 @@ class FoxgloveView:
         enc = self._encoder
         image = fx.compressed_image(t_ns, enc.png(measured, desired), enc.format)
         error = math.dist(s, s_d) if s_d is not None else None
-        return image, dumps(fx.image_annotations(t_ns, measured, desired, error))
+        return image, fx.image_annotations(t_ns, measured, desired, error)
 
     def _write_camera(self, t_ns: int) -> None:
         image, annotations = self._camera_messages(t_ns, self._raw("camera"), self._raw("target_camera"))

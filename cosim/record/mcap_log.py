@@ -192,16 +192,17 @@ class McapLog:
         return {topic: self._written[c] + len(self._items[c]) for c, topic in enumerate(self._topic) if topic}
 
     def add_topic(self, topic: str, schema_name: str, schema: bytes, encoder: Encoder | None = None,
-                  live_thinned: bool = False, encoding: str = "json") -> int:
+                  live_thinned: bool = False, encoding: str = "json", metadata: dict[str, str] | None = None) -> int:
         """Register one more channel (e.g. a Foxglove topic): `encoding` "json" with a jsonschema, or
         "protobuf" with a FileDescriptorSet as `schema`; returns its handle
         for `write`. Its messages are counted in ``outcome.message_counts`` like every other topic.
         Without `encoder` a message is written as its payload; with one, `write` queues any item and
         ``encoder(times_ns, items)`` turns a batch of them into payloads when the log flushes.
-        `live_thinned`: a live server serves it at its image rate, not every message (`live.LiveServer`)."""
+        `live_thinned`: a live server serves it at its image rate, not every message (`live.LiveServer`).
+        `metadata`: the channel's (e.g. its fields' units)."""
         if topic in self._topic:
             raise ValueError(f"topic {topic} is already registered")
-        return self._register(topic, schema_name, schema, encoder or _ready, live_thinned, encoding)
+        return self._register(topic, schema_name, schema, encoder or _ready, live_thinned, encoding, metadata)
 
     def _register(self, topic: str, schema_name: str, schema: bytes, encoder: Encoder,
                   live_thinned: bool = False, encoding: str = "json", metadata: dict | None = None,

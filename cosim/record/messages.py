@@ -1,44 +1,33 @@
-"""Foxglove messages: pure functions from logged values and the run's true parameters to message dicts.
+"""Foxglove messages: pure functions from logged values and the run's true parameters to protobuf bytes.
 
-Each builder returns one message of a Foxglove well-known schema
-(``foxglove.FrameTransforms``, ``foxglove.SceneUpdate``, ``foxglove.CompressedImage``,
-``foxglove.ImageAnnotations``) in its JSON encoding, with every required field
-present (empty arrays where there is nothing): times are ``{sec, nsec}``,
-bytes are base64 text. The official JSON schemas ship in
-`cosim/record/schemas/` and are written into the log with the channels.
-Lengths in m, image coordinates in px, times in integer ns of simulation time.
+Each builder returns messages of a Foxglove well-known type (``foxglove.FrameTransforms``,
+``foxglove.SceneUpdate``, ``foxglove.CompressedImage``, ``foxglove.ImageAnnotations``,
+``foxglove.CameraCalibration``, ``foxglove.Log``) or of the project's plot types
+(``scara_cosim.ImageError``, ``scara_cosim.Estimates``) in the protobuf wire form, as the protobuf
+library would write them (`protobuf_wire`: fields in number order, defaults of constant fields left
+out); `display_schema` gives their descriptors. The messages written every display step are built a
+batch at a time from one template per shape, their numbers filled in with NumPy.
+Lengths in m, image coordinates in px, times in integer ns of simulation time (>= 0).
 """
 
 from __future__ import annotations
 
-import base64
-import dataclasses
 import math
 from dataclasses import dataclass
-from importlib import resources
+from functools import lru_cache
 from typing import Sequence
 
 import numpy as np
-import orjson
 
 from ..geometry import CameraModel, Transform, link_transforms
-from .batch_json import Template, numbers, rows
+from . import protobuf_wire as pb
+from .protobuf_wire import Hole, Piece
 
-__all__ = ["SCHEMA_NAMES", "schema_bytes", "timestamp", "PlantGeometry", "frame_transforms",
-           "robot_transforms", "scene_update", "scene_entities", "camera_calibration", "compressed_image",
-           "image_annotations",
-           "image_error", "IMAGE_ERROR_SCHEMA", "timestamps", "FrameTransformsBatch", "image_errors", "scene_updates",
-           "estimates_schema", "estimates"]
-
-SCHEMA_NAMES = ("foxglove.FrameTransforms", "foxglove.SceneUpdate", "foxglove.CompressedImage",
-                "foxglove.ImageAnnotations", "foxglove.CameraCalibration")
-IMAGE_ERROR_SCHEMA = {"title": "scara_cosim.ImageError", "type": "object",
-                      "properties": {"t": {"type": "number", "description": "simulation time, s"},
-                                     "norm": {"type": "number", "description": "|e| of the visual controller, px"}},
-                      "required": ["t", "norm"], "additionalProperties": False}
+__all__ = ["PlantGeometry", "frame_transforms", "robot_transforms", "scene_update", "scene_entities",
+           "camera_calibration", "compressed_image", "image_annotations", "image_error", "FrameTransformsBatch",
+           "image_errors", "scene_updates", "estimates", "log_message", "LOG_LEVELS"]
 
 _IDENTITY = (0.0, 0.0, 0.0, 1.0)
-_FOREVER = {"sec": 0, "nsec": 0}    # a zero lifetime: the entity stays until replaced
 _GREY = (0.55, 0.57, 0.6, 1.0)
 _DARK = (0.3, 0.32, 0.36, 1.0)
 _TOOL = (0.1, 0.9, 0.2, 1.0)
@@ -46,38 +35,26 @@ _TARGET = (0.95, 0.2, 0.15, 1.0)
 _CAMERA = (0.2, 0.45, 0.95, 1.0)
 _PATH = (0.95, 0.6, 0.1, 1.0)
 _MARK_DIAMETER_M = 0.03
+_F8 = "<f8"
 
 
-def schema_bytes(name: str) -> bytes:
-    """The official JSON schema of a Foxglove message, e.g. ``foxglove.CompressedImage`` (package data)."""
-    return (resources.files("cosim.record") / "schemas" / f"{name.split('.', 1)[1]}.json").read_bytes()
+def _doubles(values) -> list[Piece]:
+    """A message of doubles numbered 1, 2, ...: Vector3 / Point3 (x, y, z), Quaternion (x, y, z, w),
+    Color (r, g, b, a), Point2 (x, y); each value a float or a `Hole`."""
+    return [p for number, v in enumerate(values, start=1) for p in pb.double(number, v)]
 
 
-def timestamp(t_ns: int) -> dict:
-    """A Foxglove time from integer ns."""
-    sec, nsec = divmod(int(t_ns), 1_000_000_000)
-    return {"sec": sec, "nsec": nsec}
+def _vec(number: int, v) -> list[Piece]:
+    return pb.message(number, _doubles(v))
 
 
-def _real(v):
-    """A float, or a `batch_json.Template` hole left as it is."""
-    return v if isinstance(v, orjson.Fragment) else float(v)
+def _pose(number: int, position=(0.0, 0.0, 0.0), orientation=_IDENTITY) -> list[Piece]:
+    return pb.message(number, _vec(1, position) + _vec(2, orientation))
 
 
-def _vec(v) -> dict:
-    return {"x": _real(v[0]), "y": _real(v[1]), "z": _real(v[2])}
-
-
-def _quat(q) -> dict:
-    return {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}
-
-
-def _color(c) -> dict:
-    return {"r": c[0], "g": c[1], "b": c[2], "a": c[3]}
-
-
-def _pose(position=(0.0, 0.0, 0.0), orientation=_IDENTITY) -> dict:
-    return {"position": _vec(position), "orientation": _quat(orientation)}
+def _stamp(number: int, stamp: bytes | Hole) -> list[Piece]:
+    """A Timestamp field from `protobuf_wire.stamp` bytes or a stamp hole."""
+    return pb.message(number, [stamp])
 
 
 # -- /tf ---------------------------------------------------------------------------------------
@@ -100,27 +77,22 @@ def robot_transforms(q, plant: PlantGeometry) -> list[Transform]:
     return [Transform("world", "base", (0.0, 0.0, 0.0), _IDENTITY)] + link_transforms(q, plant.l1, plant.l2, plant.h)
 
 
-def frame_transforms(t_ns: int, transforms: Sequence[Transform]) -> dict:
+def _transforms(stamp, transforms: Sequence[Transform]) -> list[Piece]:
+    """The pieces of a ``foxglove.FrameTransforms``; translations and rotations may hold holes."""
+    return [p for tf in transforms for p in pb.message(
+        1, _stamp(1, stamp) + pb.string(2, tf.parent) + pb.string(3, tf.child) + _vec(4, tf.translation)
+        + _vec(5, tf.rotation))]
+
+
+def frame_transforms(t_ns: int, transforms: Sequence[Transform]) -> bytes:
     """A ``foxglove.FrameTransforms`` message."""
-    stamp = timestamp(t_ns)
-    return {"transforms": [{"timestamp": stamp, "parent_frame_id": tf.parent, "child_frame_id": tf.child,
-                            "translation": _vec(tf.translation), "rotation": _quat(tf.rotation)}
-                           for tf in transforms]}
-
-
-_STAMP = Template(lambda hole: {"sec": hole("sec"), "nsec": hole("nsec")})
-
-
-def timestamps(times_ns) -> list[bytes]:
-    """The JSON text of `timestamp` for each of many times (integer ns)."""
-    t = np.asarray(times_ns, dtype=np.int64)
-    sec, nsec = np.divmod(t, 1_000_000_000)
-    return _STAMP.fill(len(t), {"sec": numbers(sec), "nsec": numbers(nsec)})
+    return pb.joined(_transforms(pb.stamp(t_ns), transforms))
 
 
 class FrameTransformsBatch:
     """Many /tf messages at once: ``frame_transforms(t, robot_transforms(q, plant) + static [+ target])``
-    encoded, byte for byte, for each time, joint position q and (if given) target position (m) in a batch.
+    for each time, joint position q and (if given) target position (m) in a batch, the same values
+    (a zero the template writes where the single builder leaves it out: the same message).
 
     The robot's chain turns about z only (`geometry.link_transforms`): link1 by q1, link2 by q2, the
     tool by -(q1 + q2), and the tool hangs at q3; everything else in the message is constant."""
@@ -131,82 +103,83 @@ class FrameTransformsBatch:
         chain = robot_transforms((0.0, 0.0, 0.0), plant)
         assert [tf.child for tf in chain[1:]] == list(self._ANGLES)
 
-        def prototype(with_target: bool):
-            def build(hole):
+        def layout(with_target: bool):
+            def pieces(stamp: Hole):
                 tfs = [chain[0]]
                 for k, tf in enumerate(chain[1:]):
-                    rotation = (0.0, 0.0, hole(f"z{k}"), hole(f"w{k}"))
-                    translation = (tf.translation[0], tf.translation[1], hole("q3")) if tf.child == "tool" \
+                    rotation = (0.0, 0.0, Hole(f"z{k}", _F8), Hole(f"w{k}", _F8))
+                    translation = (tf.translation[0], tf.translation[1], Hole("q3", _F8)) if tf.child == "tool" \
                         else tf.translation
-                    tfs.append(dataclasses.replace(tf, translation=translation, rotation=rotation))
+                    tfs.append(Transform(tf.parent, tf.child, translation, rotation))
                 tfs += list(static)
                 if with_target:
-                    tfs.append(Transform("world", "target", (hole("x"), hole("y"), hole("z")), (0.0, 0.0, 0.0, 1.0)))
-                msg = frame_transforms(0, tfs)
-                for tf in msg["transforms"]:
-                    tf["timestamp"] = hole("stamp")
-                return msg
-            return build
-        self._templates = {False: Template(prototype(False)), True: Template(prototype(True))}
+                    tfs.append(Transform("world", "target", tuple(Hole(a, _F8) for a in "xyz"), _IDENTITY))
+                return _transforms(stamp, tfs)
+            return pieces
+        self._templates = {False: pb.StampedTemplate(layout(False)), True: pb.StampedTemplate(layout(True))}
 
     def __call__(self, times_ns, q: np.ndarray, target: np.ndarray | None = None) -> list[bytes]:
         """`q`: n x 3 joint positions (rad, rad, m); `target`: n x 3 target positions (m) or None."""
         q = np.asarray(q, dtype=np.float64)
-        columns = {"stamp": timestamps(times_ns), "q3": numbers(q[:, 2])}
+        columns = {"q3": q[:, 2]}
         for k, angle in enumerate((q[:, 0], q[:, 1], -(q[:, 0] + q[:, 1]))):
-            half = (angle / 2).tolist()
-            columns[f"z{k}"] = numbers(np.array(list(map(math.sin, half))))
-            columns[f"w{k}"] = numbers(np.array(list(map(math.cos, half))))
+            half = (angle / 2).tolist()      # math's sin and cos: what `geometry.quat_z` gives, bit for bit
+            columns[f"z{k}"] = np.array(list(map(math.sin, half)))
+            columns[f"w{k}"] = np.array(list(map(math.cos, half)))
         if target is not None:
             target = np.asarray(target, dtype=np.float64)
             for k, axis in enumerate("xyz"):
-                columns[axis] = numbers(target[:, k])
-        return self._templates[target is not None].fill(len(q), columns)
+                columns[axis] = target[:, k]
+        return self._templates[target is not None].fill(times_ns, columns)
 
 
 # -- /scene ------------------------------------------------------------------------------------
 
-def _entity(t_ns: int, frame: str, eid: str, cubes=(), spheres=(), cylinders=(), lines=()) -> dict:
-    return {"timestamp": timestamp(t_ns), "frame_id": frame, "id": eid, "lifetime": _FOREVER,
-            "frame_locked": True, "metadata": [], "arrows": [], "cubes": list(cubes), "spheres": list(spheres),
-            "cylinders": list(cylinders), "lines": list(lines), "triangles": [], "texts": [], "models": []}
+def _entity(stamp, frame: str, eid: str, cubes=(), spheres=(), cylinders=(), lines=()) -> list[Piece]:
+    """A SceneEntity, frame-locked, with a zero lifetime (it stays until replaced)."""
+    out = _stamp(1, stamp) + pb.string(2, frame) + pb.string(3, eid) + pb.message(4, []) + pb.boolean(5, True)
+    for number, primitives in ((8, cubes), (9, spheres), (10, cylinders), (11, lines)):
+        for body in primitives:
+            out += pb.message(number, body)
+    return out
 
 
-def _solid(position, size, color) -> dict:
+def _solid(position, size, color) -> list[Piece]:
     """A cube or sphere primitive: centre (m) in its entity's frame, extents (m), colour."""
-    return {"pose": _pose(position), "size": _vec(size), "color": _color(color)}
+    return _pose(1, position) + _vec(2, size) + _vec(3, color)
 
 
-def _cylinder(position, diameter, length, color) -> dict:
-    return {"pose": _pose(position), "size": _vec((diameter, diameter, length)), "bottom_scale": 1.0,
-            "top_scale": 1.0, "color": _color(color)}
+def _cylinder(position, diameter, length, color) -> list[Piece]:
+    return (_pose(1, position) + _vec(2, (diameter, diameter, length)) + pb.double(3, 1.0) + pb.double(4, 1.0)
+            + _vec(5, color))
 
 
-def _line(kind: int, points, color, thickness=0.005) -> dict:
+def _line(kind: int, points, color, thickness=0.005) -> list[Piece]:
     """kind: 0 LINE_STRIP, 1 LINE_LOOP, 2 LINE_LIST; thickness in m."""
-    return {"type": kind, "pose": _pose(), "thickness": thickness, "scale_invariant": False,
-            "points": [_vec(p) for p in points], "color": _color(color), "colors": [], "indices": []}
+    return (pb.integer(1, kind) + _pose(2) + pb.double(3, thickness)
+            + [p for point in points for p in _vec(5, [float(v) for v in point])] + _vec(6, color))
 
 
-def _marks(d_x: float, color) -> list[dict]:
+def _marks(d_x: float, color) -> list[list[Piece]]:
     """The tool point and the second mark d_x along x, as spheres."""
     size = (_MARK_DIAMETER_M,) * 3
     return [_solid((0.0, 0.0, 0.0), size, color), _solid((d_x, 0.0, 0.0), size, color)]
 
 
-def scene_entities(t_ns: int, plant: PlantGeometry, camera: CameraModel | None,
-                   desired_path: Sequence[Sequence[float]] = (), with_target: bool = False) -> list[dict]:
+def scene_entities(stamp, plant: PlantGeometry, camera: CameraModel | None,
+                   desired_path: Sequence[Sequence[float]] = (), with_target: bool = False) -> list[list[Piece]]:
     """The robot's links, the tool marks, the camera body and view frustum, the target marks and
-    the desired path (world points, m), each attached to its frame."""
+    the desired path (world points, m), each attached to its frame; `stamp`: `protobuf_wire.stamp`
+    bytes or a stamp hole."""
     d_x = camera.d_x if camera else 0.1
     quill = 0.3     # the SR800's vertical spline, drawn at a fixed length sliding through link 2
     out = [
-        _entity(t_ns, "base", "robot/base", cylinders=[_cylinder((0, 0, plant.h / 2), 0.16, plant.h, _DARK)]),
-        _entity(t_ns, "link1", "robot/link1", cubes=[_solid((plant.l1 / 2, 0, 0), (plant.l1, 0.1, 0.06), _GREY)],
+        _entity(stamp, "base", "robot/base", cylinders=[_cylinder((0, 0, plant.h / 2), 0.16, plant.h, _DARK)]),
+        _entity(stamp, "link1", "robot/link1", cubes=[_solid((plant.l1 / 2, 0, 0), (plant.l1, 0.1, 0.06), _GREY)],
                 cylinders=[_cylinder((0, 0, 0), 0.12, 0.08, _DARK)]),
-        _entity(t_ns, "link2", "robot/link2", cubes=[_solid((plant.l2 / 2, 0, 0), (plant.l2, 0.08, 0.05), _GREY)],
+        _entity(stamp, "link2", "robot/link2", cubes=[_solid((plant.l2 / 2, 0, 0), (plant.l2, 0.08, 0.05), _GREY)],
                 cylinders=[_cylinder((0, 0, 0), 0.1, 0.07, _DARK)]),
-        _entity(t_ns, "tool", "robot/tool", cylinders=[_cylinder((0, 0, quill / 2), 0.025, quill, _DARK)],
+        _entity(stamp, "tool", "robot/tool", cylinders=[_cylinder((0, 0, quill / 2), 0.025, quill, _DARK)],
                 spheres=_marks(d_x, _TOOL), lines=[_line(2, [(0, 0, 0), (d_x, 0, 0)], _TOOL)]),
     ]
     if camera is not None:
@@ -217,126 +190,136 @@ def scene_entities(t_ns: int, plant: PlantGeometry, camera: CameraModel | None,
                        ((0, 0), (camera.width, 0), (camera.width, camera.height), (0, camera.height))]
             rays = [p for c in corners for p in ((0.0, 0.0, 0.0), c)]
             frustum = [_line(2, rays, _CAMERA, 0.004), _line(1, corners, _CAMERA, 0.004)]
-        out.append(_entity(t_ns, "camera", "camera", cubes=[_solid((0, 0, -0.06), (0.08, 0.08, 0.12), _CAMERA)],
+        out.append(_entity(stamp, "camera", "camera", cubes=[_solid((0, 0, -0.06), (0.08, 0.08, 0.12), _CAMERA)],
                            lines=frustum))
     if with_target:
-        out.append(_entity(t_ns, "target", "target", spheres=_marks(d_x, _TARGET)))
+        out.append(_entity(stamp, "target", "target", spheres=_marks(d_x, _TARGET)))
     if len(desired_path):
-        out.append(_entity(t_ns, "world", "desired_path", lines=[_line(0, desired_path, _PATH, 0.003)]))
+        out.append(_entity(stamp, "world", "desired_path", lines=[_line(0, desired_path, _PATH, 0.003)]))
     return out
 
 
-def scene_update(entities: Sequence[dict]) -> dict:
-    """A ``foxglove.SceneUpdate`` message adding or replacing `entities` (by id)."""
-    return {"deletions": [], "entities": list(entities)}
+def scene_update(entities: Sequence[list[Piece]]) -> list[Piece]:
+    """The pieces of a ``foxglove.SceneUpdate`` adding or replacing `entities` (by id), no deletions."""
+    return [p for entity in entities for p in pb.message(2, entity)]
 
 
 def scene_updates(times_ns, plant: PlantGeometry, camera: CameraModel | None,
                   desired_path: Sequence[Sequence[float]] = (), with_target: bool = False) -> list[bytes]:
-    """``scene_update(scene_entities(t, ...))`` encoded for each of `times_ns`, byte for byte: the scene
-    is encoded once, only its timestamps differ (each carries the whole desired path)."""
-    def prototype(hole):
-        entities = scene_entities(0, plant, camera, desired_path, with_target)
-        for entity in entities:
-            entity["timestamp"] = hole("stamp")
-        return scene_update(entities)
+    """``scene_update(scene_entities(stamp(t), ...))`` for each of `times_ns`: the scene is laid out
+    once, only its timestamps differ (each carries the whole desired path)."""
     times = list(times_ns)
-    return Template(prototype).fill(len(times), {"stamp": timestamps(times)})
+    if not times:
+        return []
+    template = pb.StampedTemplate(lambda stamp: scene_update(
+        scene_entities(stamp, plant, camera, desired_path, with_target)))
+    return template.fill(times, {})
 
 
-# -- /camera/image and /camera/annotations -----------------------------------------------------
+# -- /camera/image, /camera/annotations, /camera/calibration -------------------------------------
 
-def camera_calibration(t_ns: int, camera: CameraModel) -> dict:
+def camera_calibration(t_ns: int, camera: CameraModel) -> bytes:
     """A ``foxglove.CameraCalibration`` message: the true pinhole (focal length alpha px, centre o px,
     no distortion) in the camera frame, so Foxglove can place the image and project the scene into it."""
     a, (ox, oy) = camera.alpha, camera.o
-    return {"timestamp": timestamp(t_ns), "frame_id": "camera", "width": camera.width, "height": camera.height,
-            "distortion_model": "plumb_bob", "D": [0.0] * 5, "K": [a, 0.0, ox, 0.0, a, oy, 0.0, 0.0, 1.0],
-            "R": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], "P": [a, 0.0, ox, 0.0, 0.0, a, oy, 0.0, 0.0, 0.0, 1.0, 0.0]}
+    return pb.joined(_stamp(1, pb.stamp(t_ns)) + pb.fixed32(2, camera.width) + pb.fixed32(3, camera.height)
+                     + pb.string(4, "plumb_bob") + pb.doubles(5, [0.0] * 5)
+                     + pb.doubles(6, [a, 0.0, ox, 0.0, a, oy, 0.0, 0.0, 1.0])
+                     + pb.doubles(7, [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0])
+                     + pb.doubles(8, [a, 0.0, ox, 0.0, 0.0, a, oy, 0.0, 0.0, 0.0, 1.0, 0.0]) + pb.string(9, "camera"))
 
 
 def compressed_image(t_ns: int, data: bytes, image_format: str) -> bytes:
-    """A ``foxglove.CompressedImage`` message, JSON-encoded: the image file `data` (e.g. PNG, as
-    `image_format` names it) as base64 text."""
-    return orjson.dumps({"timestamp": timestamp(t_ns), "frame_id": "camera",
-                         "data": base64.b64encode(data).decode("ascii"), "format": image_format})
+    """A ``foxglove.CompressedImage`` message in the camera frame: the image file `data` (e.g. PNG, as
+    `image_format` names it)."""
+    stamp = pb.stamp(t_ns)
+    return b"".join((b"\x0a", pb.varint(len(stamp)), stamp, b"\x12", pb.varint(len(data)), data,
+                     _image_tail(image_format)))
 
 
-def _points(t_ns: int, kind: int, points, color, thickness: float) -> dict:
-    """kind: 1 POINTS, 2 LINE_LOOP, 3 LINE_STRIP, 4 LINE_LIST."""
-    return {"timestamp": timestamp(t_ns), "type": kind, "points": [{"x": float(x), "y": float(y)} for x, y in points],
-            "outline_color": _color(color), "outline_colors": [], "fill_color": _color(color),
-            "thickness": thickness}
+@lru_cache(maxsize=8)
+def _image_tail(image_format: str) -> bytes:
+    """The fields of a CompressedImage after its data: the format and the frame."""
+    return pb.joined(pb.string(3, image_format) + pb.string(4, "camera"))
+
+
+def _points(stamp, kind: int, points, color, thickness: float) -> list[Piece]:
+    """A PointsAnnotation; kind: 1 POINTS, 2 LINE_LOOP, 3 LINE_STRIP, 4 LINE_LIST."""
+    return (_stamp(1, stamp) + pb.integer(2, kind) + [p for point in points for p in _vec(3, point)]
+            + _vec(4, color) + _vec(6, color) + pb.double(7, thickness))
 
 
 _DESIRED_RING_PX = 16.0      # the desired marks' rings: wider than the measured dots, which stay visible inside
 
 
+def _annotations(stamp, measured, desired, text) -> list[Piece]:
+    """The pieces of `image_annotations`: points (x, y) and the text (None: none) may be holes."""
+    out: list[Piece] = []
+    for point in desired:
+        out += pb.message(1, _stamp(1, stamp) + _vec(2, point) + pb.double(3, _DESIRED_RING_PX)
+                          + pb.double(4, 2.0) + _vec(5, (0.0, 0.0, 0.0, 0.0)) + _vec(6, _TARGET))
+    if measured:
+        out += pb.message(2, _points(stamp, 1, measured, _TOOL, 6.0))
+    pairs = [p for d, m in zip(desired, measured) for p in (d, m)]
+    if pairs:
+        out += pb.message(2, _points(stamp, 4, pairs, (1.0, 1.0, 0.2, 1.0), 2.0))
+    if text is not None:
+        out += pb.message(3, _stamp(1, stamp) + _vec(2, (8.0, 24.0)) + pb.string(3, text) + pb.double(4, 16.0)
+                          + _vec(5, (1.0, 1.0, 1.0, 1.0)) + _vec(6, (0.0, 0.0, 0.0, 0.6)))
+    return out + _stamp(5, stamp)
+
+
+_ANNOTATION_SHAPES: dict[tuple, pb.StampedTemplate] = {}
+
+
+def _annotation_shape(n_measured: int, n_desired: int, text_width: int | None) -> pb.StampedTemplate:
+    """The template of the annotations with so many marks and a text of so many bytes (None: none)."""
+    key = (n_measured, n_desired, text_width)
+    if key not in _ANNOTATION_SHAPES:
+        def marks(prefix, n):
+            return [(Hole(f"{prefix}{k}x", _F8), Hole(f"{prefix}{k}y", _F8)) for k in range(n)]
+        text = None if text_width is None else Hole("text", f"V{text_width}")
+        _ANNOTATION_SHAPES[key] = pb.StampedTemplate(
+            lambda stamp: _annotations(stamp, marks("m", n_measured), marks("d", n_desired), text))
+    return _ANNOTATION_SHAPES[key]
+
+
 def image_annotations(t_ns: int, measured: Sequence[tuple[float, float]],
-                      desired: Sequence[tuple[float, float]], error_px: float | None) -> dict:
+                      desired: Sequence[tuple[float, float]], error_px: float | None) -> bytes:
     """A ``foxglove.ImageAnnotations`` message: measured feature points (green dots, 6 px), desired
     ones (red rings, 16 px across, so that a measured dot inside one stays visible as |e| goes to 0),
     the error vectors from each desired mark to its measured mark, and |e| as text (px)."""
-    points = []
-    if measured:
-        points.append(_points(t_ns, 1, measured, _TOOL, 6.0))
-    pairs = [p for d, m in zip(desired, measured) for p in (d, m)]
-    if pairs:
-        points.append(_points(t_ns, 4, pairs, (1.0, 1.0, 0.2, 1.0), 2.0))
-    circles = [{"timestamp": timestamp(t_ns), "position": {"x": float(x), "y": float(y)},
-                "diameter": _DESIRED_RING_PX, "thickness": 2.0, "fill_color": _color((0.0, 0.0, 0.0, 0.0)),
-                "outline_color": _color(_TARGET)} for x, y in desired]
-    texts = []
-    if error_px is not None:
-        texts.append({"timestamp": timestamp(t_ns), "position": {"x": 8.0, "y": 24.0},
-                      "text": f"|e| = {error_px:.2f} px", "font_size": 16.0,
-                      "text_color": _color((1.0, 1.0, 1.0, 1.0)), "background_color": _color((0.0, 0.0, 0.0, 0.6))})
-    return {"timestamp": timestamp(t_ns), "circles": circles, "points": points, "texts": texts, "metadata": []}
+    text = None if error_px is None else f"|e| = {error_px:.2f} px".encode()
+    columns = {f"{prefix}{k}{axis}": [float(v)] for prefix, points in (("m", measured), ("d", desired))
+               for k, point in enumerate(points) for axis, v in zip("xy", point)}
+    if text is not None:
+        columns["text"] = [text]
+    template = _annotation_shape(len(measured), len(desired), None if text is None else len(text))
+    return template.fill([t_ns], columns)[0]
 
 
-def image_error(t_ns: int, e) -> dict:
-    """The norm of the visual controller's image error e = s - s_d (px), for plotting."""
-    return {"t": t_ns / 1e9, "norm": math.hypot(*e)}
+# -- /cosim/image_error, /cosim/estimates (display_schema's plot types) ----------------------------
+
+_IMAGE_ERROR = pb.Template(pb.double(1, Hole("t", _F8)) + pb.double(2, Hole("norm", _F8)))
 
 
-_IMAGE_ERROR = Template(lambda hole: {"t": hole("t"), "norm": hole("norm")})
+def image_error(t_ns: int, e) -> bytes:
+    """A ``scara_cosim.ImageError``: the norm of the visual controller's image error e = s - s_d (px)."""
+    return image_errors([t_ns], np.array([e], dtype=np.float64))[0]
 
 
 def image_errors(times_ns, e: np.ndarray) -> list[bytes]:
-    """`image_error` encoded for each time (ns) and row of `e` (n x 3, px), byte for byte."""
+    """`image_error` for each time (ns) and row of `e` (n x 3, px)."""
     norms = np.array(list(map(math.hypot, *np.asarray(e, dtype=np.float64).T.tolist())))
-    return _IMAGE_ERROR.fill(len(norms), {"t": numbers(np.asarray(times_ns, dtype=np.int64) / 1e9),
-                                          "norm": numbers(norms)})
+    return _IMAGE_ERROR.fill(len(norms), {"t": np.asarray(times_ns, dtype=np.int64) / 1e9, "norm": norms})
 
 
-# -- /cosim/estimates ---------------------------------------------------------------------------
-
-def estimates_schema(robot: bool) -> dict:
-    """The jsonschema of /cosim/estimates: the adaptive estimates beside the truth they estimate, at
-    display rate, for plotting; with `robot`, the compensator's estimates too."""
-    props = {"t": {"type": "number", "description": "simulation time, s"},
-             "theta_hat": {"type": "number", "description": "the visual controller's camera angle estimate, rad"},
-             "theta": {"type": "number", "description": "the camera's true angle theta, rad"},
-             "alpha_hat": {"type": "number", "description": "the visual controller's focal length estimate, px"},
-             "alpha": {"type": "number", "description": "the camera's true focal length alpha, px"}}
+def _estimates_template(robot: bool) -> pb.Template:
+    names = ["t", "theta_hat", "theta", "alpha_hat", "alpha"]
+    pieces = [p for number, name in enumerate(names, start=1) for p in pb.double(number, Hole(name, _F8))]
     if robot:
-        props["X_ratio"] = {"type": "array", "items": {"type": "number"}, "minItems": 6, "maxItems": 6,
-                            "description": "X_hat / X per robot parameter (d12, a2, a3, m3, a1, d3): 1 is the truth"}
-        props["q_dot_err"] = {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3,
-                              "description": "the compensator's velocity error q' - q'_d: rad/s, rad/s, m/s"}
-    return {"title": "scara_cosim.Estimates", "type": "object", "properties": props, "required": list(props),
-            "additionalProperties": False}
-
-
-def _estimates_template(robot: bool) -> Template:
-    def build(hole):
-        msg = {"t": hole("t"), "theta_hat": hole("theta_hat"), "theta": hole("theta"), "alpha_hat": hole("alpha_hat"),
-               "alpha": hole("alpha")}
-        if robot:
-            msg["X_ratio"] = [hole("X_ratio")]
-            msg["q_dot_err"] = [hole("q_dot_err")]
-        return msg
-    return Template(build)
+        pieces += pb.doubles(6, Hole("X_ratio", "(6,)<f8")) + pb.doubles(7, Hole("q_dot_err", "(3,)<f8"))
+    return pb.Template(pieces)
 
 
 _ESTIMATES = {False: _estimates_template(False), True: _estimates_template(True)}
@@ -344,15 +327,27 @@ _ESTIMATES = {False: _estimates_template(False), True: _estimates_template(True)
 
 def estimates(times_ns, vision: np.ndarray, truth: tuple[float, float], robot: np.ndarray | None = None,
               x_true: np.ndarray | None = None) -> list[bytes]:
-    """/cosim/estimates for each time (ns): `vision` n x 2 (theta_hat rad, alpha_hat px), `truth`
+    """``scara_cosim.Estimates`` for each time (ns): `vision` n x 2 (theta_hat rad, alpha_hat px), `truth`
     (theta rad, alpha px); `robot` n x 9 (X_hat[1..6], q_dot_err[1..3]) with `x_true` (6,), or None."""
     vision = np.asarray(vision, dtype=np.float64)
     n = len(vision)
-    columns = {"t": numbers(np.asarray(times_ns, dtype=np.int64) / 1e9), "theta_hat": numbers(vision[:, 0]),
-               "alpha_hat": numbers(vision[:, 1]), "theta": numbers(np.full(n, float(truth[0]))),
-               "alpha": numbers(np.full(n, float(truth[1])))}
+    columns = {"t": np.asarray(times_ns, dtype=np.int64) / 1e9, "theta_hat": vision[:, 0], "alpha_hat": vision[:, 1],
+               "theta": np.full(n, float(truth[0])), "alpha": np.full(n, float(truth[1]))}
     if robot is not None:
         robot = np.asarray(robot, dtype=np.float64)
-        columns["X_ratio"] = rows(robot[:, :6] / np.asarray(x_true, dtype=np.float64))
-        columns["q_dot_err"] = rows(robot[:, 6:9])
+        columns["X_ratio"] = robot[:, :6] / np.asarray(x_true, dtype=np.float64)
+        columns["q_dot_err"] = robot[:, 6:9]
     return _ESTIMATES[robot is not None].fill(n, columns)
+
+
+# -- /cosim/status as foxglove.Log -----------------------------------------------------------------
+
+LOG_LEVELS = {"info": 2, "warning": 3, "error": 4}      # foxglove.Log.Level: INFO, WARNING, ERROR
+
+
+def log_message(t_ns: int, level: str, text: str) -> bytes:
+    """A ``foxglove.Log`` message from the run (name ``scara-cosim``): `level` info, warning or error."""
+    if level not in LOG_LEVELS:
+        raise ValueError(f"a log level is one of {', '.join(LOG_LEVELS)}, not {level!r}")
+    return pb.joined(_stamp(1, pb.stamp(t_ns)) + pb.integer(2, LOG_LEVELS[level]) + pb.string(3, text)
+                     + pb.string(4, "scara-cosim"))

@@ -1,6 +1,7 @@
 // Decode the protobuf channels of an MCAP file with the official TypeScript reader (@mcap/core) and
 // protobufjs, from the schemas the file carries, and print, as JSON on stdout, every field of every
-// message of the topics asked for: {topic: {field: [value per message]}} (proto3 defaults included).
+// message of the topics asked for: {topic: {field: [value per message]}} (proto3 defaults included,
+// nested messages as objects, bytes as base64, enums as numbers).
 // Usage: node read_values.mjs FILE.mcap TOPIC...   (exit 2 on usage errors, 1 when a message cannot be read)
 import { openIndexed } from "./mcap_file.mjs";
 import protobuf from "protobufjs";
@@ -23,7 +24,7 @@ async function main(path, topics) {
     for await (const message of reader.readMessages({ topics, validateCrcs: true })) {
       const type = types.get(message.channelId);
       const fields = out[reader.channelsById.get(message.channelId).topic];
-      const decoded = type.toObject(type.decode(message.data), { defaults: true, longs: Number });
+      const decoded = type.toObject(type.decode(message.data), { defaults: true, longs: Number, bytes: String });
       for (const [name, value] of Object.entries(decoded)) (fields[name] ??= []).push(value);
     }
     process.stdout.write(JSON.stringify(out) + "\n");
