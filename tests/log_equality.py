@@ -5,13 +5,15 @@ instance message to the last bit, whatever the encoding (the JSON of version 0.1
 
 Instance channels are compared field by field as float64 bit patterns (so -0.0 differs from 0.0,
 and NaN equals only the same NaN), with the same log times; the other channels (Foxglove topics,
-the status channel) by their decoded messages when both logs encode them alike, else by their log
+the status channel) by their decoded messages, each log's in its own encoding (JSON and protobuf
+compared field by field: `_same`), when both logs have the same message type, else by their log
 times alone. A display topic written at another rate in one log (every step in 0.1, 50 Hz now) is
 compared at the times both logs have, which must be all of the sparser one's.
 """
 
 from __future__ import annotations
 
+import base64
 import sys
 
 import numpy as np
@@ -21,6 +23,29 @@ from cosim.record.reader import read_log
 
 def _bits(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float64).view(np.int64)
+
+
+def _same(x, y) -> bool:
+    """Whether two decoded messages (or parts) say the same, each JSON (version 0.1's Foxglove topics:
+    times as {sec, nsec}, bytes as base64 text) or protobuf (times as {seconds, nanos}, bytes as bytes,
+    every field present, defaults included)."""
+    if isinstance(x, dict) and isinstance(y, dict):
+        rename = {"sec": "seconds", "nsec": "nanos"}
+        x, y = ({rename.get(k, k): v for k, v in d.items()} for d in (x, y))
+        for k in set(x) ^ set(y):        # a field one side leaves out: the other holds its default there
+            if (x if k in x else y)[k] not in ([], 0, "", False, b""):
+                return False
+        return all(_same(x[k], y[k]) for k in set(x) & set(y))
+    if isinstance(x, list) and isinstance(y, list):
+        return len(x) == len(y) and all(map(_same, x, y))
+    if isinstance(x, bytes) != isinstance(y, bytes):
+        text, raw = (y, x) if isinstance(x, bytes) else (x, y)
+        return isinstance(text, str) and base64.b64decode(text) == raw
+    return x == y
+
+
+def _same_messages(xs: list, ys: list) -> bool:
+    return xs == ys or (len(xs) == len(ys) and all(map(_same, xs, ys)))
 
 
 def differences(old_path, new_path, added=frozenset(), redrawn=frozenset()) -> list[str]:
@@ -42,10 +67,10 @@ def differences(old_path, new_path, added=frozenset(), redrawn=frozenset()) -> l
             shared = np.intersect1d(a.times_ns, b.times_ns)
             if len(shared) != min(len(a), len(b)):
                 out.append(f"{topic}: the times of one log are not among the other's")
-            elif a.codec.encoding == b.codec.encoding and a.schema_name == b.schema_name and topic not in redrawn:
+            elif a.schema_name == b.schema_name and topic not in redrawn:
                 keep_a, keep_b = np.isin(a.times_ns, shared).tolist(), np.isin(b.times_ns, shared).tolist()
-                if [m for m, k in zip(a.iter_messages(), keep_a) if k] != \
-                        [m for m, k in zip(b.iter_messages(), keep_b) if k]:
+                if not _same_messages([m for m, k in zip(a.iter_messages(), keep_a) if k],
+                                      [m for m, k in zip(b.iter_messages(), keep_b) if k]):
                     out.append(f"{topic}: messages differ at the times both logs have")
             continue
         if topic in instances:
@@ -57,8 +82,8 @@ def differences(old_path, new_path, added=frozenset(), redrawn=frozenset()) -> l
                 x, y = a.array(name), b.array(name)
                 if x.shape != y.shape or not np.array_equal(_bits(x), _bits(y)):
                     out.append(f"{topic}.{name}: values differ")
-        elif a.codec.encoding == b.codec.encoding and a.schema_name == b.schema_name and topic not in redrawn:
-            if list(a.iter_messages()) != list(b.iter_messages()):
+        elif a.schema_name == b.schema_name and topic not in redrawn:
+            if not _same_messages(list(a.iter_messages()), list(b.iter_messages())):
                 out.append(f"{topic}: messages differ")
     return out
 

@@ -5,6 +5,7 @@ costs what its edit costs; only damage to the bytes themselves (the readable rul
 and `rewrite` writes one.
 """
 
+import base64
 import copy
 import json
 from pathlib import Path
@@ -47,6 +48,13 @@ def edited(log: Log, edit=None, metadata=None) -> Log:
     return Log(log.path, channels, records, {t: len(c) for t, c in channels.items()}, [])
 
 
+def _base64(value):
+    """Bytes (a decoded protobuf image's data) as JSON writes them: base64 text, as version 0.1 did."""
+    if isinstance(value, bytes):
+        return base64.b64encode(value).decode("ascii")
+    raise TypeError(f"{type(value).__name__} is not JSON serializable")
+
+
 def rewrite(log: Log, dst: Path, edit=None, metadata=None) -> Path:
     """Write `log` (as read by cosim.record.reader) to `dst` through `edit` (see `edited`)."""
     touched = edit.topics if edit is not None else set()
@@ -65,7 +73,7 @@ def rewrite(log: Log, dst: Path, edit=None, metadata=None) -> Path:
                     out = edit(topic, k, log_time, msg)
                 if out is None:
                     continue
-                w.add_message(cid, log_time=out[0], publish_time=out[0], data=dumps(out[1]),
+                w.add_message(cid, log_time=out[0], publish_time=out[0], data=dumps(out[1], default=_base64),
                               sequence=k)
         for name, rec in records.items():
             w.add_metadata(name, rec)

@@ -31,6 +31,7 @@ websockets = pytest.importorskip("websockets")
 from mcap.reader import make_reader  # noqa: E402
 
 from cosim.runtime.pacing import Pacer  # noqa: E402
+from logread import as_dict  # noqa: E402
 
 # a paced 2 s run served over WebSocket to a client: CI runs it (slow)
 pytestmark = pytest.mark.slow
@@ -112,11 +113,12 @@ def test_live_serves_what_the_log_holds(fmu_dir, tmp_path):
         logged = defaultdict(list)
         for _, channel, message in reader.iter_messages():
             logged[(channel.topic, message.log_time)].append(message.data)
+        run = next(dict(md.metadata) for md in reader.iter_metadata() if md.name == "run")
     log_channels = {c.topic: (summary.schemas[c.schema_id], c.message_encoding) for c in summary.channels.values()}
 
     # the display stream: the log's topics but the instance channels (every step, the file's only), with
     # the same schema names, schemas and encoding
-    instances = {c.topic for c in summary.channels.values() if c.message_encoding == "protobuf"}
+    instances = {f"/{i['name']}" for i in json.loads(run["instances"])}
     assert instances >= {"/plant", "/camera", "/visual_controller"}
     assert {c["topic"] for c in channels.values()} == set(log_channels) - instances
     for c in channels.values():
@@ -135,11 +137,11 @@ def test_live_serves_what_the_log_holds(fmu_dir, tmp_path):
     for cid, log_time, payload, running in received:
         topic = channels[cid]["topic"]
         if topic == "/scene":
-            scenes.append((log_time, json.loads(payload)["entities"], running))
+            scenes.append((log_time, _scene(payload), running))
         else:
             assert payload in logged[(topic, log_time)], (topic, log_time)
     scene_times = sorted(t for (topic, t) in logged if topic == "/scene")
-    final = {t: json.loads(logged[("/scene", t)][0])["entities"] for t in scene_times}
+    final = {t: _scene(logged[("/scene", t)][0]) for t in scene_times}
     times = [t for t, _, _ in scenes]
     assert times == sorted(set(times)), times            # never one older than the one before
     for log_time, scene, _ in scenes:
@@ -185,6 +187,12 @@ def test_live_serves_what_the_log_holds(fmu_dir, tmp_path):
                 due = t + 200_000_000
         live = [log_time for cid, log_time, _, _ in received if channels[cid]["topic"] == topic]
         assert live and live == served[served.index(live[0]):], (topic, live, served)
+
+
+def _scene(payload: bytes) -> list[dict]:
+    """The entities of a /scene message (a foxglove.SceneUpdate, decoded by Foxglove's compiled type)."""
+    from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+    return as_dict(SceneUpdate.FromString(payload))["entities"]
 
 
 def _untimed(entity: dict) -> dict:

@@ -92,7 +92,9 @@ def test_columns_are_what_json_gives_message_by_message(small_log):
     for topic, messages in ref["messages"].items():
         ch = log.channels[topic]
         assert ch.log_times == [t for t, _ in messages] and len(ch) == len(messages)
-        if "fields" in ref["schemas"][topic]:      # protobuf: the fields as the descriptor has them
+        if "fields" in ref["schemas"][topic] and ch.schema is None:    # protobuf, decoded message by message
+            assert ch.fields == tuple(ref["schemas"][topic]["fields"]), topic
+        elif "fields" in ref["schemas"][topic]:      # protobuf columns: the fields as the descriptor has them
             fields = ref["schemas"][topic]["fields"]
             assert list(ch.schema["properties"]) == list(fields)
             assert [p["type"] == "array" for p in ch.schema["properties"].values()] == [r for _, _, r in fields.values()]
