@@ -13,6 +13,7 @@ Lengths in m, image coordinates in px, times in integer ns of simulation time (>
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Sequence
@@ -38,10 +39,17 @@ _MARK_DIAMETER_M = 0.03
 _F8 = "<f8"
 
 
+_DOUBLE_KEYS = (b"\x09", b"\x11", b"\x19", b"\x21")     # fields 1-4, 64-bit
+
+
 def _doubles(values) -> list[Piece]:
     """A message of doubles numbered 1, 2, ...: Vector3 / Point3 (x, y, z), Quaternion (x, y, z, w),
     Color (r, g, b, a), Point2 (x, y); each value a float or a `Hole`."""
-    return [p for number, v in enumerate(values, start=1) for p in pb.double(number, v)]
+    if any(isinstance(v, Hole) for v in values):
+        return [p for number, v in enumerate(values, start=1) for p in pb.double(number, v)]
+    raw = struct.pack(f"<{len(values)}d", *values)      # constants (the desired path's 2000 points): at once
+    return [b"".join(key + raw[8 * k:8 * k + 8] for k, key in enumerate(_DOUBLE_KEYS[:len(values)])
+                     if raw[8 * k:8 * k + 8] != bytes(8))]
 
 
 def _vec(number: int, v) -> list[Piece]:
@@ -121,15 +129,15 @@ class FrameTransformsBatch:
     def __call__(self, times_ns, q: np.ndarray, target: np.ndarray | None = None) -> list[bytes]:
         """`q`: n x 3 joint positions (rad, rad, m); `target`: n x 3 target positions (m) or None."""
         q = np.asarray(q, dtype=np.float64)
-        columns = {"q3": q[:, 2]}
-        for k, angle in enumerate((q[:, 0], q[:, 1], -(q[:, 0] + q[:, 1]))):
-            half = (angle / 2).tolist()      # math's sin and cos: what `geometry.quat_z` gives, bit for bit
-            columns[f"z{k}"] = np.array(list(map(math.sin, half)))
-            columns[f"w{k}"] = np.array(list(map(math.cos, half)))
+        half = (np.column_stack((q[:, 0], q[:, 1], -(q[:, 0] + q[:, 1]))) / 2).ravel().tolist()
+        sin, cos = list(map(math.sin, half)), list(map(math.cos, half))   # what `geometry.quat_z` gives, bit for bit
+        columns = {"q3": q[:, 2].tolist()}
+        for k in range(3):
+            columns[f"z{k}"], columns[f"w{k}"] = sin[k::3], cos[k::3]
         if target is not None:
             target = np.asarray(target, dtype=np.float64)
             for k, axis in enumerate("xyz"):
-                columns[axis] = target[:, k]
+                columns[axis] = target[:, k].tolist()
         return self._templates[target is not None].fill(times_ns, columns)
 
 
@@ -156,8 +164,10 @@ def _cylinder(position, diameter, length, color) -> list[Piece]:
 
 def _line(kind: int, points, color, thickness=0.005) -> list[Piece]:
     """kind: 0 LINE_STRIP, 1 LINE_LOOP, 2 LINE_LIST; thickness in m."""
+    # the points: constant Point3s, each (at most 27 bytes) behind its key and one-byte length
+    packed = [_doubles([float(v) for v in point]) for point in points]
     return (pb.integer(1, kind) + _pose(2) + pb.double(3, thickness)
-            + [p for point in points for p in _vec(5, [float(v) for v in point])] + _vec(6, color))
+            + [b"".join(b"\x2a" + bytes((len(body),)) + body for body, in packed)] + _vec(6, color))
 
 
 def _marks(d_x: float, color) -> list[list[Piece]]:
@@ -206,14 +216,20 @@ def scene_update(entities: Sequence[list[Piece]]) -> list[Piece]:
 
 def scene_updates(times_ns, plant: PlantGeometry, camera: CameraModel | None,
                   desired_path: Sequence[Sequence[float]] = (), with_target: bool = False) -> list[bytes]:
-    """``scene_update(scene_entities(stamp(t), ...))`` for each of `times_ns`: the scene is laid out
-    once, only its timestamps differ (each carries the whole desired path)."""
+    """``scene_update(scene_entities(stamp(t), ...))`` for each of `times_ns`: each entity is laid out
+    once, after its timestamp field, and only the timestamps differ (each message carries the whole
+    desired path)."""
     times = list(times_ns)
     if not times:
         return []
-    template = pb.StampedTemplate(lambda stamp: scene_update(
-        scene_entities(stamp, plant, camera, desired_path, with_target)))
-    return template.fill(times, {})
+    empty = Hole("stamp", "V0")         # a stamp of no bytes: the entity's constant part comes after it
+    rests = [pb.joined(entity[len(_stamp(1, empty)):])
+             for entity in scene_entities(empty, plant, camera, desired_path, with_target)]
+    out = []
+    for t in times:
+        stamp = pb.joined(_stamp(1, pb.stamp(t)))
+        out.append(b"".join(b"\x12" + pb.varint(len(stamp) + len(rest)) + stamp + rest for rest in rests))
+    return out
 
 
 # -- /camera/image, /camera/annotations, /camera/calibration -------------------------------------
@@ -310,8 +326,8 @@ def image_error(t_ns: int, e) -> bytes:
 
 def image_errors(times_ns, e: np.ndarray) -> list[bytes]:
     """`image_error` for each time (ns) and row of `e` (n x 3, px)."""
-    norms = np.array(list(map(math.hypot, *np.asarray(e, dtype=np.float64).T.tolist())))
-    return _IMAGE_ERROR.fill(len(norms), {"t": np.asarray(times_ns, dtype=np.int64) / 1e9, "norm": norms})
+    norms = list(map(math.hypot, *np.asarray(e, dtype=np.float64).T.tolist()))
+    return _IMAGE_ERROR.fill(len(norms), {"t": [int(t) / 1e9 for t in times_ns], "norm": norms})
 
 
 def _estimates_template(robot: bool) -> pb.Template:

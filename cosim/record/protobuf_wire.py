@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import struct
 from functools import lru_cache
+from operator import itemgetter
 from typing import Callable, Iterable, NamedTuple, Sequence, Union
 
 import numpy as np
@@ -135,7 +136,9 @@ class Template:
 
     def __init__(self, pieces: Sequence[Piece]):
         proto, places = bytearray(), {}
-        fmt, self._base, slots = ["<"], [], []    # the struct form: its format, constant arguments, holes
+        # the struct form: its format, and per argument either a constant's index in `_constants` or a
+        # slot's (a hole, or one double of a packed hole) after them
+        fmt, constants, args, slots = ["<"], [], [], []
         for p in pieces:
             if isinstance(p, Hole):
                 if p.width:
@@ -147,15 +150,19 @@ class Template:
                     fmt.append(f"{count}d" if count else f"{dtype.itemsize}s")
                     index = list(places).index(p.name)
                     for j in range(max(count, 1)):
-                        slots.append((len(self._base), index, j if dtype.shape else -1))
-                        self._base.append(None)
+                        args.append(("slot", len(slots)))
+                        slots.append((index, j if dtype.shape else -1))
             elif p:
                 proto += p
                 fmt.append(f"{len(p)}s")
-                self._base.append(bytes(p))
+                args.append(("constant", len(constants)))
+                constants.append(bytes(p))
         self._struct = struct.Struct("".join(fmt))
-        self._slots = slots
         assert self._struct.size == len(proto)
+        self._constants, self._slots = tuple(constants), slots
+        order = [k if kind == "constant" else len(constants) + k for kind, k in args]
+        getter = itemgetter(*order) if order else (lambda _: ())
+        self._arguments = getter if len(order) != 1 else (lambda row: (getter(row),))
         self.size = len(proto)
         self.names = tuple(places)
         self._places = list(places.values())
@@ -170,8 +177,8 @@ class Template:
                        for name, (dtype, starts) in places.items() if name not in single]
 
     def fill(self, n: int, columns) -> list[bytes]:
-        """`n` messages; ``columns[name]`` holds the values of hole `name` (n of them, of its dtype; raw
-        bytes holes also as a list of bytes)."""
+        """`n` messages; ``columns[name]`` holds the values of hole `name` (n of them, of its dtype; also
+        as a list: of floats, of lists of floats for a packed hole, of bytes for a raw one)."""
         if n < self.NUMPY_FROM:
             return self._packed(n, columns)
         out = np.broadcast_to(self._prototype, (n, self.size)).copy()
@@ -197,16 +204,13 @@ class Template:
             if dtype[0] == "V":
                 column = column if isinstance(column, list) else \
                     [raw.tobytes() for raw in np.asarray(column).reshape(-1)]
-            else:
+            elif not isinstance(column, list):
                 column = np.asarray(column, dtype=np.float64).tolist()
             values.append(column)
-        out, pack, base, slots = [], self._struct.pack, self._base, self._slots
-        for k in range(n):
-            args = base.copy()
-            for at, index, j in slots:
-                args[at] = values[index][k] if j < 0 else values[index][k][j]
-            out.append(pack(*args))
-        return out
+        per_slot = [values[index] if j < 0 else [v[j] for v in values[index]] for index, j in self._slots]
+        pack, arguments, constants = self._struct.pack, self._arguments, self._constants
+        return [pack(*arguments(constants + row)) for row in zip(*per_slot)] if per_slot else \
+            [pack(*arguments(constants))] * n
 
 
 @lru_cache(maxsize=1 << 16)
@@ -246,7 +250,8 @@ class StampedTemplate:
         for w in sorted(widths):
             where = [k for k, s in enumerate(raw) if len(s) == w]
             template = self.template(w)
-            part = {name: np.asarray(columns[name])[where] for name in template.names if name != "stamp"}
+            part = {name: [columns[name][k] for k in where] if isinstance(columns[name], list)
+                    else np.asarray(columns[name])[where] for name in template.names if name != "stamp"}
             part["stamp"] = [raw[k] for k in where]
             for k, payload in zip(where, template.fill(len(where), part)):
                 out[k] = payload
