@@ -247,12 +247,15 @@ class StampedTemplate:
         if len(widths) == 1:
             return self.template(widths.pop()).fill(len(raw), {**columns, "stamp": raw})
         out: list = [None] * len(raw)
+        lengths = np.fromiter(map(len, raw), dtype=np.int64, count=len(raw))
+        numeric = {name: np.asarray(column) for name, column in columns.items()
+                   if not (isinstance(column, list) and column and isinstance(column[0], bytes))}
         for w in sorted(widths):
-            where = [k for k, s in enumerate(raw) if len(s) == w]
+            where = np.flatnonzero(lengths == w)
             template = self.template(w)
-            part = {name: [columns[name][k] for k in where] if isinstance(columns[name], list)
-                    else np.asarray(columns[name])[where] for name in template.names if name != "stamp"}
-            part["stamp"] = [raw[k] for k in where]
-            for k, payload in zip(where, template.fill(len(where), part)):
+            part = {name: numeric[name][where] if name in numeric else [columns[name][k] for k in where.tolist()]
+                    for name in template.names if name != "stamp"}
+            part["stamp"] = [raw[k] for k in where.tolist()]
+            for k, payload in zip(where.tolist(), template.fill(len(where), part)):
                 out[k] = payload
         return out
