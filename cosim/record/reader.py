@@ -8,9 +8,9 @@ needed. A damaged file is read as far as it goes and the damage is recorded in
 `read_log` reads the summary and the metadata only. The messages are read when
 first asked for, chunk by chunk (`cosim.record.mcap_scan`: every declared length
 checked, chunks above `MAX_CHUNK_BYTES` refused), in one pass that takes every
-channel's log times and decodes only the channels asked for (JSON or protobuf:
-`message_codec`), into one column per field (`cosim.record.columns`): a channel
-nobody asks for (the camera image, /tf, /scene) is never decoded, and memory grows with the channels decoded,
+channel's log times and decodes the JSON of only the channels asked for, into one
+column per field (`cosim.record.columns`): a channel nobody asks for (the camera
+image, /tf, /scene) is never decoded, and memory grows with the channels decoded,
 not with the messages read. `Log.load` names the channels to decode in the first
 pass; a channel asked for later costs a pass over the chunks that hold it.
 
