@@ -74,8 +74,9 @@ def test_templates_fill_small_and_large_batches_alike():
     whole = template.fill(times, columns)
     singles = [template.fill([t], {k: v[i:i + 1] for k, v in columns.items()})[0] for i, t in enumerate(times)]
     assert whole == singles
-    small = template.fill(times[:5], {k: v[:5] for k, v in columns.items()})
-    assert small == whole[:5]
+    for part in (slice(0, 5), slice(1, 6)):     # with t = 0 (a stamp of no bytes), and widths 1 to 7 without
+        assert template.fill(times[part], {k: v[part] for k, v in columns.items()}) == whole[part]
+    assert len({len(pb.stamp(t)) for t in times[1:6]}) >= 3
     # the form: what the pieces say, each field in place (checked against a parse by hand of field 6, 8)
     for i, raw in enumerate(whole[:8]):
         s = pb.stamp(times[i])

@@ -198,6 +198,10 @@ class Template:
         return [raw[k:k + size] for k in range(0, n * size, size)]
 
     def _packed(self, n: int, columns) -> list[bytes]:
+        return list(map(self._pack, self._rows(n, columns)))
+
+    def _rows(self, n: int, columns) -> list[tuple]:
+        """Each message's hole values in the order of the struct's slots."""
         values = []
         for name, (dtype, _) in zip(self.names, self._places):
             column = columns[name]
@@ -208,9 +212,10 @@ class Template:
                 column = np.asarray(column, dtype=np.float64).tolist()
             values.append(column)
         per_slot = [values[index] if j < 0 else [v[j] for v in values[index]] for index, j in self._slots]
-        pack, arguments, constants = self._struct.pack, self._arguments, self._constants
-        return [pack(*arguments(constants + row)) for row in zip(*per_slot)] if per_slot else \
-            [pack(*arguments(constants))] * n
+        return list(zip(*per_slot)) if per_slot else [()] * n
+
+    def _pack(self, row: tuple) -> bytes:
+        return self._struct.pack(*self._arguments(self._constants + row))
 
 
 @lru_cache(maxsize=1 << 16)
@@ -246,16 +251,29 @@ class StampedTemplate:
         widths = set(map(len, raw))
         if len(widths) == 1:
             return self.template(widths.pop()).fill(len(raw), {**columns, "stamp": raw})
+        if len(raw) < Template.NUMPY_FROM and 0 not in widths:
+            # a small batch: the holes come in the same order whatever the timestamp's width, so each
+            # message is packed by its width's struct from one set of rows
+            rows = self.template(len(raw[0]))._rows(len(raw), {**columns, "stamp": raw})
+            return [self.template(len(s))._pack(row) for s, row in zip(raw, rows)]
         out: list = [None] * len(raw)
-        lengths = np.fromiter(map(len, raw), dtype=np.int64, count=len(raw))
-        numeric = {name: np.asarray(column) for name, column in columns.items()
-                   if not (isinstance(column, list) and column and isinstance(column[0], bytes))}
+        small = len(raw) < Template.NUMPY_FROM      # then the columns are taken apart in Python, else with NumPy
+        lengths = list(map(len, raw)) if small else np.fromiter(map(len, raw), dtype=np.int64, count=len(raw))
+        numeric = {} if small else {name: np.asarray(column) for name, column in columns.items()
+                                    if not (isinstance(column, list) and column and isinstance(column[0], bytes))}
         for w in sorted(widths):
-            where = np.flatnonzero(lengths == w)
+            where = [k for k, n in enumerate(lengths) if n == w] if small else np.flatnonzero(lengths == w)
             template = self.template(w)
-            part = {name: numeric[name][where] if name in numeric else [columns[name][k] for k in where.tolist()]
-                    for name in template.names if name != "stamp"}
-            part["stamp"] = [raw[k] for k in where.tolist()]
-            for k, payload in zip(where.tolist(), template.fill(len(where), part)):
+            part = {}
+            for name in template.names:
+                if name in numeric:
+                    part[name] = numeric[name][where]
+                elif name != "stamp":
+                    column = columns[name]
+                    part[name] = [column[k] for k in where] if isinstance(column, list) else \
+                        np.asarray(column)[where]
+            where = list(where) if small else where.tolist()
+            part["stamp"] = [raw[k] for k in where]
+            for k, payload in zip(where, template.fill(len(where), part)):
                 out[k] = payload
         return out
