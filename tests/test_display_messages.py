@@ -23,7 +23,6 @@ from cosim.geometry import CameraModel
 from cosim.record import display_schema as ds
 from cosim.record import messages as fx
 from cosim.record import protobuf_wire as pb
-from cosim.record.instance_schema import InstanceSchema
 from cosim.record.protobuf_wire import Hole
 
 RNG = np.random.default_rng(5)
@@ -186,32 +185,35 @@ def test_a_foreign_type_name_is_refused():
             ds.foxglove_descriptor_set(bad)
 
 
-def test_plot_types_read_back_as_fixed_width_columns_with_their_units():
-    """The plot messages are of the instance channels' fixed-width form, their units in the channel's
-    metadata: the reader's columns path takes them (`InstanceSchema.from_channel`)."""
+def test_plot_types_carry_their_fields_units_and_values():
+    """The plot messages: ``t`` then one double or packed vector per field, every message of one
+    width, each field's units and description in the channel's metadata (the instance channels' key)."""
+    import json
+    from cosim.record.instance_schema import METADATA_KEY
     est = ds.estimates_type(True)
-    schema = InstanceSchema.from_channel(est.message_name, est.descriptor_set(), est.channel_metadata())
-    assert [(f.name, f.length) for f in schema.fields] == [("theta_hat", None), ("theta", None), ("alpha_hat", None),
-                                                            ("alpha", None), ("X_ratio", 6), ("q_dot_err", 3)]
-    assert schema.fields[5].units == ("rad/s", "rad/s", "m/s") and schema.fields[1].units == ("rad",)
+    cls = _class(est.descriptor_set(), est.message_name)
+    repeated = (lambda f: f.is_repeated) if hasattr(cls.DESCRIPTOR.fields[0], "is_repeated") else \
+        (lambda f: f.label == f.LABEL_REPEATED)        # protobuf 7 has no label
+    assert [(f.name, f.number, f.type, repeated(f)) for f in cls.DESCRIPTOR.fields] == \
+        [(name, k, 1, name in ("X_ratio", "q_dot_err")) for k, name in
+         enumerate(["t", "theta_hat", "theta", "alpha_hat", "alpha", "X_ratio", "q_dot_err"], start=1)]
+    meta = {row["name"]: row for row in json.loads(est.channel_metadata()[METADATA_KEY])}
+    assert meta["q_dot_err"]["units"] == ["rad/s", "rad/s", "m/s"] and meta["q_dot_err"]["length"] == 3
+    assert meta["theta"]["units"] == ["rad"] and "length" not in meta["theta"]
     n = 30
     times = (np.arange(n) * 20_000_000).tolist()
     vision, robot, x_true = RNG.uniform(0.1, 2, (n, 2)), RNG.uniform(-1, 1, (n, 9)), RNG.uniform(0.5, 2, 6)
     for k in (2, n):
         payloads = fx.estimates(times[:k], vision[:k], (0.3, 820.0), robot[:k], x_true)
-        assert {len(p) for p in payloads} == {schema.size}
-        cls = _class(est.descriptor_set(), est.message_name)
+        assert {len(p) for p in payloads} == {5 * 9 + 2 * 2 + 9 * 8}
         for p, t, v, r in zip(payloads, times, vision, robot):
             m = cls.FromString(p)
             assert (m.t, m.theta_hat, m.alpha_hat, m.theta, m.alpha) == (t / 1e9, v[0], v[1], 0.3, 820.0)
             assert list(m.X_ratio) == (r[:6] / x_true).tolist() and list(m.q_dot_err) == r[6:].tolist()
-        columns = schema.decode(np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(k, -1))
-        np.testing.assert_array_equal(columns["X_ratio"], robot[:k, :6] / x_true)
     plain = ds.estimates_type(False)
-    assert [f.name for f in InstanceSchema.from_channel(plain.message_name, plain.descriptor_set(),
-                                                        plain.channel_metadata()).fields] == \
-        ["theta_hat", "theta", "alpha_hat", "alpha"]
+    assert [f.name for f in _class(plain.descriptor_set(), plain.message_name).DESCRIPTOR.fields] == \
+        ["t", "theta_hat", "theta", "alpha_hat", "alpha"]
     assert len(fx.estimates([0], vision[:1], (0.3, 820.0))[0]) == 5 * 9
     err = ds.IMAGE_ERROR
-    assert InstanceSchema.from_channel(err.message_name, err.descriptor_set(), err.channel_metadata()).fields[0].units \
-        == ("px",)
+    assert json.loads(err.channel_metadata()[METADATA_KEY]) == [
+        {"name": "norm", "units": ["px"], "descriptions": ["|e| of the visual controller"]}]

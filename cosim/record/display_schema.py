@@ -7,10 +7,10 @@ foxglove-sdk's ``get_schema()``); `foxglove_descriptor_set` writes one with ever
 asks.
 
 The project's own plot messages, ``scara_cosim.ImageError`` and ``scara_cosim.Estimates``, are built
-here like the instance channels' (`instance_schema`): ``t`` (simulation time, s) first, then one
-``double`` per value or a packed ``repeated double`` per vector, each field's unit and description in
-the channel's metadata (``scara_cosim.fields``, the instance channels' key and form), so their
-messages have a fixed width and read back as columns.
+here in code, as the instance channels' are (`instance_schema`): ``t`` (simulation time, s) first,
+then one ``double`` per value or a packed ``repeated double`` per vector (so every message of a
+channel has one width), each field's unit and description in the channel's metadata
+(``scara_cosim.fields``, the instance channels' key and form).
 """
 
 from __future__ import annotations

@@ -8,11 +8,16 @@ needed. A damaged file is read as far as it goes and the damage is recorded in
 `read_log` reads the summary and the metadata only. The messages are read when
 first asked for, chunk by chunk (`cosim.record.mcap_scan`: every declared length
 checked, chunks above `MAX_CHUNK_BYTES` refused), in one pass that takes every
-channel's log times and decodes the JSON of only the channels asked for, into one
-column per field (`cosim.record.columns`): a channel nobody asks for (the camera
-image, /tf, /scene) is never decoded, and memory grows with the channels decoded,
-not with the messages read. `Log.load` names the channels to decode in the first
+channel's log times and decodes only the channels asked for, into one column per
+field (`cosim.record.columns`): a channel nobody asks for (the camera image, /tf,
+/scene) is never decoded. `Log.load` names the channels to decode in the first
 pass; a channel asked for later costs a pass over the chunks that hold it.
+
+The decoded columns wait in a temporary file (`columns.Spill`, in TMPDIR: as many
+bytes as the decoded numbers, 8 a value) and are read back one field at a time when
+asked for; the last ones read stay in memory up to `RECENT_BYTES`. Memory then grows
+with the fields a caller holds at once and with the channels' log times (8 bytes a
+message), not with the log's length times its width.
 
 The channels of a file are read up to its first damaged chunk (a record that is not
 what it claims, data that cannot be decompressed to its declared size, a CRC
@@ -27,7 +32,7 @@ import gc
 import json
 import os
 import struct
-from collections import deque
+from collections import OrderedDict, deque
 from concurrent.futures import ThreadPoolExecutor
 from functools import cached_property
 from itertools import islice
@@ -40,15 +45,49 @@ from ..errors import LogError
 from ..roles import Roles, find_roles
 from ..system.system import NS_PER_S
 from . import mcap_scan as scan
-from .columns import Columns, Growing
+from .columns import Columns, Growing, Spill
 from .mcap_scan import MAX_CHUNK_BYTES, ChunkTooLarge
 from .message_codec import ChannelCodec
 
-__all__ = ["Channel", "StoredChannel", "Log", "LogError", "ChunkTooLarge", "MAX_CHUNK_BYTES", "read_log",
-           "read_run_log", "iter_chunk_messages"]
+__all__ = ["Channel", "StoredChannel", "Log", "LogError", "ChunkTooLarge", "MAX_CHUNK_BYTES", "RECENT_BYTES",
+           "read_log", "read_run_log", "iter_chunk_messages"]
 
 _WORKERS = max(1, min(4, os.cpu_count() or 1))   # threads reading, decompressing and checking chunks
 _AHEAD = 2 * _WORKERS                            # chunks in flight: bounds the memory of a pass
+RECENT_BYTES = 32 << 20
+"""Bytes of columns kept in memory after they were read back: the checks ask for the same fields several
+times in a row. Reading one back again costs little (a 600 s log's 3-vector field, 14 MB, comes from the
+page cache in milliseconds), so this is kept small: memory is for what the caller computes."""
+
+
+class _Recent:
+    """The columns read back lately, the oldest dropped past `budget` bytes (an array a caller still
+    holds stays alive with it, of course)."""
+
+    def __init__(self, budget: int):
+        self.budget = budget
+        self._arrays: OrderedDict[tuple[str, str], np.ndarray] = OrderedDict()
+        self._bytes = 0
+
+    def get(self, topic: str, name: str, load) -> np.ndarray:
+        key = (topic, name)
+        found = self._arrays.get(key)
+        if found is not None:
+            self._arrays.move_to_end(key)
+            return found
+        found = load()
+        if found.nbytes <= self.budget:
+            self._arrays[key] = found
+            self._bytes += found.nbytes
+            while self._bytes > self.budget:
+                _, old = self._arrays.popitem(last=False)
+                self._bytes -= old.nbytes
+        return found
+
+    def forget(self, topic: str) -> None:
+        """Drop what is kept of `topic` (its columns were decoded again, or cut short)."""
+        for key in [k for k in self._arrays if k[0] == topic]:
+            self._bytes -= self._arrays.pop(key).nbytes
 
 
 class Channel:
@@ -113,14 +152,36 @@ class StoredChannel:
         self.codec = codec
         self._raw_times: Growing | None = None     # every message record's log time, in the order read
         self._unit_counts: dict[int, int] = {}     # unit number -> message records in it
+        self._unit_rows: dict[int, int] = {}       # unit number -> decoded rows (points) of a block channel
         self._dropped: list[int] = []              # record positions whose data is not a JSON object
         self._times: np.ndarray | None = None
         self._columns: Columns | None = None
         self._messages: list[dict] | None = None
 
     @property
+    def blocks(self) -> bool:
+        """Whether its messages hold several points each (an instance channel): then its rows, times and
+        length are its points', decoded from the messages."""
+        return self.codec is not None and self.codec.blocks
+
+    @property
+    def message_count(self) -> int:
+        """Message records read (less those that could not be decoded)."""
+        raw = self._raw_times.n if self._raw_times is not None else 0
+        return raw - len(self._dropped)
+
+    @property
     def times_ns(self) -> np.ndarray:
-        """Log times (int64 ns) of the messages (once decoded: of those that are JSON objects)."""
+        """Log times (int64 ns) of the rows: of the messages (once decoded: of those that decode), or
+        of a block channel's points."""
+        if self.blocks:
+            times = self._decoded().row_times
+            return times if times is not None else np.empty(0, np.int64)
+        return self.message_times
+
+    @property
+    def message_times(self) -> np.ndarray:
+        """Log times (int64 ns) of the message records (once decoded: of those that decode)."""
         if self._times is None:
             raw = self._raw_times.result() if self._raw_times is not None else np.empty(0, np.int64)
             self._times = np.delete(raw, self._dropped) if self._dropped else raw
@@ -143,12 +204,13 @@ class StoredChannel:
     def array(self, name: str) -> np.ndarray:
         """Field `name` of every message as an array (n,) or (n, k); KeyError if a message lacks it.
 
-        Decoded once per channel (every field at once); do not modify it."""
+        Decoded once per channel (every field at once), read back from the spill when asked for and
+        kept a while (`RECENT_BYTES`): the same array to the next caller, so do not modify it."""
         columns = self._decoded()
         if columns.keep is not None and name not in columns.keep:
             self._columns = None            # decoded for some fields only (Log.load): now all of them
             columns = self._decoded()
-        return columns.column(name)
+        return self._store.recent.get(self.topic, name, lambda: columns.column(name))
 
     @property
     def fields(self) -> tuple[str, ...]:
@@ -193,7 +255,11 @@ class StoredChannel:
         self._messages = None
         if self._columns is not None:
             rows = kept - len(self._dropped)
-            self._columns.arrays = {k: v[:rows] for k, v in self._columns.arrays.items()}
+            if self.blocks:
+                rows = sum(n for i, n in self._unit_rows.items() if i < units)
+            self._columns.truncate(rows)
+            self._store.recent.forget(self.topic)
+        self._unit_rows = {i: n for i, n in self._unit_rows.items() if i < units}
 
 
 class _Store:
@@ -217,11 +283,13 @@ class _Store:
         self.keep: frozenset | None = None   # the fields Log.load asked for (None: all)
         self.expected: dict[str, int] = {}    # messages per topic the summary counts: capacities, not limits
         self.progress = None                  # Log.load's progress(done, total), for the pass it starts
+        self.spill = Spill()                  # where the decoded columns wait (columns.Spill)
+        self.recent = _Recent(RECENT_BYTES)   # the columns read back lately
 
     # ------------------------------------------------------------------ what the passes give
     def channels(self) -> dict[str, StoredChannel]:
         self.scan()
-        return {t: c for t, c in self.all.items() if len(c)}
+        return {t: c for t, c in self.all.items() if c.message_count}
 
     def scan(self) -> None:
         if not self.scanned:
@@ -273,8 +341,11 @@ class _Store:
         todo = [(i, u) for i, u in enumerate(self.units[:self.extent])
                 if first or check_crc or u.channels is None or u.channels & ids]
         keep = self.keep if first else None
-        columns = {t: Columns(self.expected.get(t, 0), keep) for t in decode}
+        columns = {t: Columns(self.expected.get(t, 0), keep, self.spill) for t in decode}
         seen: dict[str, int] = {}          # message records of a decoded topic met so far this pass
+        for topic in decode:
+            if topic in self.all:
+                self.all[topic]._unit_rows = {}
         dropped: dict[str, list[int]] = {t: [] for t in decode}
         unknown: set[int] = set()
         gc_was = gc.isenabled()
@@ -282,19 +353,20 @@ class _Store:
         fd = os.open(self.path, os.O_RDONLY)
         try:
             with ThreadPoolExecutor(_WORKERS) as pool:
-                for done, ((i, unit), result) in enumerate(_in_order(pool, fd, todo, check_crc), start=1):
+                for done, ((i, unit), result) in enumerate(_in_order(pool, fd, todo, check_crc, self.indexed),
+                                                           start=1):
                     if self.progress is not None:
                         self.progress(done, len(todo))
                     if isinstance(result, scan.Damage):
                         self._damaged(i, unit, result)
                         break
-                    records, index = result
-                    definitions = None if self.indexed else self._define
-                    try:
-                        found = scan.locate_messages(records, index, definitions)
-                    except (scan.Damage, struct.error, UnicodeDecodeError) as exc:
-                        self._damaged(i, unit, exc)
-                        break
+                    records, index, found = result
+                    if found is None:      # channels defined inside the chunks: located here, in order
+                        try:
+                            found = scan.locate_messages(records, index, self._define)
+                        except (scan.Damage, struct.error, UnicodeDecodeError) as exc:
+                            self._damaged(i, unit, exc)
+                            break
                     for cid, where in found.items():
                         ch = self._channel(cid) if first else self.all.get(self.topics.get(cid, ("",))[0])
                         if ch is None:
@@ -309,7 +381,9 @@ class _Store:
                         if ch.topic in columns:
                             base = seen.get(ch.topic, 0)
                             seen[ch.topic] = base + len(where.times)
+                            before = len(columns[ch.topic])
                             bad = ch.codec.decode_into(columns[ch.topic], records, where)
+                            ch._unit_rows[i] = ch._unit_rows.get(i, 0) + len(columns[ch.topic]) - before
                             for k, why in bad:
                                 dropped[ch.topic].append(base + k)
                                 self.problems.append(f"{ch.topic}: message at {int(where.times[k])} ns is {why}")
@@ -330,6 +404,7 @@ class _Store:
                 continue
             cols.finish()
             ch._columns = cols
+            self.recent.forget(topic)
             if dropped[topic]:
                 ch._dropped = dropped[topic]
                 ch._times = None
@@ -362,16 +437,31 @@ class _Store:
             os.close(fd)
 
 
-def _in_order(pool, fd: int, todo, check_crc: bool):
-    """(item, (records, index) or Damage) for each (number, unit) of `todo`, in order, loaded by the
-    pool's threads a few units ahead (zstd, zlib and pread let go of the GIL while they work)."""
+def _load_located(fd: int, unit: scan.Unit, check_crc: bool, locate: bool):
+    """(records, message index, messages per channel or None) of `unit`: `locate` finds its messages
+    too (not for a file whose channels are defined inside its chunks: those definitions are read in
+    order). Damage for a unit that does not load, or whose records cannot be walked."""
+    records, index = scan.load_unit(fd, unit, check_crc)
+    if not locate:
+        return records, index, None
+    try:
+        return records, index, scan.locate_messages(records, index)
+    except (struct.error, UnicodeDecodeError) as exc:
+        raise scan.Damage(str(exc)) from None
+
+
+def _in_order(pool, fd: int, todo, check_crc: bool, locate: bool):
+    """(item, (records, index, found) or Damage) for each (number, unit) of `todo`, in order, loaded (and
+    located, see `_load_located`) by the pool's threads a few units ahead (zstd, zlib, pread and much
+    of NumPy let go of the GIL while they work)."""
     it = iter(todo)
-    pending = deque((item, pool.submit(scan.load_unit, fd, item[1], check_crc)) for item in islice(it, _AHEAD))
+    pending = deque((item, pool.submit(_load_located, fd, item[1], check_crc, locate))
+                    for item in islice(it, _AHEAD))
     while pending:
         item, future = pending.popleft()
         nxt = next(it, None)
         if nxt is not None:
-            pending.append((nxt, pool.submit(scan.load_unit, fd, nxt[1], check_crc)))
+            pending.append((nxt, pool.submit(_load_located, fd, nxt[1], check_crc, locate)))
         try:
             yield item, future.result()
         except scan.Damage as exc:
