@@ -1,6 +1,7 @@
 """The Foxglove view: an observer adding 3-D, camera-image and plot topics to the MCAP log.
 
-Topics (JSON, official Foxglove schemas; `cosim.record.messages` builds the messages):
+Topics (protobuf: Foxglove's own schemas and the project's plot types, `display_schema`;
+`cosim.record.messages` builds the messages):
 
     /tf                   foxglove.FrameTransforms  world, base, link1, link2, tool, camera, target;
                                                     every `display_step` (default 20 ms, whole plant steps)
@@ -40,9 +41,10 @@ from ..geometry import CameraModel
 from ..roles import ROBOT_PARAMETERS, Roles
 from ..system.scenario import DEFAULT_DISPLAY_STEP_NS, DEFAULT_IMAGE_STEP_NS, LogSettings
 from ..system.system import System
+from . import display_schema
 from . import messages as fx
 from .image import ImageEncoder
-from .mcap_log import McapLog, dumps
+from .mcap_log import McapLog
 
 __all__ = ["FoxgloveView"]
 
@@ -142,11 +144,14 @@ class FoxgloveView:
                                         None)
         topics, record = {}, {}
         span = self.system.stop_ns - self.system.start_ns
+        plots = {"scara_cosim.ImageError": display_schema.IMAGE_ERROR,
+                 "scara_cosim.Estimates": display_schema.estimates_type("compensator" in self._pick)}
         for topic, (schema, step_ns, source, encoder) in plan.items():
-            data = (json.dumps(fx.IMAGE_ERROR_SCHEMA).encode() if schema == "scara_cosim.ImageError"
-                    else json.dumps(fx.estimates_schema("compensator" in self._pick)).encode()
-                    if schema == "scara_cosim.Estimates" else fx.schema_bytes(schema))
-            topics[topic] = self.log.add_topic(topic, schema, data, live_thinned=topic in _IMAGE_TOPICS)
+            plot = plots.get(schema)
+            data = plot.descriptor_set() if plot else display_schema.foxglove_descriptor_set(schema)
+            topics[topic] = self.log.add_topic(topic, schema, data, live_thinned=topic in _IMAGE_TOPICS,
+                                               encoding=display_schema.ENCODING,
+                                               metadata=plot.channel_metadata() if plot else None)
             record[topic] = json.dumps({"schema": schema, "step_ns": step_ns, "first_ns": self.system.start_ns,
                                         "expected_count": span // step_ns + 1, "source": source or ""})
         record["image_source"] = (f"{self.roles.camera}.s (as delivered: delay and noise included) and "
@@ -246,7 +251,7 @@ class FoxgloveView:
             self._write_tf(at[have], q[have], target[have])
         if "/camera/calibration" in due:
             for t in ticks[due["/camera/calibration"]].tolist():
-                log.write(topics["/camera/calibration"], t, dumps(fx.camera_calibration(t, self.camera)))
+                log.write(topics["/camera/calibration"], t, fx.camera_calibration(t, self.camera))
         if log.live:   # a live view only: the file's /scene is written at the end, with the whole path
             for t in ticks[since % self.scene_step == 0].tolist():
                 log.preview(topics["/scene"], t, self._scenes([t], self._desired_path())[0])
@@ -291,7 +296,7 @@ class FoxgloveView:
         enc = self._encoder
         image = fx.compressed_image(t_ns, enc.png(measured, desired), enc.format)
         error = math.dist(s, s_d) if s_d is not None else None
-        return image, dumps(fx.image_annotations(t_ns, measured, desired, error))
+        return image, fx.image_annotations(t_ns, measured, desired, error)
 
     def _write_scene(self, end_ns: int) -> None:
         """The /scene messages from the start to `end_ns`, each with the whole scene (so any seek shows it)."""

@@ -195,14 +195,15 @@ class McapLog:
         return {topic: self._given[c] for c, topic in enumerate(self._topic) if topic}
 
     def add_topic(self, topic: str, schema_name: str, schema: bytes, live_thinned: bool = False,
-                  encoding: str = "json") -> int:
+                  encoding: str = "json", metadata: dict[str, str] | None = None) -> int:
         """Register one more channel (e.g. a Foxglove topic): `encoding` "json" with a jsonschema, or
         "protobuf" with a FileDescriptorSet as `schema`; returns its handle for `write`. Its messages
         are counted in ``outcome.message_counts`` like every other topic. `live_thinned`: a live
-        server serves it at its image rate, not every message (`live.LiveServer`)."""
+        server serves it at its image rate, not every message (`live.LiveServer`). `metadata`: the
+        channel's (e.g. its fields' units)."""
         if topic in self._topic:
             raise ValueError(f"topic {topic} is already registered")
-        return self._register(topic, schema_name, schema, live_thinned, encoding)
+        return self._register(topic, schema_name, schema, live_thinned, encoding, metadata)
 
     def _register(self, topic: str, schema_name: str, schema: bytes, live_thinned: bool = False,
                   encoding: str = "json", metadata: dict | None = None, served: bool = True) -> int:
