@@ -63,12 +63,6 @@ IGNORED = [
     r"No coordinate frames found",
     r"Missing transform from frame <world> to frame <\(none\)>",   # the grid layer, for the same reason
     r"Missing camera info for topic",      # the image panel, before the first /camera/calibration arrives
-    # the 1 kHz per-instance channels: an advisory about memory, and its advice to preload transforms
-    r"High frequency topics detected",
-    r"message frequency higher than 60 ?Hz",
-    r"Player alert high-frequency",
-    r"Transform topics detected",
-    r"Activating preloading",
     # the camera panel shows an image with the annotations of its time (imageMode.synchronize), which the
     # log writes just after it: for a moment it has the one without the other
     r"Waiting for annotation message with timestamp matching image",
@@ -757,7 +751,7 @@ def _alerts(page) -> list[str]:
         page.get_by_test_id("left-sidebar-button").click()
     page.get_by_test_id("alerts-left").click()
     page.wait_for_timeout(800)
-    chrome = {"Panel", "Topics", "Alerts", "Layouts"}
+    chrome = {"Panel", "Topics", "Alerts", "Layouts", "No alerts found"}    # the last: the empty sidebar
     return [x for x in sidebar.inner_text().splitlines()
             if x.strip() and x not in chrome and not re.fullmatch(r"\d+x?", x)]
 
