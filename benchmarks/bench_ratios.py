@@ -1,4 +1,4 @@
-"""The issue "Fast co-simulation"'s ratios, measured side by side in one run, against their targets.
+"""The record pipeline's ratios (issue 22), measured side by side in one run, against their targets.
 
     PYTHONPATH=. python benchmarks/bench_ratios.py [--only numpy,engines,log,tools,startup]
                                                    [--repeat 3] [--quick]
@@ -18,7 +18,7 @@ finish (the /scene, the summary) as a larger share of each tick.
            (positioning-kinematic, Jacobi): "ours" is what `run` picks (the compiled executor),
            "python" the Python master; libcosim reported too. Target: master / ecos <= 1.
   log      tracking-compensated with the default log (Foxglove topics and the 50 fps image) / without
-           log (target <= 1.5); the same without the image / without log, and the default log /
+           log (target <= 2, goal 1.5); the same without the image / without log, and the default log /
            --no-image (the image's share): reported.
   floor    what any JSON log of this volume costs at least, whoever writes it: from the default log
            of tracking-compensated, (a) compressing its chunks' records again with the writer's
@@ -29,7 +29,7 @@ finish (the /scene, the summary) as a larger share of each tick.
            numbers as raw float64 (8 bytes a value, nothing else), against the run without log;
            the same with lz4, MCAP's other compression.
   tools    `scara-cosim validate` and `plot` of the 60 s positioning-dynamic log, each in a child
-           process: wall time and peak memory (VmHWM of that child). Targets <= 3 s, <= 150 MB.
+           process: wall time and peak memory (VmHWM of that child). Targets <= 1.5 s, <= 150 MB.
            The CPU time of the child (user + system, all its threads) is reported beside the wall
            time: on a shared machine it is the steadier number. --tools-log reuses a log.
   startup  `scara-cosim run positioning-kinematic --no-log` in a child: time from before its
@@ -193,7 +193,7 @@ def bench_log(args, table, tmp):
         print("  log rep %d: " % k + ", ".join(f"{a} {v[-1]:.3f} s" for a, v in t.items()), flush=True)
     med = {k: _median(v) for k, v in t.items()}
     r = _ratio(t["log"], t["nolog"])
-    table.add("default log / no log", f"{r:.2f}x", "<= 1.5x", r <= 1.5,
+    table.add("default log / no log", f"{r:.2f}x", "<= 2x", r <= 2.0,
               f"tracking-compensated {stop} s: log {1e6 * med['log'] / ticks:.0f}, "
               f"no log {1e6 * med['nolog'] / ticks:.0f} us/tick")
     r = _ratio(t["noimage"], t["nolog"])
@@ -360,7 +360,7 @@ def bench_tools(args, table, tmp):
         wall = _median([r[0] for r in rows])
         cpu = _median([r[3] for r in rows])
         mem = max(r[1] for r in rows)
-        table.add(f"{name} {stop:g} s log: time", f"{wall:.2f} s", "<= 3 s", wall <= 3.0,
+        table.add(f"{name} {stop:g} s log: time", f"{wall:.2f} s", "<= 1.5 s", wall <= 1.5,
                   f"positioning-dynamic, {log.stat().st_size / 1e6:.0f} MB log; CPU {cpu:.2f} s (user + system)")
         table.add(f"{name} {stop:g} s log: peak RSS", f"{mem:.0f} MB", "<= 150 MB", mem <= 150.0,
                   "VmHWM of the child (largest of the repetitions)")
