@@ -22,6 +22,7 @@ import oracle
 from cosim.record.reader import read_run_log
 from cosim.record.image import ImageEncoder
 from cosim.cli import main as cli_main
+from pngfile import png_chunks
 from cosim.geometry import CameraModel, quat_from_matrix
 from cosim.run import RunOptions, run_scenario
 from cosim.errors import ScenarioError
@@ -414,17 +415,6 @@ def test_annotations_carry_the_reported_features_and_the_error(logs):
         assert msg["norm"] == pytest.approx(float(np.linalg.norm(vc[t]["e"])), rel=1e-12)
 
 
-def _png_chunks(data: bytes) -> list[tuple[bytes, bytes]]:
-    """The (type, data) chunks of a PNG file, each chunk's CRC-32 checked."""
-    assert data[:8] == b"\x89PNG\r\n\x1a\n"
-    chunks, pos = [], 8
-    while pos < len(data):
-        (length,), kind = struct.unpack(">I", data[pos:pos + 4]), data[pos + 4:pos + 8]
-        body, (crc,) = data[pos + 8:pos + 8 + length], struct.unpack(">I", data[pos + 8 + length:pos + 12 + length])
-        assert crc == zlib.crc32(kind + body), kind
-        chunks.append((kind, body))
-        pos += 12 + length
-    return chunks
 
 
 def test_the_png_of_a_frame_is_the_frame_it_renders():
@@ -441,7 +431,7 @@ def test_the_png_of_a_frame_is_the_frame_it_renders():
                    [tuple(rng.uniform(-10, [width + 10, height + 10])) for _ in range(2)]) for _ in range(20)]
         for tool, target in cases:
             data = enc.png(tool, target)
-            chunks = _png_chunks(data)
+            chunks = png_chunks(data)
             assert [kind for kind, _ in chunks] == [b"IHDR", b"IDAT", b"IEND"]
             assert chunks[0][1] == struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)   # 8-bit grey
             raw = zlib.decompress(chunks[1][1])          # checks the stream's Adler-32

@@ -15,6 +15,7 @@ from PIL import Image
 from cosim.errors import BuildError
 from cosim.record import image
 from cosim.record.image import TARGET_RADIUS_PX, TOOL_RADIUS_PX, ImageEncoder
+from pngfile import png_chunks
 
 SIZES = ((640, 480), (641, 479), (7, 5), (1, 1), (3000, 40))   # 3000 px: a run of rows beyond deflate's 32 kB window
 
@@ -65,14 +66,7 @@ def test_the_compiled_encoder_gives_the_numpy_encoders_bytes(width, height):
 
 def _decoded(data: bytes, width: int, height: int) -> np.ndarray:
     """The pixels of an 8-bit grey, unfiltered PNG, every chunk's CRC-32 and the stream's Adler-32 checked."""
-    assert data[:8] == b"\x89PNG\r\n\x1a\n"
-    chunks, pos = [], 8
-    while pos < len(data):
-        (length,), kind = struct.unpack(">I", data[pos:pos + 4]), data[pos + 4:pos + 8]
-        body, (crc,) = data[pos + 8:pos + 8 + length], struct.unpack(">I", data[pos + 8 + length:pos + 12 + length])
-        assert crc == zlib.crc32(kind + body), kind
-        chunks.append((kind, body))
-        pos += 12 + length
+    chunks = png_chunks(data)
     assert [kind for kind, _ in chunks] == [b"IHDR", b"IDAT", b"IEND"]
     assert chunks[0][1] == struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
     scanlines = np.frombuffer(zlib.decompress(chunks[1][1]), dtype=np.uint8).reshape(height, width + 1)

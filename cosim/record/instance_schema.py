@@ -37,6 +37,8 @@ from typing import Sequence
 import numpy as np
 from google.protobuf import descriptor_pb2
 
+from .protobuf_wire import varint
+
 __all__ = ["Field", "InstanceSchema", "field_layout", "rows_per_block", "SCHEMA_ENCODING", "MESSAGE_ENCODING",
            "METADATA_KEY", "ROWS_KEY"]
 
@@ -80,15 +82,6 @@ def rows_per_block(display_step_ns: int, step_ns: int) -> int:
     return max(1, display_step_ns // step_ns)
 
 
-def _varint(n: int) -> bytes:
-    out = bytearray()
-    while True:
-        low, n = n & 0x7F, n >> 7
-        out.append(low | (0x80 if n else 0))
-        if not n:
-            return bytes(out)
-
-
 @dataclass(frozen=True)
 class Field:
     """One message field: its name, protobuf kind (double, sfixed64, bool), number of elements (None: a
@@ -109,7 +102,7 @@ class Field:
 
     def wire_prefix(self, number: int, rows: int) -> bytes:
         """The bytes before the values of `rows` points: the tag and the packed field's byte length."""
-        return _varint(number << 3 | 2) + _varint(rows * self.elements * (1 if self.kind == "bool" else 8))
+        return varint(number << 3 | 2) + varint(rows * self.elements * (1 if self.kind == "bool" else 8))
 
 
 _TIME = Field("t_ns", "sfixed64", None, ("ns",), ("simulation time",))
