@@ -449,3 +449,16 @@ def test_a_window_of_more_than_chunk_bytes_goes_into_several_file_chunks(tmp_pat
         sizes = [c.uncompressed_size for c in reader.get_summary().chunk_indexes]
         data = [m.data for _, c, m in reader.iter_messages(log_time_order=False) if c.topic == "/scene"]
     assert data == big and len(sizes) == 5 and max(sizes) <= mcap_log.CHUNK_BYTES
+
+
+def test_a_bool_of_more_than_one_byte_is_not_the_fixed_form():
+    """A bit flip can make a bool's byte 2: protobuf reads it as true, the fixed-width view would read
+    2.0, so such a message goes to the protobuf library (found by the log fuzzer: a traceback)."""
+    schema = InstanceSchema.for_component("B", ["ok", "x"], ["Boolean", "Real"], ["", ""])
+    raw = np.frombuffer(schema.encode(np.array([0, 1]), np.array([[1.0, 2.0], [0.0, 3.0]]), 2).tobytes(),
+                        np.uint8).reshape(1, -1).copy()
+    assert schema.well_formed(raw, 2)
+    offset = next(o for f, o, _ in schema._spans(2) if f.name == "ok")
+    raw[0, offset] = 2
+    assert not schema.well_formed(raw, 2) and schema.decode(raw, 2) is None
+    assert list(_protobuf_class(schema).FromString(raw.tobytes()).ok) == [True, False]

@@ -287,7 +287,11 @@ class InstanceSchema:
     def well_formed(self, raw: np.ndarray, rows: int) -> bool:
         """Whether every message of `raw` (m x `size(rows)` uint8) has this schema's tags and lengths."""
         where, expected = self._prefix_bytes(rows)
-        return bool((raw[:, where] == expected).all())
+        if not (raw[:, where] == expected).all():
+            return False
+        # a bool of more than one byte is no fixed-width bool (protobuf reads any varint as true)
+        return not any((raw[:, offset:offset + nbytes] > 1).any() for f, offset, nbytes in self._spans(rows)
+                       if f.kind == "bool")
 
     def decode(self, raw: np.ndarray, rows: int, checked: bool = False) -> dict[str, np.ndarray] | None:
         """The columns of `raw`, m messages of `rows` points as a uint8 array m x `size(rows)`: ``t_ns``
@@ -301,8 +305,6 @@ class InstanceSchema:
         for f, offset, nbytes in self._spans(rows):   # each field's bytes: a slice of every message, a view
             block = raw[:, offset:offset + nbytes]
             if f.kind == "bool":
-                if (block > 1).any():
-                    return None        # a bool varint of more than one byte: not the fixed form
                 column = block.astype(np.float64)
             else:
                 column = np.ascontiguousarray(block).view("<f8" if f.kind == "double" else "<i8")
