@@ -27,7 +27,7 @@ def test_results_come_back_in_job_order_from_every_copy():
         results = run_forked([lambda k=k: (k, os.getpid()) for k in range(5)], workers=2)
         print([k for k, _ in results], len({pid for _, pid in results}), os.getpid() in {p for _, p in results})
     """)
-    assert lines == ["[0, 1, 2, 3, 4] 2 True"]        # this process and one copy
+    assert lines == ["[0, 1, 2, 3, 4] 5 False"]       # a copy of its own per job, none in this process
 
 
 def test_the_first_failing_job_in_order_is_raised_here():

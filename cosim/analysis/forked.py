@@ -12,27 +12,33 @@ __all__ = ["run_forked"]
 
 
 def run_forked(jobs: list[Callable], workers: int | None = None) -> list:
-    """The results of the callables `jobs`, in their order. The jobs are dealt out between this process
-    and up to `workers` - 1 forked copies of it (default: one per CPU), which return their results
-    (picklable values) through pipes; an exception a job raised is raised here, the first in job
-    order. Run here one by one with one job or one CPU, without fork, or while other threads run
-    (a forked copy of those could hold their locks forever)."""
+    """The results of the callables `jobs`, in their order. Each job runs in a forked copy of this
+    process of its own, up to `workers` at a time (default: one per CPU), which returns its result
+    (a picklable value) through a pipe; an exception a job raised is raised here, the first in job
+    order. A copy of its own per job, so that what one figure leaves behind (freed arrays the
+    allocator keeps, caches) never adds to the next one's peak. Run here one by one with one job or
+    one CPU, without fork, or while other threads run (a forked copy of those could hold their
+    locks forever)."""
     workers = min(len(jobs), workers or os.cpu_count() or 1)
     if workers <= 1 or not hasattr(os, "fork") or threading.active_count() > 1:
         return [job() for job in jobs]
-    groups = [list(range(k, len(jobs), workers)) for k in range(workers)]
-    children = [_fork(jobs, group) for group in groups[1:]]
     results: dict[int, tuple[bool, object]] = {}
+    running: list[tuple[int, int]] = []        # (pid, pipe) in the order started
+    waiting = list(range(len(jobs)))
     try:
-        for i in groups[0]:
-            results[i] = (True, jobs[i]())
-    finally:
-        for pid, fd in children:
+        while waiting or running:
+            while waiting and len(running) < workers:
+                running.append(_fork(jobs, [waiting.pop(0)]))
+            pid, fd = running.pop(0)
             with os.fdopen(fd, "rb") as pipe:
                 data = pipe.read()
             os.waitpid(pid, 0)
             for i, ok, value in pickle.loads(data) if data else []:
                 results[i] = (ok, value)
+    finally:
+        for pid, fd in running:                # an interrupted wait: reap what was started
+            os.close(fd)
+            os.waitpid(pid, 0)
     ordered = [results.get(i, (False, RuntimeError(f"the process drawing job {i} died"))) for i in range(len(jobs))]
     for ok, value in ordered:
         if not ok:
