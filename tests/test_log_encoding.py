@@ -458,7 +458,7 @@ def test_a_bool_of_more_than_one_byte_is_not_the_fixed_form():
     raw = np.frombuffer(schema.encode(np.array([0, 1]), np.array([[1.0, 2.0], [0.0, 3.0]]), 2).tobytes(),
                         np.uint8).reshape(1, -1).copy()
     assert schema.well_formed(raw, 2)
-    offset = next(o for f, o, _ in schema._spans(2) if f.name == "ok")
+    offset = next(o for f, o, _ in schema.layout(2).spans if f.name == "ok")
     raw[0, offset] = 2
     assert not schema.well_formed(raw, 2) and schema.decode(raw, 2) is None
     assert list(_protobuf_class(schema).FromString(raw.tobytes()).ok) == [True, False]

@@ -32,7 +32,7 @@ from __future__ import annotations
 import json
 import re
 from dataclasses import dataclass
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 import numpy as np
 from google.protobuf import descriptor_pb2
@@ -108,6 +108,19 @@ class Field:
 _TIME = Field("t_ns", "sfixed64", None, ("ns",), ("simulation time",))
 
 
+class BlockLayout(NamedTuple):
+    """A message of some number of points, as bytes: its structured dtype (each field's prefix, then
+    its values), one message with the prefixes set and the values zero, the prefixes' byte offsets
+    and bytes (what `InstanceSchema.well_formed` checks), and each field (``t_ns`` first) with its
+    values' offset and length in bytes."""
+
+    dtype: np.dtype
+    template: np.ndarray
+    prefix_at: np.ndarray
+    prefix_bytes: np.ndarray
+    spans: list
+
+
 class InstanceSchema:
     """The message type of one instance channel (`message_name`, e.g. ``scara_cosim.Plant``) with its
     `fields` after ``t``; field numbers are 1 for ``t`` and 2, 3, ... in order."""
@@ -116,46 +129,32 @@ class InstanceSchema:
         self.message_name = message_name
         self.fields = tuple(fields)
         self.width = sum(len(f.positions) for f in self.fields)   # logged values per row
-        self._dtypes: dict[int, tuple[np.dtype, list[tuple[str, bytes]]]] = {}
-        self._templates: dict = {}     # per rows: one message with its prefixes set; per -rows: the prefixes' bytes
+        self._layouts: dict[int, BlockLayout] = {}
 
-    def layout(self, rows: int) -> tuple[np.dtype, list[tuple[str, bytes]]]:
-        """The structured dtype of a message of `rows` points (its bytes, field after field: each
-        field's prefix, then its values) and the prefixes by key."""
-        if rows not in self._dtypes:
+    def layout(self, rows: int) -> "BlockLayout":
+        """Everything about a message of `rows` points that its size decides, worked out once."""
+        if rows not in self._layouts:
             parts, prefixes = [], []
             for number, f in enumerate((_TIME,) + self.fields, start=1):
                 prefix = f.wire_prefix(number, rows)
                 prefixes.append((f"_{number}", prefix))
                 parts.append((f"_{number}", f"V{len(prefix)}"))
                 parts.append((f.name, _VALUE_DTYPE[f.kind], (rows, f.length) if f.length else (rows,)))
-            self._dtypes[rows] = (np.dtype(parts), prefixes)
-        return self._dtypes[rows]
-
-    def _spans(self, rows: int) -> list[tuple[Field, int, int]]:
-        """Each field (``t_ns`` first) of a message of `rows` points with its values' offset and bytes
-        (`np.dtype.fields` builds a new mapping at every access: asked once)."""
-        key = ("spans", rows)
-        if key not in self._templates:
-            fields = self.layout(rows)[0].fields
-            self._templates[key] = [(f, fields[f.name][1], fields[f.name][0].itemsize)
-                                    for f in (_TIME,) + self.fields]
-        return self._templates[key]
-
-    def _prefix_bytes(self, rows: int) -> tuple[np.ndarray, np.ndarray]:
-        """Where a message of `rows` points has its fields' prefixes (byte offsets), and those bytes."""
-        key = -rows
-        if key not in self._templates:
-            dtype, prefixes = self.layout(rows)
-            fields = dtype.fields
-            offsets = [fields[k][1] + j for k, prefix in prefixes for j in range(len(prefix))]
-            data = b"".join(prefix for _, prefix in prefixes)
-            self._templates[key] = (np.array(offsets, dtype=np.intp), np.frombuffer(data, dtype=np.uint8))
-        return self._templates[key]
+            dtype = np.dtype(parts)
+            fields = dtype.fields      # a new mapping at every access: asked once
+            template = np.zeros(1, dtype=dtype)
+            for key, prefix in prefixes:
+                template[key] = np.void(prefix)
+            self._layouts[rows] = BlockLayout(
+                dtype, template,
+                np.array([fields[k][1] + j for k, prefix in prefixes for j in range(len(prefix))], dtype=np.intp),
+                np.frombuffer(b"".join(prefix for _, prefix in prefixes), dtype=np.uint8),
+                [(f, fields[f.name][1], fields[f.name][0].itemsize) for f in (_TIME,) + self.fields])
+        return self._layouts[rows]
 
     def size(self, rows: int) -> int:
         """Bytes of a message of `rows` points."""
-        return self.layout(rows)[0].itemsize
+        return self.layout(rows).dtype.itemsize
 
     # -- from the component, from the file ------------------------------------------------------
 
@@ -253,14 +252,8 @@ class InstanceSchema:
         of `rows` of them) and rows of logged values (n x width float64, as the component gives them:
         Integer and Boolean values as numbers), as a structured array whose records are the messages'
         bytes. Integers are truncated toward zero, Booleans are nonzero."""
-        if rows not in self._templates:
-            dtype, prefixes = self.layout(rows)
-            template = np.zeros(1, dtype=dtype)
-            for key, prefix in prefixes:
-                template[key] = np.void(prefix)
-            self._templates[rows] = template
         n = len(times_ns) // rows
-        out = np.repeat(self._templates[rows], n)
+        out = np.repeat(self.layout(rows).template, n)
         out[_TIME.name] = np.asarray(times_ns, dtype=np.int64).reshape(n, rows)
         for f in self.fields:
             block = values[:, list(f.positions)] if f.length is not None else values[:, f.positions[0]]
@@ -286,11 +279,11 @@ class InstanceSchema:
 
     def well_formed(self, raw: np.ndarray, rows: int) -> bool:
         """Whether every message of `raw` (m x `size(rows)` uint8) has this schema's tags and lengths."""
-        where, expected = self._prefix_bytes(rows)
-        if not (raw[:, where] == expected).all():
+        layout = self.layout(rows)
+        if not (raw[:, layout.prefix_at] == layout.prefix_bytes).all():
             return False
         # a bool of more than one byte is no fixed-width bool (protobuf reads any varint as true)
-        return not any((raw[:, offset:offset + nbytes] > 1).any() for f, offset, nbytes in self._spans(rows)
+        return not any((raw[:, offset:offset + nbytes] > 1).any() for f, offset, nbytes in layout.spans
                        if f.kind == "bool")
 
     def decode(self, raw: np.ndarray, rows: int, checked: bool = False) -> dict[str, np.ndarray] | None:
@@ -302,7 +295,7 @@ class InstanceSchema:
             return None
         m = len(raw)
         columns = {}
-        for f, offset, nbytes in self._spans(rows):   # each field's bytes: a slice of every message, a view
+        for f, offset, nbytes in self.layout(rows).spans:   # each field's bytes: a slice of every message, a view
             block = raw[:, offset:offset + nbytes]
             if f.kind == "bool":
                 column = block.astype(np.float64)

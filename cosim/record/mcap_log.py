@@ -272,9 +272,6 @@ class McapLog:
                 self._queue(self._channels[i], t_ns, payload)
         self._write_windows(chunk.last_ns)
 
-    def _window(self, t_ns):
-        return (t_ns - self.start_ns) // self.flush_every_ns
-
     def _write_windows(self, horizon_ns: int | None) -> None:
         """Write, one file chunk each, the windows that end at or before `horizon_ns` (None: every
         window: the run has ended), and flush the file to the operating system."""
