@@ -21,9 +21,10 @@ executor compiles, else the Python master (docs/engines.md, "Two masters").
 from __future__ import annotations
 
 import functools
+from concurrent.futures import ThreadPoolExecutor, wait
 from ctypes import (CDLL, POINTER, Structure, addressof, byref, c_double, c_int32, c_int64, c_size_t, c_uint32,
                     c_void_p, create_string_buffer, sizeof)
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 import numpy as np
 
@@ -95,6 +96,17 @@ def load_library(fmu_dir=None) -> CDLL:
     """The tick executor, compiled first if needed (`fmu.build.build_executor`); BuildError if it
     cannot be."""
     return _open(str(build_executor(fmu_dir).path))
+
+
+class _Ran(NamedTuple):
+    """What one C call did: from tick `first` to `reached` (the first tick not stepped), `failed`
+    (non-zero: the plan says where), each instance's rows (copied out) and steps so far."""
+
+    first: int
+    reached: int
+    failed: int
+    rows: list
+    steps: list
 
 
 class _Bound:
@@ -186,7 +198,20 @@ class CompiledMaster(Master):
             steps[c.name] = last // d + 1 if last >= 0 else 0
         return steps
 
+    def _call(self, bound: _Bound, tick: int, total: int) -> _Ran:
+        """One C call from `tick`, and copies of what it wrote (the next call writes over the rows)."""
+        failed = self.library.executor_run(byref(bound.plan), min(self.chunk_ticks, total - tick))
+        return _Ran(tick, bound.plan.tick, failed,
+                    [r[:ci.n_rows].copy() for r, ci in zip(bound.rows, bound.instances)],
+                    [ci.steps for ci in bound.instances])
+
     def _run_ticks(self, result: RunResult, progress, progress_every: int, stop_requested) -> None:
+        """Run the ticks a chunk per C call; while the observers are given one chunk, the next one
+        is stepped in a thread of the executor's (ctypes lets go of the GIL in the C call), so the
+        FMUs' time and the observers' overlap on two cores. A stop request is asked before each
+        chunk is stepped and again before it is delivered: a chunk stepped ahead of a stop, a
+        failure or an observer's error is never delivered (the FMUs stepped one chunk further,
+        which nothing observes)."""
         bound = _Bound(self)
         plan = bound.plan
 
@@ -194,28 +219,43 @@ class CompiledMaster(Master):
             return plan.relay_tick
         for c in self.components:
             c.clock = clock
+
+        def stopped() -> bool:
+            reason = stop_requested() if stop_requested is not None else None
+            if reason is not None:
+                result.outcome, result.error = "interrupted", reason
+            return reason is not None
+        total = (self.system.stop_ns - self.system.start_ns) // self.system.base_step_ns + 1
+        ahead = ThreadPoolExecutor(max_workers=1, thread_name_prefix="tick-executor")
         try:
-            total = (self.system.stop_ns - self.system.start_ns) // self.system.base_step_ns + 1
+            ran = None       # a chunk stepped and not yet delivered
             tick = 0
             while tick < total:
                 result.end_ns = self._time(tick)
-                if stop_requested is not None:
-                    reason = stop_requested()
-                    if reason is not None:
-                        result.outcome, result.error = "interrupted", reason
-                        return
-                failed = self.library.executor_run(byref(plan), min(self.chunk_ticks, total - tick))
-                reached = plan.tick
+                if stopped():
+                    return
+                if ran is None:
+                    ran = self._call(bound, tick, total)
+                later = (ahead.submit(self._call, bound, ran.reached, total)
+                         if not ran.failed and ran.reached < total and not stopped() else None)
                 for i, c in enumerate(self.components):
-                    result.steps[c.name] = bound.instances[i].steps
+                    result.steps[c.name] = ran.steps[i]
                 # a failed step comes after the observers saw its tick; a failed exchange or read before
-                seen = reached + 1 if failed and plan.failed_call == _DO_STEP else reached
-                self._deliver(bound, tick, seen, result, progress, progress_every)
-                if failed:
-                    result.end_ns = self._time(reached)
+                seen = ran.reached + 1 if ran.failed and plan.failed_call == _DO_STEP else ran.reached
+                try:
+                    self._deliver(ran, seen, result, progress, progress_every)
+                finally:
+                    if later is not None:    # the FMUs are idle again before anyone terminates them
+                        wait([later])
+                if ran.failed:
+                    result.end_ns = self._time(ran.reached)
                     raise self._failure(bound)
-                tick = reached
+                if result.outcome == "interrupted":     # asked for while this chunk was delivered
+                    result.end_ns = self._time(ran.reached)
+                    return
+                tick, ran = ran.reached, later.result() if later is not None else None
         finally:
+            ahead.shutdown(wait=True)
             for c in self.components:
                 c.clock = None
 
@@ -237,10 +277,12 @@ class CompiledMaster(Master):
             return RuntimeError(f"tick executor: the row buffer of {slave.name} is full (a planning bug)")
         return slave.failure(plan.failed_status, call)
 
-    def _deliver(self, bound: _Bound, first: int, end: int, result: RunResult, progress, progress_every: int) -> None:
-        """Give the observers ticks `first` .. `end` - 1 as chunks, as the Python master would have:
+    def _deliver(self, ran: _Ran, end: int, result: RunResult, progress, progress_every: int) -> None:
+        """Give the observers the ticks of `ran` from its first to `end` - 1 as chunks, as the Python
+        master would have:
         a chunk ends after every tick whose FMU messages are then relayed, and a tick holding a value
         that is not finite is a chunk of its own (an observer refusing it ends the run there)."""
+        first = ran.first
         if end <= first:
             return
         n, base = len(self.components), self.system.base_step_ns
@@ -248,9 +290,9 @@ class CompiledMaster(Master):
         for i in range(n):
             d = self.decimation[i]
             first_due = first + (-first % d)
-            count = min(max(0, -(-(end - first_due) // d)), bound.instances[i].n_rows) if self.observed[i] else 0
+            count = min(max(0, -(-(end - first_due) // d)), len(ran.rows[i])) if self.observed[i] else 0
             ticks.append(first_due + d * np.arange(count, dtype=np.int64))
-            rows.append(bound.rows[i][:count])
+            rows.append(ran.rows[i][:count])
         cuts = {end - 1}            # ticks a chunk ends with
         for c in self.components:
             cuts.update(max(t, first) for t in c.message_ticks() if t < end)

@@ -10,6 +10,7 @@ carries the FMU's logger messages.
 
 from __future__ import annotations
 
+import threading
 from ctypes import POINTER, c_double, c_uint
 from dataclasses import dataclass
 from typing import Callable
@@ -59,6 +60,9 @@ class FMUSlave:
         self.debug_logging = debug_logging
         self._binding_type = BINDINGS[md.fmiVersion]
         self._messages: list[tuple[int, str, int | None]] = []   # (FMI status, text, relay stamp)
+        # the compiled master steps the FMUs in a thread of its own while it serves the observers
+        # the chunk before: the logger appends there, the master drains here
+        self._messages_lock = threading.Lock()
         self.clock: Callable[[], int] | None = None   # stamps messages while a compiled loop runs
         self._fmi = None   # the binding, once initialize() loaded the library
         self._instantiated = False
@@ -110,22 +114,25 @@ class FMUSlave:
             raise self.failure(status, call)
 
     def _on_log(self, status: int, text: str) -> None:
-        self._messages.append((status, text, self.clock() if self.clock is not None else None))
+        with self._messages_lock:
+            self._messages.append((status, text, self.clock() if self.clock is not None else None))
 
     def drain_messages(self, until: int | None = None) -> list[tuple[str, str]]:
         """Logger messages (level, text) since the last call; with `until`, only those whose stamp
         (what `clock` said when they came; None: no clock) is None or at most `until`."""
-        if until is None:
-            taken, self._messages = self._messages, []
-        else:
-            taken = [m for m in self._messages if m[2] is None or m[2] <= until]
-            self._messages = [m for m in self._messages if not (m[2] is None or m[2] <= until)]
+        with self._messages_lock:
+            if until is None:
+                taken, self._messages = self._messages, []
+            else:
+                taken = [m for m in self._messages if m[2] is None or m[2] <= until]
+                self._messages = [m for m in self._messages if not (m[2] is None or m[2] <= until)]
         return [(LEVELS.get(s, "info"), m) for s, m, _ in taken]
 
     def message_ticks(self) -> set[int]:
         """The ticks (`clock` stamps) of the messages not yet drained; -1 for one that came outside the
         compiled loop (relayed at the next tick)."""
-        return {-1 if m[2] is None else m[2] for m in self._messages}
+        with self._messages_lock:
+            return {-1 if m[2] is None else m[2] for m in self._messages}
 
     @property
     def has_messages(self) -> bool:
