@@ -71,6 +71,18 @@ def _picker(names, keys) -> np.ndarray | None:
     return np.array([names.index(name) for name in wanted])
 
 
+class _Frame:
+    """A /camera/image message whose PNG is one of a batch being encoded in the log's thread."""
+
+    __slots__ = ("batch", "k", "t_ns", "format")
+
+    def __init__(self, batch, k: int, t_ns: int, format: str):
+        self.batch, self.k, self.t_ns, self.format = batch, k, t_ns, format
+
+    def result(self) -> bytes:
+        return fx.compressed_image(self.t_ns, self.batch.result()[self.k], self.format)
+
+
 class FoxgloveView:
     """Observer writing the Foxglove topics of one run into `log`.
 
@@ -243,6 +255,10 @@ class FoxgloveView:
             return np.where((k >= 0)[:, None], rows[np.maximum(k, 0)][:, self._pick[role]], np.nan), k >= 0
 
         log, topics = self.log, self._topics
+        if "/camera/image" in due:      # first: the PNGs are drawn in the log's thread meanwhile
+            at = ticks[due["/camera/image"]]
+            if len(at):
+                self._write_camera(at, values("camera", at)[0], *values("target_camera", at))
         at = ticks[due["/tf"]]
         if len(at):
             q, _ = values("plant", at)
@@ -255,14 +271,6 @@ class FoxgloveView:
         if log.live:   # a live view only: the file's /scene is written at the end, with the whole path
             for t in ticks[since % self.scene_step == 0].tolist():
                 log.preview(topics["/scene"], t, self._scenes([t], self._desired_path())[0])
-        if "/camera/image" in due:
-            at = ticks[due["/camera/image"]]
-            cams, _ = values("camera", at)
-            targets, have = values("target_camera", at)
-            for t, s, s_d, known in zip(at.tolist(), cams.tolist(), targets.tolist(), have.tolist()):
-                image, notes = self._camera_messages(t, s, s_d if known else None)
-                log.write(topics["/camera/image"], t, image)
-                log.write(topics["/camera/annotations"], t, notes)
         if "/cosim/image_error" in due:
             at = ticks[due["/cosim/image_error"]]
             if len(at):
@@ -290,13 +298,18 @@ class FoxgloveView:
             return []
         return [(float(s[0]), float(s[1])), self.camera.second_mark(s)]
 
-    def _camera_messages(self, t_ns: int, s: list[float], s_d: list[float] | None) -> tuple:
-        """The /camera/image and /camera/annotations payloads from the two cameras' features."""
-        measured, desired = self._marks(s), self._marks(s_d)
-        enc = self._encoder
-        image = fx.compressed_image(t_ns, enc.png(measured, desired), enc.format)
-        error = math.dist(s, s_d) if s_d is not None else None
-        return image, fx.image_annotations(t_ns, measured, desired, error)
+    def _write_camera(self, at: np.ndarray, cams: np.ndarray, targets: np.ndarray, have: np.ndarray) -> None:
+        """The /camera/image and /camera/annotations messages at the times `at` from the two cameras'
+        features (`have`: whether the target camera has reported yet); the PNGs are encoded in one
+        batch in the log's thread (`McapLog.background`) while the observers go on."""
+        marks = [(self._marks(s), self._marks(s_d if known else None))
+                 for s, s_d, known in zip(cams.tolist(), targets.tolist(), have.tolist())]
+        batch = self.log.background(self._encoder.pngs, marks)
+        for k, (t, s, s_d, known) in enumerate(zip(at.tolist(), cams.tolist(), targets.tolist(), have.tolist())):
+            measured, desired = marks[k]
+            self.log.write(self._topics["/camera/image"], t, _Frame(batch, k, t, self._encoder.format))
+            self.log.write(self._topics["/camera/annotations"], t, fx.image_annotations(
+                t, measured, desired, math.dist(s, s_d) if known else None))
 
     def _write_scene(self, end_ns: int) -> None:
         """The /scene messages from the start to `end_ns`, each with the whole scene (so any seek shows it)."""

@@ -58,6 +58,7 @@ TOOL_RADIUS_PX = 5.0          # filled disc
 TOOL_LEVEL = 255
 TARGET_RADIUS_PX = 8.0        # ring centre line
 TARGET_LEVEL = 128
+BATCH_FRAMES = 8              # `ImageEncoder.pngs`: frames' worst-case capacity in one C call's buffer
 _RING_WIDTH_PX = 2.0
 _GRID_PX = 80
 _GRID_LEVEL = 40
@@ -129,6 +130,7 @@ def _library(fmu_dir: Path | None = None) -> ctypes.CDLL | None:
     lib.image_free.argtypes, lib.image_free.restype = [p], None
     lib.image_capacity.argtypes, lib.image_capacity.restype = [p], i64
     lib.image_png.argtypes, lib.image_png.restype = [p, ctypes.c_char_p, i64, ctypes.c_char_p, i64, p, i64], i64
+    lib.image_png_frames.argtypes, lib.image_png_frames.restype = [p, i64, p, p, p, p, p, i64, p], i64
     return lib
 
 
@@ -151,6 +153,7 @@ class _CompiledFrames:
         self._capacity = lib.image_capacity(handle)
         self._out = ctypes.create_string_buffer(self._capacity)
         self._out_address = ctypes.addressof(self._out)
+        self._batch: np.ndarray | None = None      # `pngs`'s output buffer, made on first use
 
     def png(self, tool_marks, target_marks) -> bytes:
         tool = [c for cx, cy in tool_marks for c in (float(cx), float(cy))]
@@ -161,6 +164,31 @@ class _CompiledFrames:
         if size < 0:        # cannot happen: image_capacity bounds what deflate can make of every row
             raise RuntimeError("the compiled image encoder ran out of its output buffer")
         return ctypes.string_at(self._out_address, size)
+
+    def pngs(self, frames) -> list[bytes]:
+        """`png` of each (tool marks, target marks) of `frames`, as few C calls as fit a buffer of
+        BATCH_FRAMES frames' capacity (usually one)."""
+        if self._batch is None:
+            self._batch = np.empty(BATCH_FRAMES * self._capacity, dtype=np.uint8)
+        # one contiguous array a side: C reads them as plain int64 and double arrays
+        counts = [np.array([len(marks) for marks in side], dtype=np.int64) for side in zip(*frames)] if frames else []
+        coords = [np.array([c for marks in side for xy in marks for c in xy] or [0.0], dtype=np.float64)
+                  for side in zip(*frames)] if frames else []
+        starts = [np.concatenate(([0], np.cumsum(2 * n))) for n in counts]
+        lengths = np.zeros(len(frames), dtype=np.int64)
+        out, k = [], 0
+        while k < len(frames):
+            done = self._lib.image_png_frames(
+                self._handle, len(frames) - k, coords[0].ctypes.data + 8 * int(starts[0][k]),
+                counts[0][k:].ctypes.data, coords[1].ctypes.data + 8 * int(starts[1][k]), counts[1][k:].ctypes.data,
+                self._batch.ctypes.data, self._batch.nbytes, lengths[k:].ctypes.data)
+            if done <= 0:   # cannot happen: the buffer holds at least one frame's capacity
+                raise RuntimeError("the compiled image encoder ran out of its output buffer")
+            raw = self._batch[:int(lengths[k:k + done].sum())].tobytes()
+            ends = np.cumsum(lengths[k:k + done]).tolist()
+            out += [raw[a:b] for a, b in zip([0] + ends[:-1], ends)]
+            k += done
+        return out
 
 
 class ImageEncoder:
@@ -240,6 +268,13 @@ class ImageEncoder:
         if self._compiled is not None:
             return self._compiled.png(tool_marks, target_marks)
         return self._png(tool_marks, target_marks)
+
+    def pngs(self, frames) -> list[bytes]:
+        """`png` of each (tool marks, target marks) of `frames`: in C, one call for the batch (a thread
+        encoding them takes the GIL once, not once a frame)."""
+        if self._compiled is not None:
+            return self._compiled.pngs(frames)
+        return [self._png(tool, target) for tool, target in frames]
 
     def _png(self, tool_marks, target_marks) -> bytes:
         """`png` in NumPy: the reference the C encoder's bytes are tested against."""

@@ -365,3 +365,25 @@ EXPORT int64_t image_png(Encoder *e, const double *tool, int64_t n_tool, const d
     memcpy(out + pos, iend, 12);
     return pos + 12;
 }
+
+/* Frames one after another into out, frame k with n_tool[k] tool marks and n_target[k] target marks
+ * taken in turn from tool and target ((x, y) px pairs), its PNG's length in lengths[k]. It stops
+ * before a frame when less than image_capacity is left; returns the frames written. One call for a
+ * batch, so that a thread encoding them needs the GIL once, not once a frame. */
+EXPORT int64_t image_png_frames(Encoder *e, int64_t frames, const double *tool, const int64_t *n_tool,
+                                const double *target, const int64_t *n_target, uint8_t *out, int64_t capacity,
+                                int64_t *lengths)
+{
+    const int64_t need = image_capacity(e);
+    int64_t pos = 0, k = 0;
+    for (; k < frames && capacity - pos >= need; k++) {
+        int64_t made = image_png(e, tool, n_tool[k], target, n_target[k], out + pos, capacity - pos);
+        if (made < 0)
+            break;
+        lengths[k] = made;
+        pos += made;
+        tool += 2 * n_tool[k];
+        target += 2 * n_target[k];
+    }
+    return k;
+}

@@ -39,8 +39,9 @@ import json
 import math
 import os
 import warnings
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import orjson
@@ -160,6 +161,8 @@ class McapLog:
         self._q_channels: list[int] = []
         self._q_payloads: list[bytes] = []
         self._written_until = 0                   # windows below this index are in the file
+        # a thread for work that lets go of the GIL (the camera image's PNGs): `background`
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mcap-log")
         self._schema_ids: dict[tuple[str, bytes], int] = {}   # one schema record per message type
         rows = list(block_rows) if block_rows is not None else [1] * len(components)
         self._channels, self._layouts, self._zeros, self._blocks = [], [], [], []
@@ -226,13 +229,21 @@ class McapLog:
                                                                  encoding=encoding)
         return channel
 
-    def write(self, channel: int, t_ns: int, payload: bytes, live: bool = True) -> None:
-        """Add one message (its encoded bytes) at simulation time `t_ns` to a channel from `add_topic`;
-        a live server gets it now unless not `live` (a message written late, at a time the live
-        clients are past)."""
-        self._queue(channel, t_ns, payload)
+    def write(self, channel: int, t_ns: int, payload, live: bool = True) -> None:
+        """Add one message at simulation time `t_ns` to a channel from `add_topic`: its encoded bytes,
+        or an object whose ``result()`` gives them once its `background` work is done (taken when
+        its window is written); a live server gets it now unless not `live` (a message written
+        late, at a time the live clients are past)."""
         if live and channel in self._live_handles:
+            payload = payload if payload.__class__ is bytes else payload.result()
             self._live.publish(self._live_handles[channel], self.epoch_ns + t_ns, payload)
+        self._queue(channel, t_ns, payload)
+
+    def background(self, work: Callable, *args) -> Future:
+        """Run `work(*args)` in the log's thread, in the order asked; its future. For work that lets
+        go of the GIL (C through ctypes), so that it overlaps the observers' Python: the caller
+        writes messages whose ``result()`` waits for it."""
+        return self._pool.submit(work, *args)
 
     def _queue(self, channel: int, t_ns: int, payload: bytes) -> None:
         self._q_times.append(t_ns)
@@ -287,6 +298,9 @@ class McapLog:
         if not len(ready):
             return
         payloads = self._q_payloads
+        for k in ready.tolist():        # the messages still being made in the background: wait for them
+            if payloads[k].__class__ is not bytes:
+                payloads[k] = payloads[k].result()
         done = np.zeros(len(times), dtype=bool)
         try:
             for picked in _file_chunks(ready, windows, payloads):
@@ -335,6 +349,7 @@ class McapLog:
             self._writer.add_metadata("outcome", outcome)
             self._writer.finish()
         finally:
+            self._pool.shutdown(wait=True)
             self._file.close()
         if result.outcome == "complete":
             publish(self.partial, self.path, self.force)
@@ -342,6 +357,7 @@ class McapLog:
 
     def abort(self) -> None:
         """Close the file without finishing it (the writer failed)."""
+        self._pool.shutdown(wait=True)
         try:
             self._file.close()
         except OSError:
