@@ -130,6 +130,7 @@ class FoxgloveView:
         # reads are finite (a point that is not is refused by the log: the run ends there)
         self._latest: dict[str, tuple[int, np.ndarray]] = {}
         self._start = system.start_ns
+        self._base = system.base_step_ns
         self._path_every = max(1, ((system.stop_ns - system.start_ns) // step[roles.target] + 1) // _MAX_PATH_POINTS
                                ) if roles.target else 1
         self._path_seen = 0
@@ -192,9 +193,20 @@ class FoxgloveView:
                 self._latest[role] = (int(times[-1]), values[-1].copy())
             if role == "target" and len(new[role]):
                 self._keep_path(values[-len(new[role]):])
-        ticks = np.unique(np.concatenate([t for t in new.values()])) if new else np.empty(0, dtype=np.int64)
-        if len(ticks):
-            self._write_due(ticks, history, new)
+        # the ticks where some watched instance has a new point, and which ones have: on the chunk's
+        # grid of base steps (every instance's step is a whole number of them)
+        span = (chunk.last_ns - chunk.first_ns) // self._base + 1
+        places = {role: (times - chunk.first_ns) // self._base for role, times in new.items()}
+        grid = np.zeros(span, dtype=bool)
+        for at in places.values():
+            grid[at] = True
+        where = np.flatnonzero(grid)
+        if len(where):
+            def has(role: str) -> np.ndarray:
+                mine = np.zeros(span, dtype=bool)
+                mine[places[role]] = True
+                return mine[where]
+            self._write_due(chunk.first_ns + where * self._base, history, {role: has(role) for role in new})
 
     def _keep_path(self, rows: np.ndarray) -> None:
         """Keep every n-th of the target's positions (at most about 2000 points; repeats are dropped
@@ -238,11 +250,11 @@ class FoxgloveView:
 
     def _write_due(self, ticks: np.ndarray, history: dict, new: dict) -> None:
         """The topics due at `ticks` (ns: where some watched instance has a point in the chunk), from
-        `history` (per role: times and values up to the chunk's end) and `new` (per role: the
-        chunk's times)."""
+        `history` (per role: times and values up to the chunk's end) and `new` (per role: whether
+        it has a point at each of `ticks`)."""
         since = ticks - self._start
         none = np.zeros(len(ticks), dtype=bool)
-        due = self._topics_due(since, lambda role: np.isin(ticks, new[role]) if role in new else none)
+        due = self._topics_due(since, lambda role: new.get(role, none))
 
         def values(role: str, at: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             """The values the view reads of the role's latest point at each of the times `at` (NaN

@@ -99,13 +99,16 @@ class _Block:
 
 
 def _file_chunks(ready: np.ndarray, windows: np.ndarray, payloads: list) -> list[np.ndarray]:
-    """The messages `ready` (queue positions, in file order) cut into file chunks: one per window,
-    a window of more than CHUNK_BYTES of payloads (the /scene, written at the end) cut before the
-    message that would take it over (so a chunk stays far below what a reader accepts)."""
+    """The messages `ready` (queue positions, in file order: by window first) cut into file chunks:
+    one per window, a window of more than CHUNK_BYTES of payloads (the /scene, written at the end)
+    cut before the message that would take it over (so a chunk stays far below what a reader
+    accepts)."""
     out = []
-    for w in np.unique(windows[ready]).tolist():
-        picked = ready[windows[ready] == w]
-        sizes = np.fromiter((len(payloads[k]) for k in picked.tolist()), dtype=np.int64, count=len(picked))
+    for picked in np.split(ready, np.flatnonzero(np.diff(windows[ready])) + 1):
+        sizes = np.fromiter(map(len, map(payloads.__getitem__, picked.tolist())), dtype=np.int64, count=len(picked))
+        if sizes.sum() <= CHUNK_BYTES:
+            out.append(picked)
+            continue
         start, total = 0, 0
         for k, size in enumerate(sizes.tolist()):
             if k > start and total + size > CHUNK_BYTES:
@@ -116,14 +119,14 @@ def _file_chunks(ready: np.ndarray, windows: np.ndarray, payloads: list) -> list
     return out
 
 
-def _ranks(channels: list[int]) -> list[int]:
-    """Each message's place among those of its channel in the list (0, 1, ... per channel)."""
-    seen: dict[int, int] = {}
-    out = []
-    for c in channels:
-        out.append(seen.get(c, 0))
-        seen[c] = out[-1] + 1
-    return out
+def _ranks(channels: np.ndarray) -> np.ndarray:
+    """Each message's place among those of its channel in the array (0, 1, ... per channel)."""
+    order = np.argsort(channels, kind="stable")
+    grouped = channels[order]
+    starts = np.flatnonzero(np.r_[True, grouped[1:] != grouped[:-1]])
+    ranks = np.empty(len(channels), dtype=np.int64)
+    ranks[order] = np.arange(len(channels)) - np.repeat(starts, np.diff(np.r_[starts, len(channels)]))
+    return ranks
 
 
 class McapLog:
@@ -304,13 +307,12 @@ class McapLog:
         done = np.zeros(len(times), dtype=bool)
         try:
             for picked in _file_chunks(ready, windows, payloads):
-                chans = channels[picked].tolist()
-                sequences = [self._sequence[c] for c in chans]
-                self._writer.write_chunk(chans, [s + k for k, s in zip(_ranks(chans), sequences)],
-                                         (times[picked] + self.epoch_ns).tolist(),
+                chans = channels[picked]
+                sequence = np.array(self._sequence, dtype=np.int64)
+                self._writer.write_chunk(chans, sequence[chans] + _ranks(chans), times[picked] + self.epoch_ns,
                                          list(map(payloads.__getitem__, picked.tolist())))
-                for c in chans:          # written: numbered, and out of the queue
-                    self._sequence[c] += 1
+                # written: numbered, and out of the queue
+                self._sequence = (sequence + np.bincount(chans, minlength=len(sequence))).tolist()
                 done[picked] = True
                 self._file.flush()       # to the OS: what a SIGKILL cannot take back
         finally:

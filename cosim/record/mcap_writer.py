@@ -2,8 +2,8 @@
 
 mcap's own `Writer` builds every message record through its record classes (about 10 us a message)
 and decides itself when a chunk ends; here a batch of already encoded messages (the log's window:
-a few dozen block messages) becomes one chunk: a packed 31-byte header per message, the records
-one `bytes.join`, the message index one packed array per channel. Everything else (header, schemas, channels, metadata, statistics, the
+a few dozen block messages) becomes one chunk: the 31-byte heads of its messages one NumPy
+structured array, the records one `bytes.join`, the message index one packed array per channel. Everything else (header, schemas, channels, metadata, statistics, the
 summary with its offsets and CRC, the footer) is written with mcap's record classes, as its writer
 does. The file is a standard indexed MCAP (https://mcap.dev/spec): schemas and channels stand in the
 data section before the first chunk and again in the summary; metadata records are indexed.
@@ -24,6 +24,7 @@ import struct
 import zlib
 from typing import BinaryIO
 
+import numpy as np
 import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
@@ -34,9 +35,10 @@ __all__ = ["ChunkWriter", "MAGIC", "chunk_compressor"]
 
 MAGIC = b"\x89MCAP0\r\n"
 COMPRESSION = "zstd"
-# opcode, length, channel, sequence, log time, publish time: 31 bytes
-_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
-_HEAD_BYTES = _MESSAGE_HEAD.size
+# a message record's head: opcode, length, channel, sequence, log time, publish time (31 bytes, packed)
+_MESSAGE_HEAD = np.dtype([("opcode", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
+                          ("log_time", "<u8"), ("publish_time", "<u8")])
+_HEAD_BYTES = _MESSAGE_HEAD.itemsize
 _MESSAGE = int(Opcode.MESSAGE)
 _CHUNK_HEAD = struct.Struct("<BQQQQI")   # opcode, length, start and end time, uncompressed size, CRC
 _INDEX_HEAD = struct.Struct("<BQHI")     # opcode, length, channel, length of the entries
@@ -116,22 +118,31 @@ class ChunkWriter:
     def compress(self, records) -> bytes:
         return self._compressor.compress(records)
 
-    def write_chunk(self, channels: list[int], sequences: list[int], log_times: list[int], payloads: list) -> None:
+    def write_chunk(self, channels, sequences, log_times, payloads: list) -> None:
         """One chunk holding these messages in this order (message k: channel id, sequence number,
-        log time = publish time in ns, payload: bytes), followed by its message indexes."""
-        if not payloads:
+        log time = publish time in ns, payload: bytes), followed by its message indexes. The
+        numbers may be lists or integer arrays."""
+        n = len(payloads)
+        if not n:
             return
-        pack = _MESSAGE_HEAD.pack
-        pieces: list[bytes] = []
-        entries: dict[int, list[int]] = {}      # per channel: log time, offset, log time, offset, ...
-        offset = 0
-        for channel, sequence, t, payload in zip(channels, sequences, log_times, payloads):
-            pieces += (pack(_MESSAGE, len(payload) + _HEAD_BYTES - 9, channel, sequence, t, t), payload)
-            entries.setdefault(channel, []).extend((t, offset))
-            offset += _HEAD_BYTES + len(payload)
+        channels = np.asarray(channels, dtype=np.int64)
+        log_times = np.asarray(log_times, dtype=np.int64)
+        lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=n)
+        heads = np.empty(n, dtype=_MESSAGE_HEAD)
+        heads["opcode"] = _MESSAGE
+        heads["length"] = lengths + (_HEAD_BYTES - 9)
+        heads["channel"] = channels
+        heads["sequence"] = sequences
+        heads["log_time"] = heads["publish_time"] = log_times
+        raw = heads.tobytes()
+        pieces: list = [None] * (2 * n)
+        pieces[0::2] = [raw[k:k + _HEAD_BYTES] for k in range(0, n * _HEAD_BYTES, _HEAD_BYTES)]
+        pieces[1::2] = payloads
         records = b"".join(pieces)
+        offsets = np.zeros(n, dtype=np.int64)
+        np.cumsum(lengths[:-1] + _HEAD_BYTES, out=offsets[1:])
         data = self.compress(records)
-        start, end = min(log_times), max(log_times)
+        start, end = int(log_times.min()), int(log_times.max())
 
         name = COMPRESSION.encode()
         body = 8 + 8 + 8 + 4 + 4 + len(name) + 8 + len(data)
@@ -142,21 +153,21 @@ class ChunkWriter:
         index_offset = position = self._offset
         index_offsets: dict[int, int] = {}
         indexes = []
-        for channel in sorted(entries):
-            pairs = entries[channel]
-            raw = struct.pack(f"<{len(pairs)}Q", *pairs)
+        for channel in np.unique(channels).tolist():
+            mine = channels == channel
+            raw = np.column_stack((log_times[mine], offsets[mine])).astype("<u8").tobytes()
             record = _INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 2 + 4 + len(raw), channel, len(raw)) + raw
             index_offsets[channel] = position
             position += len(record)
             indexes.append(record)
-            self._counts[channel] = self._counts.get(channel, 0) + len(pairs) // 2
+            self._counts[channel] = self._counts.get(channel, 0) + len(raw) // 16
         self._write(b"".join(indexes))
 
         self._chunk_indexes.append(ChunkIndex(
             message_start_time=start, message_end_time=end, chunk_start_offset=chunk_offset,
             chunk_length=9 + body, message_index_offsets=index_offsets, message_index_length=position - index_offset,
             compression=COMPRESSION, compressed_size=len(data), uncompressed_size=len(records)))
-        self._message_count += len(payloads)
+        self._message_count += n
         self._start_time = start if self._start_time is None else min(self._start_time, start)
         self._end_time = max(self._end_time, end)
 

@@ -162,12 +162,31 @@ def _cylinder(position, diameter, length, color) -> list[Piece]:
             + _vec(5, color))
 
 
+def _point3s(points) -> bytes:
+    """LinePrimitive's repeated Point3 field 5 of constant points (n x 3, m), as `_doubles` writes each (a coordinate
+    that is +0.0 left out), a whole array at once: each point is its key, a one-byte length (at most
+    27) and its fields, 9 bytes each (key and double), the kept ones moved to the front."""
+    xyz = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    n = len(xyz)
+    fields = np.empty((n, 3, 9), dtype=np.uint8)
+    fields[:, :, 0] = np.frombuffer(b"".join(_DOUBLE_KEYS[:3]), dtype=np.uint8)
+    fields[:, :, 1:] = np.ascontiguousarray(xyz).view(np.uint8).reshape(n, 3, 8)
+    kept = xyz.view(np.uint64) != 0            # +0.0 alone has every bit clear
+    count = kept.sum(axis=1)
+    out = np.zeros((n, 29), dtype=np.uint8)
+    out[:, 0] = 0x2A                            # field 5, length-delimited
+    out[:, 1] = 9 * count
+    slot = np.cumsum(kept, axis=1) - 1          # where each kept field goes among its point's
+    rows, cols = np.nonzero(kept)
+    start = 2 + 9 * slot[rows, cols]
+    out[rows[:, None], start[:, None] + np.arange(9)] = fields[rows, cols]
+    return out[np.arange(29) < (2 + 9 * count)[:, None]].tobytes()
+
+
 def _line(kind: int, points, color, thickness=0.005) -> list[Piece]:
     """kind: 0 LINE_STRIP, 1 LINE_LOOP, 2 LINE_LIST; thickness in m."""
-    # the points: constant Point3s, each (at most 27 bytes) behind its key and one-byte length
-    packed = [_doubles([float(v) for v in point]) for point in points]
     return (pb.integer(1, kind) + _pose(2) + pb.double(3, thickness)
-            + [b"".join(b"\x2a" + bytes((len(body),)) + body for body, in packed)] + _vec(6, color))
+            + ([_point3s(points)] if len(points) else []) + _vec(6, color))
 
 
 def _marks(d_x: float, color) -> list[list[Piece]]:
