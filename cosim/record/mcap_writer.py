@@ -45,17 +45,19 @@ _INDEX_HEAD = struct.Struct("<BQHI")     # opcode, length, channel, length of th
 
 
 def chunk_compressor() -> zstandard.ZstdCompressor:
-    """The zstd compressor of a chunk (level 1, 128 kB window, 4096-entry table: see `ChunkWriter`)."""
+    """The zstd compressor of a chunk (level -1, 128 kB window, 4096-entry table: see `ChunkWriter`)."""
     return zstandard.ZstdCompressor(compression_params=zstandard.ZstdCompressionParameters.from_level(
-        1, window_log=17, hash_log=12, write_checksum=True, write_content_size=True))
+        -1, window_log=17, hash_log=12, write_checksum=True, write_content_size=True))
 
 
 class ChunkWriter:
     """Writes an MCAP file to `stream` (binary, writable), its chunks compressed with zstd.
 
-    zstd level 1 with a 128 kB window and a 4096-entry match table rather than zstd's default
-    level 3: measured on 2 s of tracking-compensated, the JSON compresses 3 times as fast to the
-    same size (5.1x; a small table stays in the processor's cache)."""
+    zstd's fast level -1 with a 128 kB window and a 4096-entry match table rather than its default
+    level 3: on tracking-compensated's default log (19.1 MB of records in 126 chunks) level 3 takes
+    66 ms to 7.5 MB, level 1 30-45 ms to 7.8 MB, level -1 20-24 ms to 7.8 MB (a small table stays
+    in the processor's cache; the block messages' doubles are what decides the size, not the
+    search). Any zstd decoder reads every level."""
 
     def __init__(self, stream: BinaryIO, profile: str, library: str):
         self._stream = stream
