@@ -16,6 +16,7 @@ from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
 from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from google.protobuf.timestamp_pb2 import Timestamp
 
@@ -117,6 +118,23 @@ def test_transforms_carry_the_chain_at_each_joint_position():
             assert (by["link1"].translation.z, by["link2"].translation.x) == (PLANT.h, PLANT.l1)
             assert (by["tool"].translation.x, by["tool"].translation.z) == (PLANT.l2, qk[2])
             assert [by["target"].translation.x, by["target"].translation.y, by["target"].translation.z] == list(xk)
+
+
+def test_the_desired_path_decodes_to_its_points_in_the_librarys_bytes():
+    """The /scene's path line, laid out as one byte array (`messages._point3s`): every point as the
+    library writes it, coordinates that are +0.0 left out and -0.0 kept."""
+    points = RNG.normal(size=(500, 3))
+    points[::3, 0] = 0.0
+    points[::4, 2] = 0.0
+    points[1] = (0.0, 0.0, 0.0)
+    points[2] = (-0.0, 0.0, -0.0)
+    (raw,) = fx.scene_updates([2_500_000_000], PLANT, CAMERA, points.tolist(), with_target=True)
+    scene = SceneUpdate.FromString(raw)
+    path = next(e for e in scene.entities if e.id == "desired_path")
+    got = np.array([(p.x, p.y, p.z) for p in path.lines[0].points])
+    assert got.tobytes() == points.tobytes()      # bit for bit: the sign of -0.0 too
+    assert _canonical(SceneUpdate, raw)
+    assert (path.timestamp.seconds, path.timestamp.nanos) == (2, 500_000_000)
 
 
 def test_calibration_image_annotations_and_log_decode_to_what_they_say():

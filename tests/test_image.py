@@ -64,6 +64,29 @@ def test_the_compiled_encoder_gives_the_numpy_encoders_bytes(width, height):
     assert compiled.png([], []) == numpy_.png([], [])
 
 
+@pytest.mark.parametrize("width,height", SIZES[:3])
+def test_a_batch_of_frames_is_each_frames_png(width, height):
+    """`pngs` (one C call for as many frames as its buffer holds; more calls beyond) gives each frame's
+    `png`: several calls for these 700 frames of 640 x 480, frames of no marks and of marks nowhere among them."""
+    rng = np.random.default_rng(7)
+    compiled, numpy_ = _encoders(width, height)
+    sets = _mark_sets(width, height, rng, 100) * 7
+    sets[5:5] = [([(math.nan, 3.0)], [(math.inf, 1.0)]), ([], [])]
+    frames = compiled._compiled
+    calls = []
+
+    class Counting:     # the library, counting the batch calls
+        def __getattr__(self, name):
+            function = getattr(lib, name)
+            return (lambda *a: calls.append(a[1]) or function(*a)) if name == "image_png_frames" else function
+    lib, frames._lib = frames._lib, Counting()
+    batch = compiled.pngs(sets)
+    assert batch == [numpy_.png(tool, target) for tool, target in sets]
+    assert numpy_.pngs(sets[:20]) == batch[:20] and compiled.pngs([]) == []
+    if (width, height) == (640, 480):
+        assert len(calls) >= 3 and calls[0] == len(sets) > calls[1] > calls[2], calls
+
+
 def _decoded(data: bytes, width: int, height: int) -> np.ndarray:
     """The pixels of an 8-bit grey, unfiltered PNG, every chunk's CRC-32 and the stream's Adler-32 checked."""
     chunks = png_chunks(data)
