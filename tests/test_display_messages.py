@@ -86,6 +86,19 @@ def test_templates_fill_small_and_large_batches_alike():
                             + columns["b"][i].tobytes())
 
 
+def test_columns_may_be_lists_of_floats_also_for_a_double_in_two_places():
+    """As the annotations give them: a mark's coordinate stands at the mark and in an error vector."""
+    template = pb.Template(pb.double(1, Hole("x", "<f8")) + pb.message(2, pb.double(1, Hole("x", "<f8")))
+                           + pb.doubles(3, Hole("v", "(2,)<f8")))
+    n = 2 * pb.Template.NUMPY_FROM
+    x, v = RNG.standard_normal(n), RNG.standard_normal((n, 2))
+    batch = template.fill(n, {"x": x.tolist(), "v": v.tolist()})
+    assert batch == template.fill(n, {"x": x, "v": v})
+    assert batch == [b"\x09" + a.tobytes() + b"\x12\x09\x09" + a.tobytes() + b"\x1a\x10" + w.tobytes()
+                     for a, w in zip(x, v)]
+    assert template.fill(1, {"x": x[:1].tolist(), "v": v[:1].tolist()}) == batch[:1]
+
+
 def test_constant_defaults_are_left_out_and_holes_always_written():
     assert pb.double(1, 0.0) == [] and pb.double(1, -0.0) != [] and pb.integer(2, 0) == []
     assert pb.string(3, "") == [] and pb.doubles(4, []) == [] and pb.boolean(5, False) == []

@@ -462,6 +462,9 @@ def test_a_stop_comes_within_one_chunk_and_progress_is_the_python_masters(fmu_di
     assert summary.outcome == "interrupted" and summary.result.error == "enough"
     # the chunk ran to its end
     assert 500 * base < summary.result.end_ns <= 500 * base + executor.CHUNK_TICKS * base
+    # the next chunk, stepped in the executor's thread while this one was delivered, is not counted
+    steps = {i.name: i.step_ns for i in scenario.system.instances}
+    assert summary.result.steps == {name: summary.result.end_ns // step for name, step in steps.items()}
 
 
 # -- 4. the parts ---------------------------------------------------------------------------------------

@@ -96,10 +96,10 @@ def install(monkeypatch, trigger: Trigger, total_ticks: int):
 
     # the compiled master reads the stop flag before each chunk it runs: a signal while it hands
     # over the last one finds no tick left to stop
-    def delivering(self, bound, first, end, *a):
+    def delivering(self, ran, end, *a):
         trigger.delivering_final = end == total_ticks
         try:
-            return deliver(self, bound, first, end, *a)
+            return deliver(self, ran, end, *a)
         finally:
             trigger.delivering_final = False
     monkeypatch.setattr(CompiledMaster, "_deliver", delivering)
@@ -121,7 +121,7 @@ def install(monkeypatch, trigger: Trigger, total_ticks: int):
                 trigger.maybe_fire()
             return n
         monkeypatch.setattr(ChunkWriter, "_write", wrapped)
-    elif trigger.where == "message":   # inside the log observer, as it queues a message of any topic
+    elif trigger.where == "message":   # inside the log observer, as it queues messages of any topic
         def wrapped(self, *a):
             trigger.maybe_fire()
             return queue(self, *a)
@@ -147,7 +147,15 @@ def test_signals_at_random_moments_never_lose_a_logged_message(fmu_dir, tmp_path
     wall = time.perf_counter() - start
     assert ref.outcome == "complete"
     _, ref_counts = check_log(ref.log_path)
-    n_messages = sum(ref_counts.values())
+    # how often the log queues messages (a batch of a topic at a time) while the master delivers
+    # ticks in such a run (a signal while the log finishes has no tick left to stop)
+    queued, delivering = [], []
+    with monkeypatch.context() as m:
+        queue, deliver = McapLog._queue, CompiledMaster._deliver
+        m.setattr(McapLog, "_queue", lambda self, *a: (delivering and queued.append(1)) or queue(self, *a))
+        m.setattr(CompiledMaster, "_deliver",
+                  lambda self, *a: delivering.append(1) or deliver(self, *a) or delivering.clear())
+        run_scenario(scenario, RunOptions(output=tmp_path / "count.mcap", flush_every_ns=20_000_000))
 
     results = []
     for k in range(DELIVERIES):
@@ -155,7 +163,7 @@ def test_signals_at_random_moments_never_lose_a_logged_message(fmu_dir, tmp_path
         where = ["chunk-start", "chunk-compress", "chunk-written", "message", "timer"][k % 5]
         again = rng.random() < 0.3
         window_ms = rng.choice([3, 20, 100])      # the log's windows: one file chunk each
-        calls = 400 // window_ms - 1 if where.startswith("chunk") else n_messages - 10
+        calls = 400 // window_ms - 1 if where.startswith("chunk") else len(queued)
         trigger = Trigger(signum, at=rng.randint(1, calls), where=where, again_in_finish=again)
         out = tmp_path / f"run{k}.mcap"
         with monkeypatch.context() as m:

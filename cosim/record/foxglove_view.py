@@ -278,8 +278,8 @@ class FoxgloveView:
             self._write_tf(at[~have], q[~have], None)      # before the target's first point
             self._write_tf(at[have], q[have], target[have])
         if "/camera/calibration" in due:
-            for t in ticks[due["/camera/calibration"]].tolist():
-                log.write(topics["/camera/calibration"], t, fx.camera_calibration(t, self.camera))
+            at = ticks[due["/camera/calibration"]].tolist()
+            log.write_many(topics["/camera/calibration"], at, [fx.camera_calibration(t, self.camera) for t in at])
         if log.live:   # a live view only: the file's /scene is written at the end, with the whole path
             for t in ticks[since % self.scene_step == 0].tolist():
                 log.preview(topics["/scene"], t, self._scenes([t], self._desired_path())[0])
@@ -287,8 +287,7 @@ class FoxgloveView:
             at = ticks[due["/cosim/image_error"]]
             if len(at):
                 vc, _ = values("visual_controller", at)
-                for t, payload in zip(at.tolist(), fx.image_errors(at, vc[:, :3])):
-                    log.write(topics["/cosim/image_error"], t, payload)
+                log.write_many(topics["/cosim/image_error"], at.tolist(), fx.image_errors(at, vc[:, :3]))
         if "/cosim/estimates" in due:
             at = ticks[due["/cosim/estimates"]]
             if len(at):
@@ -296,32 +295,34 @@ class FoxgloveView:
                 truth = (self.camera.theta, self.camera.alpha)
                 payloads = (fx.estimates(at, vision, truth, values("compensator", at)[0], self.x_true)
                             if "compensator" in self._pick else fx.estimates(at, vision, truth))
-                for t, payload in zip(at.tolist(), payloads):
-                    log.write(topics["/cosim/estimates"], t, payload)
+                log.write_many(topics["/cosim/estimates"], at.tolist(), payloads)
 
     def _write_tf(self, at: np.ndarray, q: np.ndarray, target: np.ndarray | None) -> None:
         if len(at):
-            for t, payload in zip(at.tolist(), self._transforms(at.tolist(), q, target)):
-                self.log.write(self._topics["/tf"], t, payload)
+            times = at.tolist()
+            self.log.write_many(self._topics["/tf"], times, self._transforms(times, q, target))
 
-    def _marks(self, s: list[float] | None) -> list[tuple[float, float]]:
-        """Both marks' image points (px) from a camera's delivered features (None: no marks)."""
-        if s is None:
-            return []
-        return [(float(s[0]), float(s[1])), self.camera.second_mark(s)]
+    def _marks(self, s: np.ndarray) -> list[list[tuple[float, float]]]:
+        """Both marks' image points (px) of each of a camera's delivered features s (n x 3:
+        x1, y1, d_I), as `CameraModel.second_mark` gives the second, a row at a time in NumPy."""
+        theta = self.camera.theta
+        second = np.column_stack((s[:, 0] + s[:, 2] * math.sin(theta), s[:, 1] - s[:, 2] * math.cos(theta)))
+        return [[(a, b), (c, d)] for (a, b), (c, d) in zip(s[:, :2].tolist(), second.tolist())]
 
     def _write_camera(self, at: np.ndarray, cams: np.ndarray, targets: np.ndarray, have: np.ndarray) -> None:
         """The /camera/image and /camera/annotations messages at the times `at` from the two cameras'
         features (`have`: whether the target camera has reported yet); the PNGs are encoded in one
         batch in the log's thread (`McapLog.background`) while the observers go on."""
-        marks = [(self._marks(s), self._marks(s_d if known else None))
-                 for s, s_d, known in zip(cams.tolist(), targets.tolist(), have.tolist())]
-        batch = self.log.background(self._encoder.pngs, marks)
-        for k, (t, s, s_d, known) in enumerate(zip(at.tolist(), cams.tolist(), targets.tolist(), have.tolist())):
-            measured, desired = marks[k]
-            self.log.write(self._topics["/camera/image"], t, _Frame(batch, k, t, self._encoder.format))
-            self.log.write(self._topics["/camera/annotations"], t, fx.image_annotations(
-                t, measured, desired, math.dist(s, s_d) if known else None))
+        times = at.tolist()
+        measured = self._marks(cams)
+        known = have.tolist()
+        desired = [m if k else [] for m, k in zip(self._marks(np.where(have[:, None], targets, 0.0)), known)]
+        batch = self.log.background(self._encoder.pngs, list(zip(measured, desired)))
+        errors = [math.dist(s, s_d) for s, s_d in zip(cams.tolist(), targets.tolist())]
+        self.log.write_many(self._topics["/camera/image"], times,
+                            [_Frame(batch, k, t, self._encoder.format) for k, t in enumerate(times)])
+        self.log.write_many(self._topics["/camera/annotations"], times, fx.image_annotations_batch(
+            times, measured, desired, [e if k else None for e, k in zip(errors, known)]))
 
     def _write_scene(self, end_ns: int) -> None:
         """The /scene messages from the start to `end_ns`, each with the whole scene (so any seek shows it)."""

@@ -76,26 +76,27 @@ class _Block:
         self.values: list[np.ndarray] = []
         self.n = 0
 
-    def add(self, times: np.ndarray, values: np.ndarray) -> list[tuple[int, bytes]]:
-        """Append a chunk's points; return the messages (log time ns, payload) of the blocks now complete."""
+    def add(self, times: np.ndarray, values: np.ndarray) -> tuple[list[int], list[bytes]]:
+        """Append a chunk's points; return the messages of the blocks now complete: their log times
+        (ns) and payloads."""
         self.times.append(times.copy())
         self.values.append(values.copy())
         self.n += len(times)
         if self.n < self.rows:
-            return []
+            return [], []
         return self._take(self.n - self.n % self.rows, self.rows)
 
-    def close(self) -> list[tuple[int, bytes]]:
-        """The message of what is left (fewer points than a block), if anything."""
-        return self._take(self.n, self.n) if self.n else []
+    def close(self) -> tuple[list[int], list[bytes]]:
+        """The message of what is left (fewer points than a block), if anything: (log times, payloads)."""
+        return self._take(self.n, self.n) if self.n else ([], [])
 
-    def _take(self, count: int, rows: int) -> list[tuple[int, bytes]]:
+    def _take(self, count: int, rows: int) -> tuple[list[int], list[bytes]]:
         times = np.concatenate(self.times) if len(self.times) > 1 else self.times[0]
         values = np.concatenate(self.values) if len(self.values) > 1 else self.values[0]
         raw = self.schema.encode(times[:count], values[:count], rows).tobytes()
         self.times, self.values, self.n = [times[count:]], [values[count:]], len(times) - count
         size = len(raw) // (count // rows)
-        return list(zip(times[rows - 1:count:rows].tolist(), (raw[k:k + size] for k in range(0, len(raw), size))))
+        return times[rows - 1:count:rows].tolist(), [raw[k:k + size] for k in range(0, len(raw), size)]
 
 
 def _file_chunks(ready: np.ndarray, windows: np.ndarray, payloads: list) -> list[np.ndarray]:
@@ -240,7 +241,7 @@ class McapLog:
         if live and channel in self._live_handles:
             payload = payload if payload.__class__ is bytes else payload.result()
             self._live.publish(self._live_handles[channel], self.epoch_ns + t_ns, payload)
-        self._queue(channel, t_ns, payload)
+        self._queue(channel, [t_ns], [payload])
 
     def background(self, work: Callable, *args) -> Future:
         """Run `work(*args)` in the log's thread, in the order asked; its future. For work that lets
@@ -248,11 +249,19 @@ class McapLog:
         writes messages whose ``result()`` waits for it."""
         return self._pool.submit(work, *args)
 
-    def _queue(self, channel: int, t_ns: int, payload: bytes) -> None:
-        self._q_times.append(t_ns)
-        self._q_channels.append(channel)
-        self._q_payloads.append(payload)
-        self._given[channel] += 1
+    def write_many(self, channel: int, times_ns: list[int], payloads: list, live: bool = True) -> None:
+        """`write` of each message of a batch (times in integer ns, in order; payloads as `write` takes)."""
+        if live and channel in self._live_handles:
+            for t_ns, payload in zip(times_ns, payloads):
+                self.write(channel, t_ns, payload)
+            return
+        self._queue(channel, times_ns, payloads)
+
+    def _queue(self, channel: int, times_ns: list[int], payloads: list) -> None:
+        self._q_times += times_ns
+        self._q_channels += [channel] * len(times_ns)
+        self._q_payloads += payloads
+        self._given[channel] += len(times_ns)
 
     @property
     def live(self) -> bool:
@@ -282,8 +291,7 @@ class McapLog:
                 k = int(np.argmin(finite))
                 self._refuse(i, int(times[k]), values[k])
         for i, times, values in given:
-            for t_ns, payload in self._blocks[i].add(times, values):
-                self._queue(self._channels[i], t_ns, payload)
+            self.write_many(self._channels[i], *self._blocks[i].add(times, values), live=False)
         self._write_windows(chunk.last_ns)
 
     def _write_windows(self, horizon_ns: int | None) -> None:
@@ -341,8 +349,7 @@ class McapLog:
                            f"run {result.outcome} at t = {result.end_ns / 1e9:.9g} s"
                            + (f": {result.error}" if result.error else ""))
             for i, block in enumerate(self._blocks):
-                for t_ns, payload in block.close():
-                    self._queue(self._channels[i], t_ns, payload)
+                self.write_many(self._channels[i], *block.close(), live=False)
             self._write_windows(None)
             outcome = {"outcome": result.outcome, "end_ns": str(result.end_ns),
                        "error": result.error or "", "failed_instance": result.failed_instance or "",

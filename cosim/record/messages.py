@@ -25,7 +25,7 @@ from . import protobuf_wire as pb
 from .protobuf_wire import Hole, Piece
 
 __all__ = ["PlantGeometry", "frame_transforms", "robot_transforms", "scene_update", "scene_entities",
-           "camera_calibration", "compressed_image", "image_annotations", "image_error", "FrameTransformsBatch",
+           "camera_calibration", "compressed_image", "image_annotations", "image_annotations_batch", "image_error", "FrameTransformsBatch",
            "image_errors", "scene_updates", "estimates", "log_message", "LOG_LEVELS"]
 
 _IDENTITY = (0.0, 0.0, 0.0, 1.0)
@@ -324,13 +324,29 @@ def image_annotations(t_ns: int, measured: Sequence[tuple[float, float]],
     """A ``foxglove.ImageAnnotations`` message: measured feature points (green dots, 6 px), desired
     ones (red rings, 16 px across, so that a measured dot inside one stays visible as |e| goes to 0),
     the error vectors from each desired mark to its measured mark, and |e| as text (px)."""
-    text = None if error_px is None else f"|e| = {error_px:.2f} px".encode()
-    columns = {f"{prefix}{k}{axis}": [float(v)] for prefix, points in (("m", measured), ("d", desired))
-               for k, point in enumerate(points) for axis, v in zip("xy", point)}
-    if text is not None:
-        columns["text"] = [text]
-    template = _annotation_shape(len(measured), len(desired), None if text is None else len(text))
-    return template.fill([t_ns], columns)[0]
+    return image_annotations_batch([t_ns], [measured], [desired], [error_px])[0]
+
+
+def image_annotations_batch(times_ns: Sequence[int], measured: Sequence, desired: Sequence,
+                            errors_px: Sequence[float | None]) -> list[bytes]:
+    """`image_annotations` of each time, measured and desired marks and |e| of a batch: one template
+    fill per shape (number of marks, width of the text) among them."""
+    texts = [None if e is None else f"|e| = {e:.2f} px".encode() for e in errors_px]
+    groups: dict[tuple, list[int]] = {}
+    for k, (m, d, text) in enumerate(zip(measured, desired, texts)):
+        groups.setdefault((len(m), len(d), None if text is None else len(text)), []).append(k)
+    out: list = [None] * len(texts)
+    for key, members in groups.items():
+        columns = {}
+        for prefix, points, count in (("m", measured, key[0]), ("d", desired, key[1])):
+            for j in range(count):
+                for a, axis in enumerate("xy"):
+                    columns[f"{prefix}{j}{axis}"] = [float(points[k][j][a]) for k in members]
+        if key[2] is not None:
+            columns["text"] = [texts[k] for k in members]
+        for k, payload in zip(members, _annotation_shape(*key).fill([times_ns[k] for k in members], columns)):
+            out[k] = payload
+    return out
 
 
 # -- /cosim/image_error, /cosim/estimates (display_schema's plot types) ----------------------------

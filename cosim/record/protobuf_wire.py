@@ -189,7 +189,7 @@ class Template:
                 values[:, k] = columns[name]
             out[:, where] = values.view(np.uint8)
         for name, dtype, where, count in self._holes:
-            if isinstance(columns[name], list):
+            if isinstance(columns[name], list) and dtype.base.kind == "V":     # raw bytes
                 raw = np.frombuffer(b"".join(columns[name]), dtype=np.uint8).reshape(n, dtype.itemsize)
             else:
                 raw = np.ascontiguousarray(columns[name], dtype=dtype.base).view(np.uint8).reshape(n, dtype.itemsize)
