@@ -155,9 +155,15 @@ class ChunkWriter:
         index_offset = position = self._offset
         index_offsets: dict[int, int] = {}
         indexes = []
-        for channel in np.unique(channels).tolist():
-            mine = channels == channel
-            raw = np.column_stack((log_times[mine], offsets[mine])).astype("<u8").tobytes()
+        # every channel's (log time, offset) pairs, the channels one after another, in one array
+        order = np.argsort(channels, kind="stable")
+        grouped = channels[order]
+        pairs = np.empty((n, 2), dtype="<u8")
+        pairs[:, 0], pairs[:, 1] = log_times[order], offsets[order]
+        pairs = pairs.tobytes()
+        bounds = np.flatnonzero(np.r_[True, grouped[1:] != grouped[:-1], True]).tolist()
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            channel, raw = int(grouped[a]), pairs[16 * a:16 * b]
             record = _INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 2 + 4 + len(raw), channel, len(raw)) + raw
             index_offsets[channel] = position
             position += len(record)
