@@ -9,10 +9,11 @@ gives the observers those rows as `protocols.Chunk` objects, the same shape the 
 gives one tick at a time: the run's ticks are cut differently, never delivered differently. A
 chunk ends after a tick at which an FMU logged a message (relayed there, where the Python master
 relays it) and around a tick holding a value that is not finite (so that an observer refusing
-it ends the run at that tick, as under the Python master). A stop request is asked before each
-C call. A run therefore ends as the Python master's would, with the same log
-(tests/test_executor.py); the FMUs may have stepped up to one chunk further, which nothing
-observes, and a stop request waits for the chunk under way.
+it ends the run at that tick, as under the Python master). While the observers get one chunk,
+the next is stepped in a thread (the C call lets go of the GIL). A stop request is asked before
+each C call and before each delivery. A run therefore ends as the Python master's would, with
+the same log (tests/test_executor.py); the FMUs may have stepped a chunk or two further, which
+nothing observes, and a stop request waits for the chunk under way.
 
 `make_master` picks the engine: this one when every component is an `FMUSlave` and the
 executor compiles, else the Python master (docs/engines.md, "Two masters").
