@@ -27,7 +27,7 @@ from cosim.geometry import CameraModel, quat_from_matrix
 from cosim.run import RunOptions, run_scenario
 from cosim.errors import ScenarioError
 from cosim.system.scenario import load_scenario
-from logread import as_dict, read_log
+from logread import as_dict, counted_messages, outcome_record, read_log
 from mcap.reader import make_reader
 
 REPO = Path(__file__).resolve().parent.parent
@@ -255,6 +255,31 @@ def test_image_is_on_by_default_at_50_fps_and_the_flag_turns_it_off(fmu_dir, tmp
     for name in ("default", "image"):
         assert {t: n for t, n in counts[name].items() if not t.startswith("/camera/")} == \
             {t: n for t, n in counts["no-image"].items() if not t.startswith("/camera/")}
+
+
+def test_an_image_encoder_failing_mid_run_fails_the_run_and_the_log_still_closes(fmu_dir, tmp_path, monkeypatch):
+    """The PNGs are made in the log's thread: an error there (here a MemoryError at the third batch)
+    fails the run with that error; the log is finished as .partial, and what it says it holds
+    (the outcome's counts) is what it holds: the frames never made are in neither."""
+    batches = []
+    pngs = ImageEncoder.pngs
+
+    def failing(self, frames):
+        batches.append(len(frames))
+        if len(batches) == 3:
+            raise MemoryError("no memory for the frames (test)")
+        return pngs(self, frames)
+    monkeypatch.setattr(ImageEncoder, "pngs", failing)
+    out = tmp_path / "img.mcap"
+    scenario = load_scenario("tracking-compensated", ["stop_time=2"], fmu_dir=fmu_dir)
+    summary = run_scenario(scenario, RunOptions(output=out))
+    assert summary.outcome == "failed" and "MemoryError: no memory for the frames (test)" in summary.result.error
+    partial = tmp_path / "img.mcap.partial"
+    assert summary.log_path == partial and not out.exists()
+    outcome = outcome_record(partial)
+    claimed = {t: n for t, n in json.loads(outcome["message_counts"]).items() if n}
+    assert claimed == counted_messages(partial)
+    assert 0 < claimed["/camera/image"] < claimed["/camera/annotations"]
 
 
 def test_bad_log_settings_are_one_line_errors(fmu_dir, capsys):

@@ -309,9 +309,7 @@ class McapLog:
         if not len(ready):
             return
         payloads = self._q_payloads
-        for k in ready.tolist():        # the messages still being made in the background: wait for them
-            if payloads[k].__class__ is not bytes:
-                payloads[k] = payloads[k].result()
+        self._resolve(ready.tolist())
         done = np.zeros(len(times), dtype=bool)
         try:
             for picked in _file_chunks(ready, windows, payloads):
@@ -330,6 +328,24 @@ class McapLog:
             self._q_payloads = list(map(payloads.__getitem__, left))
             self._written_until = max(self._written_until, int(windows[done].max()) + 1 if done.any() else 0)
         self._written_until = until
+
+    def _resolve(self, positions: list[int]) -> None:
+        """Wait for the queued messages at `positions` still being made in the background. One whose
+        work failed leaves the queue with every other unmade one (and the counts: the file holds
+        what it says it does), and its error is raised: the log can still be finished."""
+        payloads = self._q_payloads
+        try:
+            for k in positions:
+                if payloads[k].__class__ is not bytes:
+                    payloads[k] = payloads[k].result()
+        except BaseException:
+            keep = [k for k, p in enumerate(payloads) if p.__class__ is bytes]
+            for k in set(range(len(payloads))) - set(keep):
+                self._given[self._q_channels[k]] -= 1
+            self._q_times = [self._q_times[k] for k in keep]
+            self._q_channels = [self._q_channels[k] for k in keep]
+            self._q_payloads = [payloads[k] for k in keep]
+            raise
 
     def _refuse(self, instance: int, t_ns: int, values: np.ndarray) -> None:
         bad = [k for k, p, _ in self._layouts[instance] if not np.isfinite(values[p]).all()]
