@@ -312,13 +312,19 @@ class McapLog:
         self._resolve(ready.tolist())
         done = np.zeros(len(times), dtype=bool)
         try:
+            # each chunk's records, compressed in the log's thread while the next one's are laid out
+            sequence = np.array(self._sequence, dtype=np.int64)
+            pending = []
             for picked in _file_chunks(ready, windows, payloads):
                 chans = channels[picked]
-                sequence = np.array(self._sequence, dtype=np.int64)
-                self._writer.write_chunk(chans, sequence[chans] + _ranks(chans), times[picked] + self.epoch_ns,
-                                         list(map(payloads.__getitem__, picked.tolist())))
-                # written: numbered, and out of the queue
-                self._sequence = (sequence + np.bincount(chans, minlength=len(sequence))).tolist()
+                chunk = self._writer.prepare_chunk(chans, sequence[chans] + _ranks(chans),
+                                                   times[picked] + self.epoch_ns,
+                                                   list(map(payloads.__getitem__, picked.tolist())))
+                sequence = sequence + np.bincount(chans, minlength=len(sequence))
+                pending.append((picked, sequence, chunk, self._pool.submit(self._writer.compress, chunk.records)))
+            for picked, sequence, chunk, data in pending:
+                self._writer.write_prepared(chunk, data.result())
+                self._sequence = sequence.tolist()      # written: numbered, and out of the queue
                 done[picked] = True
                 self._file.flush()       # to the OS: what a SIGKILL cannot take back
         finally:

@@ -22,7 +22,7 @@ from __future__ import annotations
 import io
 import struct
 import zlib
-from typing import BinaryIO
+from typing import BinaryIO, NamedTuple
 
 import numpy as np
 import zstandard
@@ -31,7 +31,7 @@ from mcap.opcode import Opcode
 from mcap.records import (Channel, ChunkIndex, DataEnd, Footer, Header, Metadata, MetadataIndex, Schema, Statistics,
                           SummaryOffset)
 
-__all__ = ["ChunkWriter", "MAGIC", "chunk_compressor"]
+__all__ = ["ChunkWriter", "PreparedChunk", "MAGIC", "chunk_compressor"]
 
 MAGIC = b"\x89MCAP0\r\n"
 COMPRESSION = "zstd"
@@ -48,6 +48,15 @@ def chunk_compressor() -> zstandard.ZstdCompressor:
     """The zstd compressor of a chunk (level -1, 128 kB window, 4096-entry table: see `ChunkWriter`)."""
     return zstandard.ZstdCompressor(compression_params=zstandard.ZstdCompressionParameters.from_level(
         -1, window_log=17, hash_log=12, write_checksum=True, write_content_size=True))
+
+
+class PreparedChunk(NamedTuple):
+    """A chunk's records (bytes) and, per message, its channel, log time and offset in them."""
+
+    records: bytes
+    channels: np.ndarray
+    log_times: np.ndarray
+    offsets: np.ndarray
 
 
 class ChunkWriter:
@@ -124,9 +133,17 @@ class ChunkWriter:
         """One chunk holding these messages in this order (message k: channel id, sequence number,
         log time = publish time in ns, payload: bytes), followed by its message indexes. The
         numbers may be lists or integer arrays."""
+        chunk = self.prepare_chunk(channels, sequences, log_times, payloads)
+        if chunk is not None:
+            self.write_prepared(chunk)
+
+    def prepare_chunk(self, channels, sequences, log_times, payloads: list) -> "PreparedChunk | None":
+        """`write_chunk`'s first half: the chunk's records and what its index needs, nothing written
+        (None for no messages). The caller may compress ``records`` elsewhere (another thread:
+        zstandard lets go of the GIL) and give the result to `write_prepared`."""
         n = len(payloads)
         if not n:
-            return
+            return None
         channels = np.asarray(channels, dtype=np.int64)
         log_times = np.asarray(log_times, dtype=np.int64)
         lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=n)
@@ -143,7 +160,14 @@ class ChunkWriter:
         records = b"".join(pieces)
         offsets = np.zeros(n, dtype=np.int64)
         np.cumsum(lengths[:-1] + _HEAD_BYTES, out=offsets[1:])
-        data = self.compress(records)
+        return PreparedChunk(records, channels, log_times, offsets)
+
+    def write_prepared(self, chunk: "PreparedChunk", data: bytes | None = None) -> None:
+        """`write_chunk`'s second half: the chunk record (`data`: its records compressed by
+        `compress`; None: compressed here) and its message indexes."""
+        records, channels, log_times, offsets = chunk
+        n = len(channels)
+        data = self.compress(records) if data is None else data
         start, end = int(log_times.min()), int(log_times.max())
 
         name = COMPRESSION.encode()
