@@ -49,7 +49,7 @@ import orjson
 from .. import __version__
 from .files import check_free, create_exclusive, publish
 from .instance_schema import MESSAGE_ENCODING, SCHEMA_ENCODING, InstanceSchema, field_layout
-from .mcap_writer import ChunkWriter
+from .mcap_writer import ChunkWriter, by_channel
 
 __all__ = ["McapLog", "field_layout", "dumps", "STATUS_TOPIC", "PROFILE", "FLUSH_EVERY_NS", "CHUNK_BYTES"]
 
@@ -122,11 +122,9 @@ def _file_chunks(ready: np.ndarray, windows: np.ndarray, payloads: list) -> list
 
 def _ranks(channels: np.ndarray) -> np.ndarray:
     """Each message's place among those of its channel in the array (0, 1, ... per channel)."""
-    order = np.argsort(channels, kind="stable")
-    grouped = channels[order]
-    starts = np.flatnonzero(np.r_[True, grouped[1:] != grouped[:-1]])
+    order, bounds = by_channel(channels)
     ranks = np.empty(len(channels), dtype=np.int64)
-    ranks[order] = np.arange(len(channels)) - np.repeat(starts, np.diff(np.r_[starts, len(channels)]))
+    ranks[order] = np.arange(len(channels)) - np.repeat(bounds[:-1], np.diff(bounds))
     return ranks
 
 

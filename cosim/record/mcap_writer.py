@@ -28,10 +28,10 @@ import numpy as np
 import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
-from mcap.records import (Channel, ChunkIndex, DataEnd, Footer, Header, Metadata, MetadataIndex, Schema, Statistics,
+from mcap.records import (Channel, DataEnd, Footer, Header, Metadata, MetadataIndex, Schema, Statistics,
                           SummaryOffset)
 
-__all__ = ["ChunkWriter", "PreparedChunk", "MAGIC", "chunk_compressor"]
+__all__ = ["ChunkWriter", "PreparedChunk", "MAGIC", "chunk_compressor", "by_channel"]
 
 MAGIC = b"\x89MCAP0\r\n"
 COMPRESSION = "zstd"
@@ -42,6 +42,26 @@ _HEAD_BYTES = _MESSAGE_HEAD.itemsize
 _MESSAGE = int(Opcode.MESSAGE)
 _CHUNK_HEAD = struct.Struct("<BQQQQI")   # opcode, length, start and end time, uncompressed size, CRC
 _INDEX_HEAD = struct.Struct("<BQHI")     # opcode, length, channel, length of the entries
+_CHUNK_INDEX_HEAD = struct.Struct("<QQQQI")   # start and end time, chunk offset and length, entries' length
+_INDEX_ENTRY = struct.Struct("<HQ")           # channel, offset of its message index
+_CHUNK_INDEX_TAIL = struct.Struct("<QI")      # message indexes' length, compression's length
+
+
+class _Raw(bytes):
+    """A record already in its bytes, written into a summary as mcap's record classes are."""
+
+    def write(self, builder: RecordBuilder) -> None:
+        builder.write(self)
+
+
+def by_channel(channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A stable order of messages by their channel ids, and where each channel's run starts in it
+    (with the end appended): channel runs ``order[bounds[k]:bounds[k + 1]]``."""
+    order = np.argsort(channels, kind="stable")
+    grouped = channels[order]
+    change = np.ones(len(grouped) + 1, dtype=bool)
+    change[1:-1] = grouped[1:] != grouped[:-1]
+    return order, np.flatnonzero(change)
 
 
 def chunk_compressor() -> zstandard.ZstdCompressor:
@@ -78,7 +98,7 @@ class ChunkWriter:
         self._records = io.BytesIO()
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
-        self._chunk_indexes: list[ChunkIndex] = []
+        self._chunk_indexes: list[_Raw] = []       # their records, packed
         self._metadata_indexes: list[MetadataIndex] = []
         self._counts: dict[int, int] = {}
         self._message_count = 0
@@ -177,28 +197,29 @@ class ChunkWriter:
                               struct.pack("<I", len(name)), name, struct.pack("<Q", len(data)), data)))
 
         index_offset = position = self._offset
-        index_offsets: dict[int, int] = {}
+        index_offsets = []                  # (channel, offset of its message index record)
         indexes = []
         # every channel's (log time, offset) pairs, the channels one after another, in one array
-        order = np.argsort(channels, kind="stable")
-        grouped = channels[order]
+        order, bounds = by_channel(channels)
         pairs = np.empty((n, 2), dtype="<u8")
         pairs[:, 0], pairs[:, 1] = log_times[order], offsets[order]
         pairs = pairs.tobytes()
-        bounds = np.flatnonzero(np.r_[True, grouped[1:] != grouped[:-1], True]).tolist()
+        bounds = bounds.tolist()
         for a, b in zip(bounds[:-1], bounds[1:]):
-            channel, raw = int(grouped[a]), pairs[16 * a:16 * b]
+            channel, raw = int(channels[order[a]]), pairs[16 * a:16 * b]
             record = _INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 2 + 4 + len(raw), channel, len(raw)) + raw
-            index_offsets[channel] = position
+            index_offsets.append((channel, position))
             position += len(record)
             indexes.append(record)
             self._counts[channel] = self._counts.get(channel, 0) + len(raw) // 16
         self._write(b"".join(indexes))
 
-        self._chunk_indexes.append(ChunkIndex(
-            message_start_time=start, message_end_time=end, chunk_start_offset=chunk_offset,
-            chunk_length=9 + body, message_index_offsets=index_offsets, message_index_length=position - index_offset,
-            compression=COMPRESSION, compressed_size=len(data), uncompressed_size=len(records)))
+        # the chunk's index record for the summary, packed here (mcap's record classes take ~40 calls)
+        entries = b"".join(_INDEX_ENTRY.pack(c, o) for c, o in index_offsets)
+        fields = (_CHUNK_INDEX_HEAD.pack(start, end, chunk_offset, 9 + body, len(entries)) + entries
+                  + _CHUNK_INDEX_TAIL.pack(position - index_offset, len(name)) + name
+                  + struct.pack("<QQ", len(data), len(records)))
+        self._chunk_indexes.append(_Raw(struct.pack("<BQ", Opcode.CHUNK_INDEX, len(fields)) + fields))
         self._message_count += n
         self._start_time = start if self._start_time is None else min(self._start_time, start)
         self._end_time = max(self._end_time, end)
