@@ -78,25 +78,26 @@ class _Block:
 
     def add(self, times: np.ndarray, values: np.ndarray) -> tuple[list[int], list[bytes]]:
         """Append a chunk's points; return the messages of the blocks now complete: their log times
-        (ns) and payloads."""
-        self.times.append(times.copy())
-        self.values.append(values.copy())
-        self.n += len(times)
-        if self.n < self.rows:
-            return [], []
-        return self._take(self.n - self.n % self.rows, self.rows)
+        (ns) and payloads. Only the points left over are copied (the chunk's arrays may be reused)."""
+        if self.n:
+            times, values = np.concatenate(self.times + [times]), np.concatenate(self.values + [values])
+        count = len(times) - len(times) % self.rows
+        out = self._encode(times, values, count, self.rows) if count else ([], [])
+        self.times, self.values, self.n = [times[count:].copy()], [values[count:].copy()], len(times) - count
+        return out
 
     def close(self) -> tuple[list[int], list[bytes]]:
         """The message of what is left (fewer points than a block), if anything: (log times, payloads)."""
-        return self._take(self.n, self.n) if self.n else ([], [])
+        if not self.n:
+            return [], []
+        out = self._encode(self.times[0], self.values[0], self.n, self.n)
+        self.times, self.values, self.n = [], [], 0
+        return out
 
-    def _take(self, count: int, rows: int) -> tuple[list[int], list[bytes]]:
-        times = np.concatenate(self.times) if len(self.times) > 1 else self.times[0]
-        values = np.concatenate(self.values) if len(self.values) > 1 else self.values[0]
-        raw = self.schema.encode(times[:count], values[:count], rows).tobytes()
-        self.times, self.values, self.n = [times[count:]], [values[count:]], len(times) - count
-        size = len(raw) // (count // rows)
-        return times[rows - 1:count:rows].tolist(), [raw[k:k + size] for k in range(0, len(raw), size)]
+    def _encode(self, times: np.ndarray, values: np.ndarray, count: int, rows: int) -> tuple[list[int], list[bytes]]:
+        """The messages of the first `count` points, `rows` each: log times and payloads."""
+        raw = self.schema.encode(times[:count], values[:count], rows)
+        return times[rows - 1:count:rows].tolist(), [message.tobytes() for message in raw]
 
 
 def _file_chunks(ready: np.ndarray, windows: np.ndarray, payloads: list) -> list[np.ndarray]:
