@@ -253,7 +253,8 @@ def _run(scenario: Scenario, options: RunOptions, progress, stop) -> RunSummary:
                 display = scenario.log.display_step_ns or DEFAULT_DISPLAY_STEP_NS
                 log = McapLog(path, components, metadata, force=options.force, live=options.live,
                               block_rows=[rows_per_block(display, i.step_ns) for i in system.instances],
-                              start_ns=system.start_ns, flush_every_ns=options.flush_every_ns)
+                              start_ns=system.start_ns, flush_every_ns=options.flush_every_ns,
+                              fmu_dir=scenario.fmu_dir)
                 roles = system.roles
                 if scenario.log.foxglove and roles.plant is not None:
                     # before the log: the view's last messages must precede the log's end

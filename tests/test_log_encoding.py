@@ -22,6 +22,7 @@ from cosim.geometry import CameraModel, Transform
 from cosim.record import display_schema, messages as fx
 from cosim.record import protobuf_wire as pb
 from cosim.record.batch_json import Template, numbers, rows
+from cosim.record.blocks import BlockEncoder
 from cosim.record.instance_schema import InstanceSchema, field_layout
 from cosim.record import mcap_log
 from cosim.record.mcap_log import McapLog
@@ -462,3 +463,33 @@ def test_a_bool_of_more_than_one_byte_is_not_the_fixed_form():
     raw[0, offset] = 2
     assert not schema.well_formed(raw, 2) and schema.decode(raw, 2) is None
     assert list(_protobuf_class(schema).FromString(raw.tobytes()).ok) == [True, False]
+
+
+def test_the_compiled_block_encoder_gives_the_numpy_encoders_bytes():
+    """blocks.c against InstanceSchema.encode: every kind (double, sfixed64 from integers and from
+    doubles to truncate, bool from 0, 1 and other numbers), scalars and arrays in any column order,
+    blocks of 1 to 25 points, -0.0, huge and tiny doubles."""
+    rng = np.random.default_rng(11)
+    names = ["a", "v[2]", "v[1]", "k", "flag", "w[1]", "w[2]", "w[3]", "n[1]", "n[2]", "b[1]", "b[2]"]
+    types = ["Real", "Real", "Real", "Integer", "Boolean", "Real", "Real", "Real", "Integer", "Integer",
+             "Boolean", "Boolean"]
+    schema = InstanceSchema.for_component("Mixed", names, types, [""] * len(names))
+    compiled, numpy_ = BlockEncoder(schema, compiled=True), BlockEncoder(schema, compiled=False)
+    assert compiled.compiled and not numpy_.compiled
+    kinds = {"Real": lambda n: rng.standard_normal(n) * 10.0 ** rng.integers(-300, 300, n),
+             "Integer": lambda n: np.trunc(rng.uniform(-2e9, 2e9, n)) + rng.choice([0.0, 0.25, -0.75], n),
+             "Boolean": lambda n: rng.choice([0.0, 1.0, 2.0, -1.0, 0.5], n)}
+    for rows in (1, 2, 7, 20, 25):
+        for blocks in (1, 3):
+            n = rows * blocks
+            values = np.column_stack([kinds[t](n) for t in types])
+            values[0, 0], values[-1, 1] = -0.0, 5e-324
+            times = np.cumsum(rng.integers(1, 10**9, n)).astype(np.int64)
+            expected = numpy_.encode(times, values, rows)
+            assert compiled.encode(times, values, rows).tobytes() == expected.tobytes() == \
+                schema.encode(times, values, rows).tobytes(), (rows, blocks)
+            # a column-sliced (non-contiguous) array gives the same
+            wide = np.column_stack((values, values))[:, :len(names)]
+            assert compiled.encode(times, wide, rows).tobytes() == expected.tobytes()
+    with pytest.raises(ValueError, match="not whole blocks"):
+        compiled.encode(np.zeros(5, dtype=np.int64), np.zeros((5, len(names))), 2)

@@ -34,7 +34,7 @@ from . import codegen
 from .file_version import file_version
 from .spec import COMPONENT_FOLDERS, COMPONENTS_DIR, IN_CHECKOUT, ComponentSpec, load_component
 
-__all__ = ["BuildError", "BuiltFMU", "build_component", "build_all", "build_executor", "build_image_encoder", "announce_builds", "default_fmu_dir", "fmu_file",
+__all__ = ["BuildError", "BuiltFMU", "build_component", "build_all", "build_executor", "build_image_encoder", "build_block_encoder", "announce_builds", "default_fmu_dir", "fmu_file",
            "version_dir", "write_zip", "PLATFORMS", "FMI_HEADER_DIRS", "FRAMEWORK_SOURCES", "CFLAGS", "FMI_VERSIONS"]
 
 FRAMEWORK_DIR = COMPONENTS_DIR / "fmi"
@@ -54,6 +54,7 @@ PLATFORMS = {2: "linux64", 3: "x86_64-linux"}
 EXECUTOR_SOURCE = Path(__file__).resolve().parents[1] / "runtime" / "tick_executor.c"
 """The compiled tick executor (`cosim.runtime.executor`): package data, like the components' sources."""
 IMAGE_SOURCE = Path(__file__).resolve().parents[1] / "record" / "image_png.c"
+BLOCKS_SOURCE = Path(__file__).resolve().parents[1] / "record" / "blocks.c"
 """The camera image's compiled PNG encoder (`cosim.record.image`): package data too."""
 
 
@@ -311,6 +312,14 @@ def build_image_encoder(fmu_dir: Path | None = None, force: bool = False) -> Bui
     return _checked_once((str(out), "image_png"), _fingerprint([IMAGE_SOURCE]), force,
                          lambda: _build_library("image_png", IMAGE_SOURCE, out, [], [], force,
                                                 flags=["-ffp-contract=off", "-fno-math-errno"], libs=["z", "m"]))
+
+
+def build_block_encoder(fmu_dir: Path | None = None, force: bool = False) -> BuiltFMU:
+    """Compile the instance channels' block encoder (`cosim.record.instance_schema`) into
+    ``<fmu_dir>/lib/blocks.so`` unless it is up to date."""
+    out = Path(fmu_dir or default_fmu_dir()) / "lib"
+    return _checked_once((str(out), "blocks"), _fingerprint([BLOCKS_SOURCE]), force,
+                         lambda: _build_library("blocks", BLOCKS_SOURCE, out, [], [], force, libs=["m"]))
 
 
 def _build_library(name: str, source: Path, out: Path, headers: list[Path], header_files: list[Path], force: bool,

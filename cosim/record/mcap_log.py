@@ -10,7 +10,7 @@ metadata).
 One delivery shape: the log takes `protocols.Chunk` objects, whichever master runs, and the file
 does not depend on how the ticks were cut into chunks. A chunk's rows are appended to each
 instance's open block; every complete block is encoded (all of a chunk's blocks of an instance
-in one NumPy structured array). The file's chunks are windows of `flush_every_ns` (0.1 s) of log
+in one call, `blocks`). The file's chunks are windows of `flush_every_ns` (0.1 s) of log
 time from the run's start: a window is written, its messages ordered by (log time, channel)
 with ties in the order they came, as soon as nothing more can fall into it, i.e. once a chunk
 has reached its end (the observers that write into the log come before it: the Foxglove view).
@@ -47,6 +47,7 @@ import numpy as np
 import orjson
 
 from .. import __version__
+from .blocks import BlockEncoder
 from .files import check_free, create_exclusive, publish
 from .instance_schema import MESSAGE_ENCODING, SCHEMA_ENCODING, InstanceSchema, field_layout
 from .mcap_writer import ChunkWriter, by_channel
@@ -70,8 +71,9 @@ def dumps(obj) -> bytes:
 class _Block:
     """An instance channel's open block: the points given since its last message."""
 
-    def __init__(self, schema: InstanceSchema, rows: int):
+    def __init__(self, schema: InstanceSchema, rows: int, fmu_dir=None):
         self.schema, self.rows = schema, rows
+        self._encoder = BlockEncoder(schema, fmu_dir=fmu_dir)
         self.times: list[np.ndarray] = []
         self.values: list[np.ndarray] = []
         self.n = 0
@@ -96,7 +98,7 @@ class _Block:
 
     def _encode(self, times: np.ndarray, values: np.ndarray, count: int, rows: int) -> tuple[list[int], list[bytes]]:
         """The messages of the first `count` points, `rows` each: log times and payloads."""
-        raw = self.schema.encode(times[:count], values[:count], rows)
+        raw = self._encoder.encode(times[:count], values[:count], rows)
         return times[rows - 1:count:rows].tolist(), [message.tobytes() for message in raw]
 
 
@@ -134,9 +136,10 @@ class McapLog:
 
     def __init__(self, path: str | Path, components: Sequence, metadata: dict[str, dict[str, str]],
                  epoch_ns: int = 0, block_rows: Sequence[int] | None = None, start_ns: int = 0,
-                 flush_every_ns: int = FLUSH_EVERY_NS, force: bool = False, live=None):
+                 flush_every_ns: int = FLUSH_EVERY_NS, force: bool = False, live=None, fmu_dir=None):
         """`block_rows`: points per message of each component's channel (`instance_schema.rows_per_block`;
-        None: one each); `start_ns`: the run's start, where the first window begins."""
+        None: one each); `start_ns`: the run's start, where the first window begins; `fmu_dir`: the
+        folder whose lib/ holds the compiled block encoder (`blocks`; None: the default)."""
         self.path = Path(path)
         # the tee: a `live.LiveServer` (or None) that gets every served channel and its messages
         self._live = live
@@ -179,7 +182,7 @@ class McapLog:
                                                  served=False))
             self._layouts.append(field_layout(comp.logged_names))
             self._zeros.append(np.zeros(len(comp.logged_names)))
-            self._blocks.append(_Block(schema, n))
+            self._blocks.append(_Block(schema, n, fmu_dir))
         status_schema = {"title": "status", "type": "object",
                          "properties": {"t": {"type": "number"}, "level": {"type": "string"},
                                         "message": {"type": "string"}},
