@@ -72,15 +72,21 @@ def _picker(names, keys) -> np.ndarray | None:
 
 
 class _Frame:
-    """A /camera/image message whose PNG is one of a batch being encoded in the log's thread."""
+    """A /camera/image message, one of a batch being made in the log's thread (`_images`)."""
 
-    __slots__ = ("batch", "k", "t_ns", "format")
+    __slots__ = ("batch", "k")
 
-    def __init__(self, batch, k: int, t_ns: int, format: str):
-        self.batch, self.k, self.t_ns, self.format = batch, k, t_ns, format
+    def __init__(self, batch, k: int):
+        self.batch, self.k = batch, k
 
     def result(self) -> bytes:
-        return fx.compressed_image(self.t_ns, self.batch.result()[self.k], self.format)
+        return self.batch.result()[self.k]
+
+
+def _images(encoder: ImageEncoder, times: list[int], marks: list) -> list[bytes]:
+    """The /camera/image messages at `times` of frames with these (tool, target) marks: the PNGs in
+    one C call, each in its ``foxglove.CompressedImage``."""
+    return [fx.compressed_image(t, png, encoder.format) for t, png in zip(times, encoder.pngs(marks))]
 
 
 class FoxgloveView:
@@ -317,10 +323,10 @@ class FoxgloveView:
         measured = self._marks(cams)
         known = have.tolist()
         desired = [m if k else [] for m, k in zip(self._marks(np.where(have[:, None], targets, 0.0)), known)]
-        batch = self.log.background(self._encoder.pngs, list(zip(measured, desired)))
+        batch = self.log.background(_images, self._encoder, times, list(zip(measured, desired)))
         errors = [math.dist(s, s_d) for s, s_d in zip(cams.tolist(), targets.tolist())]
         self.log.write_many(self._topics["/camera/image"], times,
-                            [_Frame(batch, k, t, self._encoder.format) for k, t in enumerate(times)])
+                            [_Frame(batch, k) for k in range(len(times))])
         self.log.write_many(self._topics["/camera/annotations"], times, fx.image_annotations_batch(
             times, measured, desired, [e if k else None for e, k in zip(errors, known)]))
 
