@@ -130,10 +130,9 @@ class FoxgloveView:
                    if name is not None and self._pick[role] is None]
         if missing:     # what the view draws, from FMUs that do not log it (a user's replacement)
             raise ValueError(f"the Foxglove view needs variables these instances do not log: {'; '.join(missing)}")
-        self._width = {role: len(names[name]) for name, (role, _) in wanted.items() if name is not None}
         self.instances = set(self._role)
-        # per role: (t_ns, logged values) of its last communication point whose values the view
-        # reads are finite (a point that is not is refused by the log: the run ends there)
+        # per role: (t_ns, the values the view reads) of its last communication point whose values
+        # are finite (a point that is not is refused by the log: the run ends there)
         self._latest: dict[str, tuple[int, np.ndarray]] = {}
         self._start = system.start_ns
         self._base = system.base_step_ns
@@ -182,11 +181,12 @@ class FoxgloveView:
 
     def on_chunk(self, chunk) -> None:
         """Write every topic due at the chunk's ticks."""
-        history, new = {}, {}     # per role: its points up to the chunk's end (times, values); the chunk's times
+        # per role: its points up to the chunk's end (times, and the values the view reads); the chunk's times
+        history, new = {}, {}
         for i, role in self._role.items():
-            times, values = chunk.times[i], chunk.values[i]
+            times, values = chunk.times[i], chunk.values[i][:, self._pick[role]]
             if len(times):
-                finite = np.isfinite(values[:, self._pick[role]]).all(axis=1)
+                finite = np.isfinite(values).all(axis=1)
                 if not finite.all():
                     times, values = times[finite], values[finite]
             new[role] = times
@@ -218,7 +218,7 @@ class FoxgloveView:
         """Keep every n-th of the target's positions (at most about 2000 points; repeats are dropped
         in `_desired_path`), counting from the run's first."""
         skip = -self._path_seen % self._path_every
-        self._path_rows += list(rows[skip::self._path_every, self._pick["target"]])
+        self._path_rows += list(rows[skip::self._path_every])
         self._path_seen += len(rows)
 
     def on_status(self, t_ns: int, level: str, message: str) -> None:
@@ -270,7 +270,7 @@ class FoxgloveView:
             if not len(times):
                 return np.full((len(at), width), np.nan), np.zeros(len(at), dtype=bool)
             k = np.searchsorted(times, at, side="right") - 1
-            return np.where((k >= 0)[:, None], rows[np.maximum(k, 0)][:, self._pick[role]], np.nan), k >= 0
+            return np.where((k >= 0)[:, None], rows[np.maximum(k, 0)], np.nan), k >= 0
 
         log, topics = self.log, self._topics
         if "/camera/image" in due:      # first: the PNGs are drawn in the log's thread meanwhile
