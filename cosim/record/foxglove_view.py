@@ -317,16 +317,19 @@ class FoxgloveView:
 
     def _write_camera(self, at: np.ndarray, cams: np.ndarray, targets: np.ndarray, have: np.ndarray) -> None:
         """The /camera/image and /camera/annotations messages at the times `at` from the two cameras'
-        features (`have`: whether the target camera has reported yet); the PNGs are encoded in one
-        batch in the log's thread (`McapLog.background`) while the observers go on."""
+        features (`have`: whether the target camera has reported yet); the PNGs are encoded in the
+        log's thread (`McapLog.background`), a batch per window of the log, while the observers go on."""
         times = at.tolist()
         measured = self._marks(cams)
         known = have.tolist()
         desired = [m if k else [] for m, k in zip(self._marks(np.where(have[:, None], targets, 0.0)), known)]
-        batch = self.log.background(_images, self._encoder, times, list(zip(measured, desired)))
+        marks = list(zip(measured, desired))
+        frames = []     # a batch per window of the log: it writes the first while the next are drawn
+        for a, b in self.log.window_runs(at):
+            batch = self.log.background(_images, self._encoder, times[a:b], marks[a:b])
+            frames += [_Frame(batch, k) for k in range(b - a)]
         errors = [math.dist(s, s_d) for s, s_d in zip(cams.tolist(), targets.tolist())]
-        self.log.write_many(self._topics["/camera/image"], times,
-                            [_Frame(batch, k) for k in range(len(times))])
+        self.log.write_many(self._topics["/camera/image"], times, frames)
         self.log.write_many(self._topics["/camera/annotations"], times, fx.image_annotations_batch(
             times, measured, desired, [e if k else None for e, k in zip(errors, known)]))
 

@@ -245,6 +245,12 @@ class McapLog:
             self._live.publish(self._live_handles[channel], self.epoch_ns + t_ns, payload)
         self._queue(channel, [t_ns], [payload])
 
+    def window_runs(self, times_ns: np.ndarray) -> list[tuple[int, int]]:
+        """The runs [a, b) of these sorted times (int64 ns) that fall into one window each."""
+        windows = (np.asarray(times_ns) - self.start_ns) // self.flush_every_ns
+        bounds = [0, *(np.flatnonzero(np.diff(windows)) + 1).tolist(), len(windows)]
+        return [(a, b) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+
     def background(self, work: Callable, *args) -> Future:
         """Run `work(*args)` in the log's thread, in the order asked; its future. For work that lets
         go of the GIL (C through ctypes), so that it overlaps the observers' Python: the caller
