@@ -17,6 +17,12 @@ has reached its end (the observers that write into the log come before it: the F
 A message that comes for a window already written (the /scene, written when the run ends) goes
 with the last window.
 
+Threads: the log has one of its own (`background`) for work that lets go of the GIL, so that it
+runs on the second core while the observers' Python goes on: the Foxglove view's camera frames
+(a message may be an object whose ``result()`` gives its bytes, taken when its window is written)
+and the zstd compression of each file chunk, laid out here and written here in order. Every
+window a chunk completes is in the file when `on_chunk` returns, as without the thread.
+
 Live view: given a `live.LiveServer` (``run --live``), the log tees into it every channel it
 registers but the instance channels (the display stream: same topic, schema name, schema and
 encoding) and every message of those as it is written to the log (same bytes, same log time; the
@@ -167,7 +173,7 @@ class McapLog:
         self._q_channels: list[int] = []
         self._q_payloads: list[bytes] = []
         self._written_until = 0                   # windows below this index are in the file
-        # a thread for work that lets go of the GIL (the camera image's PNGs): `background`
+        # a thread for work that lets go of the GIL (the camera image's PNGs, zstd): `background`
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mcap-log")
         self._schema_ids: dict[tuple[str, bytes], int] = {}   # one schema record per message type
         rows = list(block_rows) if block_rows is not None else [1] * len(components)
