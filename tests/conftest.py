@@ -148,10 +148,14 @@ def pytest_terminal_summary(terminalreporter):
 
 @pytest.fixture
 def kept(monkeypatch):
-    """The figures the code under test saves, kept open (in saving order) instead of closed."""
+    """The figures the code under test saves, kept open (in saving order) instead of closed: pyplot's
+    (held back from `close`) and the log figures' (`plot._Figures.save`, which draw without pyplot)."""
     import matplotlib.pyplot as plt
+    from cosim.analysis.plot import _Figures
     figures = []
     monkeypatch.setattr(plt, "close", lambda fig=None: figures.append(fig))
+    save = _Figures.save
+    monkeypatch.setattr(_Figures, "save", lambda self, fig, stem: (figures.append(fig), save(self, fig, stem))[1])
     yield figures
     monkeypatch.undo()
     for fig in figures:

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..record.reader import Log
 from .plot import (AXES, DESIRED, FEATURES, X_NAMES, FigureOptions, _controller, _desired_path, _ends, _Figures,
-                   _has, _image_axes, _image_size, _legend_outside, _load_drawn, _pyplot, _robot_panel, _title,
+                   _has, _image_axes, _image_size, _legend_outside, _load_drawn, _robot_panel, _title,
                    _tracking, _true_x, _velocity_error, _velocity_norm_axes, _camera, constant)
 
 __all__ = ["compare_figures"]
@@ -37,7 +37,6 @@ def compare_figures(logs: list[Log], out: Path, options: FigureOptions | None = 
     estimates, image plane, tool path, and where available velocity error norm and robot estimates."""
     out.mkdir(parents=True, exist_ok=True)
     _load_drawn(logs)
-    plt = _pyplot()
     f = _Figures(out, options or FigureOptions())
     vcs = [_controller(log) for log in logs]
     colors = _colors(len(logs))
@@ -46,7 +45,7 @@ def compare_figures(logs: list[Log], out: Path, options: FigureOptions | None = 
     t_ref = ref.times_s(vc_ref)
     paths = []
 
-    fig, axes = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True)
+    fig, axes = f.figure(3, 1, figsize=(9, 7.5), sharex=True)
     for k, (ax, (name, unit)) in enumerate(zip(axes, FEATURES)):
         for log, vc, c in zip(logs, vcs, colors):
             f.line(ax, log.times_s(vc), log.channel(vc).array("s")[:, k], color=c, lw=1, label=_title(log))
@@ -58,7 +57,7 @@ def compare_figures(logs: list[Log], out: Path, options: FigureOptions | None = 
     axes[-1].set_xlabel("time (s)")
     paths.append(f.save(fig, "compare_features"))
 
-    fig, ax = plt.subplots(figsize=(9, 4.5))
+    fig, ax = f.figure(figsize=(9, 4.5))
     for log, vc, c in zip(logs, vcs, colors):
         norm = np.linalg.norm(log.channel(vc).array("e"), axis=1)
         f.line(ax, log.times_s(vc), np.maximum(norm, 1e-14), color=c, lw=1, label=_title(log))
@@ -71,7 +70,7 @@ def compare_figures(logs: list[Log], out: Path, options: FigureOptions | None = 
     _legend_outside(ax)
     paths.append(f.save(fig, "compare_error"))
 
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    fig, (a1, a2) = f.figure(2, 1, figsize=(9, 6), sharex=True)
     truths = []
     for log, vc, c in zip(logs, vcs, colors):
         t, ch = log.times_s(vc), log.channel(vc)
@@ -91,7 +90,7 @@ def compare_figures(logs: list[Log], out: Path, options: FigureOptions | None = 
     _legend_outside(a1)
     paths.append(f.save(fig, "compare_vision_estimates"))
 
-    fig, ax = plt.subplots(figsize=(9, 6.4))
+    fig, ax = f.figure(figsize=(9, 6.4))
     s_all = [log.channel(vc).array("s") for log, vc in zip(logs, vcs)]
     desired = [(log, log.channel(vc).array("s_d")) for log, vc in zip(logs, vcs)]
     _image_axes(ax, *_image_size(ref, vc_ref), s_all + [s_d for _, s_d in desired])
@@ -111,7 +110,7 @@ def compare_figures(logs: list[Log], out: Path, options: FigureOptions | None = 
 
     with_plant = [(log, c) for log, c in zip(logs, colors) if _has(log, log.roles.plant)]
     if with_plant:
-        fig, axes = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True)
+        fig, axes = f.figure(3, 1, figsize=(9, 7.5), sharex=True)
         for log, c in with_plant:
             x = log.channel(log.roles.plant).array("x")
             for k, ax in enumerate(axes):
@@ -133,7 +132,7 @@ def compare_figures(logs: list[Log], out: Path, options: FigureOptions | None = 
         vel = [(log, c, _velocity_error(log)) for log, c in with_plant]
         vel = [(log, c, v) for log, c, v in vel if v is not None]
         if vel:
-            fig, ax = plt.subplots(figsize=(9, 4.5))
+            fig, ax = f.figure(figsize=(9, 4.5))
             _velocity_norm_axes(ax, f, [(t, err, dict(color=c, lw=1, label=_title(log)))
                                         for log, c, (t, err) in vel])
             ax.set_xlabel("time (s)")
@@ -145,7 +144,7 @@ def compare_figures(logs: list[Log], out: Path, options: FigureOptions | None = 
 
     comps = [(log, c) for log, c in zip(logs, colors) if _has(log, log.roles.compensator)]
     if comps:
-        fig, axes = plt.subplots(2, 3, figsize=(11, 5.5), sharex=True)
+        fig, axes = f.figure(2, 3, figsize=(11, 5.5), sharex=True)
         shown = set()
         for log, c in comps:
             comp = log.roles.compensator

@@ -26,6 +26,7 @@ import numpy as np
 from ..geometry import CameraModel
 from ..record.reader import Log
 from ..roles import ROBOT_PARAMETERS
+from .canvas import new_figure, save_cropped, warm_up
 from .forked import run_forked
 from .scales import log_floor, robot_units, unit_text
 from .thinning import decimate, thin_path
@@ -72,13 +73,6 @@ def _load_drawn(logs: list[Log]) -> None:
                  fields=DRAWN)
 
 
-def _pyplot():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
-
-
 def _controller(log: Log) -> str:
     name = log.roles.visual_controller
     if name is None or log.channel(name) is None or not len(log.channel(name)):
@@ -113,10 +107,17 @@ class _Figures:
         drawn = xy if self.o.max_points <= 0 else thin_path(ax, xy, self.o.dpi)
         return ax.plot(drawn[:, 0], drawn[:, 1], *args, **kw)
 
+    def figure(self, nrows: int = 1, ncols: int = 1, *, figsize: tuple[float, float], **kw):
+        """(figure, axes) as `pyplot.subplots` gives them, at the saving dpi (`canvas.new_figure`)."""
+        return new_figure(figsize, self.o.dpi, nrows, ncols, **kw)
+
     def save(self, fig, stem: str) -> Path:
+        """`fig` written as `stem` in the options' format, cropped to what it shows: a PNG from one
+        drawing (`canvas.save_cropped`), a vector format by `savefig(bbox_inches="tight")`."""
         path = self.out / f"{stem}.{self.o.fmt}"
+        if self.o.fmt == "png":
+            return save_cropped(fig, path)
         fig.savefig(path, dpi=self.o.dpi, bbox_inches="tight")
-        _pyplot().close(fig)
         return path
 
 
@@ -204,8 +205,9 @@ def _ends(ax, s, color, unlabelled=False):
 
 
 def _image_axes(ax, width, height, paths):
-    ax.add_patch(_pyplot().Rectangle((0, 0), width, height, fill=True, fc="0.96", ec="0.3", lw=1.2,
-                                     zorder=0, label=f"image border ({width:.0f} x {height:.0f})"))
+    from matplotlib.patches import Rectangle
+    ax.add_patch(Rectangle((0, 0), width, height, fill=True, fc="0.96", ec="0.3", lw=1.2,
+                           zorder=0, label=f"image border ({width:.0f} x {height:.0f})"))
     xl, yl = image_limits(paths, width, height)
     ax.set_xlim(*xl)
     ax.set_ylim(*yl)
@@ -219,11 +221,10 @@ def _image_axes(ax, width, height, paths):
 
 def features_figure(log: Log, f: _Figures) -> Path:
     """Features s (camera) and s_d (desired) against time, one panel per feature (paper figs. 3, 6)."""
-    plt = _pyplot()
     vc = _controller(log)
     t, ch = log.times_s(vc), log.channel(vc)
     s, s_d = ch.array("s"), ch.array("s_d")
-    fig, axes = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True)
+    fig, axes = f.figure(3, 1, figsize=(9, 7.5), sharex=True)
     for k, (ax, (name, unit)) in enumerate(zip(axes, FEATURES)):
         f.line(ax, t, s[:, k], color="C0", lw=1.2, label=f"{name} (measured)")
         f.line(ax, t, s_d[:, k], label=f"{name} desired", **DESIRED)
@@ -238,10 +239,9 @@ def features_figure(log: Log, f: _Figures) -> Path:
 def error_figure(log: Log, f: _Figures) -> Path:
     """Image error: its norm on a log scale (paper figs. 4, 7) and its components, scaled to after the
     start transient."""
-    plt = _pyplot()
     vc = _controller(log)
     t, e = log.times_s(vc), log.channel(vc).array("e")
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
+    fig, (a1, a2) = f.figure(2, 1, figsize=(9, 6.5), sharex=True)
     norm = np.linalg.norm(e, axis=1)
     f.line(a1, t, np.maximum(norm, 1e-14), color="k", label="|e|")
     a1.set_yscale("log")
@@ -269,11 +269,10 @@ def error_figure(log: Log, f: _Figures) -> Path:
 
 def vision_estimates_figure(log: Log, f: _Figures) -> Path:
     """theta_hat and alpha_hat against their true values (paper figs. 5, 8)."""
-    plt = _pyplot()
     vc = _controller(log)
     t, ch = log.times_s(vc), log.channel(vc)
     truth = _camera(log, vc)
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    fig, (a1, a2) = f.figure(2, 1, figsize=(9, 6), sharex=True)
     f.line(a1, t, np.degrees(ch.array("theta_hat")), color="C0", label="theta_hat")
     f.line(a2, t, ch.array("alpha_hat"), color="C0", label="alpha_hat")
     if truth:
@@ -292,12 +291,11 @@ def vision_estimates_figure(log: Log, f: _Figures) -> Path:
 def image_plane_figure(log: Log, f: _Figures) -> Path:
     """The tool mark's path in the image against the desired path; the axes hold the whole path and
     the image border, so a path that leaves the image is seen leaving it."""
-    plt = _pyplot()
     vc = _controller(log)
     ch = log.channel(vc)
     s, s_d = ch.array("s"), ch.array("s_d")
     w, h = _image_size(log, vc)
-    fig, ax = plt.subplots(figsize=(9, 6.4))
+    fig, ax = f.figure(figsize=(9, 6.4))
     _image_axes(ax, w, h, [s, s_d])
     f.path(ax, s, color="C0", lw=1.2, label="measured")
     _desired_path(ax, f, s_d)
@@ -361,9 +359,8 @@ def _velocity_norm_axes(ax, f, lines) -> None:
 def velocity_error_figure(log: Log, f: _Figures) -> Path:
     """The norm of the velocity error |q' - q'_d| (of a tracking task: the paper's fig. 9), and its
     components below."""
-    plt = _pyplot()
     t, err = _velocity_error(log)
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
+    fig, (a1, a2) = f.figure(2, 1, figsize=(9, 6.5), sharex=True)
     _velocity_norm_axes(a1, f, [(t, err, dict(color="k", lw=1, label="|q'~|"))])
     paper = " (as the paper's fig. 9)" if _tracking(log) else ""
     a1.set_title(f"{_title(log)}: velocity error norm{paper}")
@@ -401,11 +398,10 @@ def _robot_panel(ax, name: str, note: str = "") -> None:
 
 def robot_estimates_figure(log: Log, f: _Figures) -> Path:
     """The compensator's estimates X_hat, one panel per parameter, against the true X (paper fig. 10)."""
-    plt = _pyplot()
     comp = log.roles.compensator
     t, X_hat = log.times_s(comp), log.channel(comp).array("X_hat")
     X = _true_x(log, comp)
-    fig, axes = plt.subplots(2, 3, figsize=(11, 5.5), sharex=True)
+    fig, axes = f.figure(2, 3, figsize=(11, 5.5), sharex=True)
     for k, (ax, name) in enumerate(zip(axes.flat, X_NAMES)):
         f.line(ax, t, X_hat[:, k], color="C0", lw=1.2, label="X_hat")
         if X is not None:
@@ -421,10 +417,9 @@ def robot_estimates_figure(log: Log, f: _Figures) -> Path:
 
 def tool_path_figure(log: Log, f: _Figures) -> Path:
     """The tool position x (plant) against the target x_d, per axis, and |x - x_d|."""
-    plt = _pyplot()
     plant, target = log.roles.plant, log.roles.target
     t, x = log.times_s(plant), log.channel(plant).array("x")
-    fig, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
+    fig, axes = f.figure(4, 1, figsize=(9, 9), sharex=True)
     xd = None
     if _has(log, target):
         tt, xd_raw = log.times_s(target), log.channel(target).array("x_d")
@@ -450,12 +445,11 @@ def tool_path_figure(log: Log, f: _Figures) -> Path:
 
 def joints_figure(log: Log, f: _Figures) -> Path:
     """Joint positions q and velocities q' (with the commanded q'_d), one row per joint."""
-    plt = _pyplot()
     plant, vc = log.roles.plant, log.roles.visual_controller
     t, ch = log.times_s(plant), log.channel(plant)
     q, q_dot = ch.array("q"), ch.array("q_dot")
     qd = (log.times_s(vc), log.channel(vc).array("q_dot_d")) if _has(log, vc) else None
-    fig, axes = plt.subplots(3, 2, figsize=(12, 7.5), sharex=True)
+    fig, axes = f.figure(3, 2, figsize=(12, 7.5), sharex=True)
     for k, (name, u_pos, u_vel) in enumerate(JOINTS):
         f.line(axes[k, 0], t, q[:, k], color="C0", lw=1.2, label=name)
         axes[k, 0].set_ylabel(f"{name} ({u_pos})")
@@ -486,7 +480,7 @@ def log_figures(log: Log, out: Path, options: FigureOptions | None = None) -> li
         figures += [tool_path_figure, joints_figure]
     if _has(log, log.roles.compensator):
         figures += [velocity_error_figure, robot_estimates_figure]
-    _pyplot()       # imported once, before the copies that draw are forked
+    warm_up()       # matplotlib imported and its caches filled once, before the copies that draw are forked
     return run_forked([partial(figure, log, f) for figure in figures])
 
 
