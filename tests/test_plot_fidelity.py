@@ -123,6 +123,37 @@ def test_simplify_path_keeps_sharp_turns_of_a_spiral_within_the_tolerance():
     assert all(k in keep for k in range(0, 70_000, 5000))         # every spike's tip
 
 
+
+def _rdp_one_chord_at_a_time(p, tolerance):
+    """Ramer-Douglas-Peucker as textbooks write it, recursively: the kept indices of `p` (n, 2)."""
+    a, b = p[0], p[-1]
+    if len(p) < 3:
+        return list(range(len(p)))
+    ab = b - a
+    rel = p[1:-1] - a
+    u = np.clip(rel @ ab / (ab @ ab), 0, 1) if ab @ ab > 0 else np.zeros(len(rel))
+    d = np.hypot(*(rel - u[:, None] * ab).T)
+    k = int(np.argmax(d))
+    if d[k] <= tolerance:
+        return [0, len(p) - 1]
+    m = k + 1
+    left, right = _rdp_one_chord_at_a_time(p[:m + 1], tolerance), _rdp_one_chord_at_a_time(p[m:], tolerance)
+    return left + [m + i for i in right[1:]]
+
+
+def test_a_path_is_simplified_piece_by_piece_as_recursive_rdp_does_it():
+    # every chord of a level split at once gives the points recursion gives, piece by piece
+    from cosim.analysis.thinning import PIECE, simplify_path
+    rng = np.random.default_rng(7)
+    walk = np.cumsum(rng.normal(scale=0.1, size=(5 * PIECE + 37, 2)), axis=0)
+    walk[PIECE + 5:PIECE + 300] = walk[PIECE + 5]         # a stop: chords of length zero
+    keep = simplify_path(walk, 0.25)
+    ends = list(range(0, len(walk), PIECE)) + [len(walk) - 1]
+    expected = sorted({a + i for a, b in zip(ends, ends[1:]) for i in _rdp_one_chord_at_a_time(walk[a:b + 1], 0.25)})
+    assert keep.tolist() == expected
+    assert len(walk) / 20 < len(keep) < len(walk) / 2      # thinned, and not to nothing
+
+
 # ---------------------------------------------------------------------------- comparison figures
 
 def test_the_desired_line_lies_under_the_data_and_spans_the_longest_log(short, kept, tmp_path):

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["decimate", "simplify_path", "thin_path", "segment_distances", "PATH_TOLERANCE_PX"]
+__all__ = ["decimate", "simplify_path", "thin_path", "segment_distances", "PATH_TOLERANCE_PX", "PIECE"]
 
 PATH_TOLERANCE_PX = 0.25
 """Largest distance (output pixels) of a dropped path point from the polyline drawn: a quarter pixel
@@ -57,23 +57,58 @@ def segment_distances(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.nd
 
 
 def _rdp(p: np.ndarray, tolerance: float) -> np.ndarray:
-    """Indices into the finite polyline `p` (n, 2) kept by Ramer-Douglas-Peucker: the ends, then
-    recursively the point farthest from the chord while it is farther than `tolerance`."""
+    """Indices into the finite polyline `p` (n, 2) kept by Ramer-Douglas-Peucker within each piece
+    of `PIECE` points: the pieces' ends, then recursively the point farthest from the chord while
+    it is farther than `tolerance`.
+
+    Which point splits a chord depends on that chord alone, not on the order chords are visited, so
+    every chord of one level of the recursion is split at once (`_farthest`, a few NumPy calls per
+    level instead of one per kept point). The pieces spare the first levels, each a pass over the
+    whole path: a 600 s tracking path (600 000 points, about 97 000 kept) took 5.6 s one chord at a
+    time, 2.3 s a level at a time from one chord, 0.6 s from pieces, keeping 1.6 % more points."""
     n = len(p)
     keep = np.zeros(n, bool)
-    keep[[0, n - 1]] = True
-    todo = [(0, n - 1)]
-    while todo:   # a stack, not recursion: a path of 10^6 points would exceed Python's depth
-        a, b = todo.pop()
-        if b - a < 2:
-            continue
-        d = segment_distances(p[a + 1:b], p[a], p[b])
-        k = int(np.argmax(d))
-        if d[k] > tolerance:
-            m = a + 1 + k
-            keep[m] = True
-            todo += [(a, m), (m, b)]
+    ends = np.unique(np.concatenate([np.arange(0, n, PIECE), [n - 1]]))
+    keep[ends] = True
+    a, b = ends[:-1], ends[1:]
+    while len(a):        # a level at a time, not recursion: a path of 10^6 points would exceed Python's depth
+        inner = b - a - 1
+        a, b, inner = a[inner > 0], b[inner > 0], inner[inner > 0]
+        split, dist = np.empty(len(a), np.int64), np.empty(len(a))
+        batches = np.cumsum(inner) // _BATCH             # consecutive chords of about _BATCH points together
+        for g in np.split(np.arange(len(a)), np.flatnonzero(np.diff(batches)) + 1) if len(a) else []:
+            split[g], dist[g] = _farthest(p, a[g], b[g])
+        far = dist > tolerance
+        keep[split[far]] = True
+        a, b = np.concatenate([a[far], split[far]]), np.concatenate([split[far], b[far]])
     return np.flatnonzero(keep)
+
+
+PIECE = 1024
+"""Points of a path simplified apart (`_rdp`); their ends are kept."""
+_BATCH = 1 << 16
+"""Points of the chords measured together (`_farthest`): at most 1 MB in each of its arrays,
+beyond a piece or two."""
+
+
+def _farthest(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(index, distance) of the point of `p` farthest from each segment p[a]-p[b] among those
+    between them (each a[i] + 1 < b[i]): the first of them at a tie, as `np.argmax` gives it."""
+    inner = b - a - 1
+    starts = np.cumsum(inner) - inner                  # where each chord's points begin in the flat arrays
+    chord = np.repeat(np.arange(len(a)), inner)
+    idx = np.arange(int(inner.sum())) - starts[chord] + a[chord] + 1
+    start, ab = p[a], p[b] - p[a]
+    length2 = (ab * ab).sum(axis=1)
+    rel, ab_pt = p[idx] - start[chord], ab[chord]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = np.clip((rel * ab_pt).sum(axis=1) / length2[chord], 0.0, 1.0)
+    u[length2[chord] == 0.0] = 0.0                     # a chord of length 0: the distance from its point
+    d = np.hypot(rel[:, 0] - u * ab_pt[:, 0], rel[:, 1] - u * ab_pt[:, 1])
+    farthest = np.maximum.reduceat(d, starts)
+    hits = np.flatnonzero(d == farthest[chord])
+    first = hits[np.unique(chord[hits], return_index=True)[1]]
+    return idx[first], farthest
 
 
 def simplify_path(points: np.ndarray, tolerance: float) -> np.ndarray:
