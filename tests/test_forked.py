@@ -66,3 +66,21 @@ def test_an_interrupted_copy_does_not_return_into_the_callers_code():
             print("interrupted", flush=True)
     """)
     assert lines == ["caller the process drawing job 1 died"]
+
+
+def test_the_next_job_starts_when_any_copy_ends_not_the_first_started(tmp_path):
+    # job 0 runs until job 3 has run: with two copies, job 3 can start only if the ends of jobs 1
+    # and 2 each free a copy while job 0 still runs
+    flag = tmp_path / "job3-ran"
+    lines = _run(f"""
+        import time
+        from pathlib import Path
+        flag = Path({str(flag)!r})
+        def first():
+            end = time.monotonic() + 20
+            while not flag.exists() and time.monotonic() < end:
+                time.sleep(0.01)
+            return flag.exists()
+        print(run_forked([first, lambda: 1, lambda: 2, lambda: flag.touch() or 3], workers=2))
+    """)
+    assert lines == ["[True, 1, 2, 3]"]

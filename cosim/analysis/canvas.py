@@ -89,4 +89,5 @@ def warm_up() -> None:
     import matplotlib.backends.backend_agg  # noqa: F401
     import matplotlib.figure  # noqa: F401
     import matplotlib.patches  # noqa: F401
+    import PIL.PngImagePlugin  # noqa: F401
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import pickle
+import select
 import threading
 from typing import Callable
 
@@ -15,10 +16,11 @@ def run_forked(jobs: list[Callable], workers: int | None = None) -> list:
     """The results of the callables `jobs`, in their order. Each job runs in a forked copy of this
     process of its own, up to `workers` at a time (default: one per CPU), which returns its result
     (a picklable value) through a pipe; an exception a job raised is raised here, the first in job
-    order. A copy of its own per job, so that what one figure leaves behind (freed arrays the
-    allocator keeps, caches) never adds to the next one's peak. Run here one by one with one job or
-    one CPU, without fork, or while other threads run (a forked copy of those could hold their
-    locks forever)."""
+    order. Jobs start in their order, the next as soon as any copy ends: give the longest first. A
+    copy of its own per job, so that what one figure leaves behind (freed arrays the allocator
+    keeps, caches) never adds to the next one's peak. Run here one by one with one job or one CPU,
+    without fork, or while other threads run (a forked copy of those could hold their locks
+    forever)."""
     workers = min(len(jobs), workers or os.cpu_count() or 1)
     if workers <= 1 or not hasattr(os, "fork") or threading.active_count() > 1:
         return [job() for job in jobs]
@@ -29,7 +31,10 @@ def run_forked(jobs: list[Callable], workers: int | None = None) -> list:
         while waiting or running:
             while waiting and len(running) < workers:
                 running.append(_fork(jobs, [waiting.pop(0)]))
-            pid, fd = running.pop(0)
+            # the copy that finishes first, whichever it is, makes room for the next job: waiting for
+            # them in the order started would hold a free core while a long job ahead still runs
+            ready = select.select([fd for _, fd in running], [], [])[0][0]
+            pid, fd = running.pop([fd for _, fd in running].index(ready))
             with os.fdopen(fd, "rb") as pipe:
                 data = pipe.read()
             os.waitpid(pid, 0)

@@ -480,8 +480,18 @@ def log_figures(log: Log, out: Path, options: FigureOptions | None = None) -> li
         figures += [tool_path_figure, joints_figure]
     if _has(log, log.roles.compensator):
         figures += [velocity_error_figure, robot_estimates_figure]
-    warm_up()       # matplotlib imported and its caches filled once, before the copies that draw are forked
-    return run_forked([partial(figure, log, f) for figure in figures])
+    warm_up()       # matplotlib imported once, before the copies that draw are forked
+    started = sorted(figures, key=_LONGEST_FIRST.index)
+    paths = run_forked([partial(figure, log, f) for figure in started])
+    return [paths[started.index(figure)] for figure in figures]
+
+
+# the order the figures are started in, so that the last to end on two cores is a short one (CPU s of
+# each on a 60 s positioning-dynamic log: joints 0.48, tool path 0.42, error 0.32, features 0.23,
+# image plane 0.21, vision 0.19; on a 600 s tracking log the image plane comes first, 2.1 s: its
+# path keeps 97 000 points)
+_LONGEST_FIRST = [image_plane_figure, joints_figure, robot_estimates_figure, tool_path_figure, error_figure,
+                  velocity_error_figure, features_figure, vision_estimates_figure]
 
 
 def truncation(log: Log) -> str | None:
