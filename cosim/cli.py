@@ -13,6 +13,7 @@ reader did not want to see changes nothing about the command.
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import os
 import signal
@@ -582,6 +583,17 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_OK
 
 
+def program() -> int:
+    """`main` as the process runs it (`scara-cosim`, `python -m cosim`): the exit status. Once the
+    command has returned, the cyclic garbage collector is frozen: the interpreter's exit would
+    otherwise walk every object left (after `plot`, matplotlib's: 0.12 s of its 60 s log's time)
+    only to free memory the process is about to give back anyway. Files are closed by the
+    commands themselves, never by a collector at exit (which Python does not promise to run)."""
+    code = main()
+    gc.freeze()
+    return code
+
+
 def _dispatch(args) -> int:
     from .errors import BuildError, UserError
 
@@ -613,4 +625,4 @@ def _os_error_message(exc: OSError, args) -> str:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(program())

@@ -251,3 +251,12 @@ def test_the_first_run_says_it_builds_the_fmus_and_the_second_does_not(tmp_path)
     assert first.returncode == second.returncode == 0, first.stderr
     assert first.stderr == f"scara-cosim: building the FMUs into {fresh} (first use or changed sources; 5-15 s)...\n"
     assert second.stderr == ""
+
+
+def test_the_program_freezes_the_collector_once_its_command_has_returned(fmu_dir):
+    # so the interpreter's exit does not walk every object a command leaves (plot: matplotlib's)
+    script = ("import gc, sys\nfrom cosim.cli import program\nsys.argv = ['scara-cosim', 'list']\n"
+              "before = gc.get_freeze_count()\ncode = program()\nprint(before, gc.get_freeze_count() > 1000, code)")
+    r = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True, env=_env(fmu_dir))
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.splitlines()[-1] == "0 True 0"
