@@ -261,3 +261,20 @@ def test_plot_of_a_truncated_log_warns_once_and_writes_the_figures(short, tmp_pa
     whole = subprocess.run([sys.executable, "-m", "cosim", "plot", str(short["tk"].path), "--out",
                             str(tmp_path / "whole")], capture_output=True, text=True, env=env)
     assert whole.returncode == 0 and whole.stderr == "", whole.stderr
+
+
+def test_where_a_log_ends_is_read_without_decoding_the_channels_not_drawn(short, tmp_path):
+    data = short["tc"].path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    log = read_log(cut)
+    plot._load_drawn([log])
+    drawn = {t for t, ch in log.channels.items() if ch.decoded}
+    note = plot.truncation(log)
+    assert {t for t, ch in log.channels.items() if ch.decoded} == drawn      # no second pass
+    assert {t for t, ch in log.channels.items() if len(ch.message_times)} - drawn   # others there are
+    every = read_log(cut)          # every channel's rows decoded: the last row of any
+    end = max(int(ch.times_ns[-1]) for ch in every.channels.values() if len(ch))
+    run = every.metadata["run"]
+    at = (end - int(run["epoch_ns"]) - int(run["start_ns"])) / 1e9
+    assert f"its last message is at {at:.6g} s of 0.5 s" in note, note

@@ -494,6 +494,17 @@ _LONGEST_FIRST = [image_plane_figure, joints_figure, robot_estimates_figure, too
                   velocity_error_figure, features_figure, vision_estimates_figure]
 
 
+def _last_message_ns(channel) -> int | None:
+    """The log time (ns) of `channel`'s last message; None if it has none. From the message records'
+    times where the reader has them (`StoredChannel.message_times`, known from its first pass):
+    the rows of a channel of blocks the figures do not draw would need its messages decoded, a
+    second pass over the file (0.7 s of the 60 s positioning-dynamic log's plot), and a block's
+    last point is logged at its message's time."""
+    times = getattr(channel, "message_times", None)
+    times = channel.times_ns if times is None else times
+    return int(times[-1]) if len(times) else None
+
+
 def truncation(log: Log) -> str | None:
     """One line saying that `log` does not hold its whole run, and where it ends; None if it does.
 
@@ -513,7 +524,7 @@ def truncation(log: Log) -> str | None:
         start, stop, epoch = (int(run.get(k, 0)) for k in ("start_ns", "stop_ns", "epoch_ns"))
     except (TypeError, ValueError):
         start = stop = epoch = 0
-    ends = [int(c.times_ns[-1]) for c in log.channels.values() if len(c)]
+    ends = [t for t in map(_last_message_ns, log.channels.values()) if t is not None]
     end = max(ends) - epoch if ends else start
     if end < stop:
         why.append(f"its last message is at {(end - start) / 1e9:.6g} s of {(stop - start) / 1e9:.6g} s")
