@@ -205,3 +205,16 @@ def test_settled_index():
     i = settled_index(norm, 0.05)
     assert np.all(norm[i:] < 5) and norm[i - 1] >= 5 and norm[np.argmax(norm < 5)] < 5 and np.argmax(norm < 5) < i
     assert settled_index(np.zeros(10)) == 0 and settled_index(np.ones(10)) == 0
+
+
+def test_a_transparent_figure_is_saved_as_savefig_saves_it(tmp_path):
+    # the cropped PNG is RGB on the figure's own opaque face; asked for transparency, savefig's RGBA
+    import matplotlib
+    from cosim.analysis.canvas import new_figure, save_cropped
+    for transparent in (False, True):
+        with matplotlib.rc_context({"savefig.transparent": transparent}):
+            fig, ax = new_figure((6, 4), 100)
+            ax.plot([0, 1], [0, 1])
+            img = imread(save_cropped(fig, tmp_path / f"t{transparent}.png"))
+        assert img.shape[2] == (4 if transparent else 3)
+        assert (img[0, 0, 3] == 0) if transparent else np.all(img[0, 0] == 1.0)

@@ -54,16 +54,21 @@ def _widen(fig, extra_in: float) -> None:
 
 def save_cropped(fig, path: Path, pad_in: float | None = None) -> Path:
     """Write `fig` to the PNG `path` at its own dpi, cropped to its ink plus `pad_in` inches
-    (default `savefig.pad_inches`)."""
+    (default `savefig.pad_inches`). A figure that is not opaque, or one the rc settings ask to save
+    on another background (`savefig.transparent`, `savefig.facecolor`), is saved by `savefig`."""
     from matplotlib import __version__, rcParams
     from matplotlib.colors import to_rgba
     from PIL import Image, PngImagePlugin
 
     pad_in = rcParams["savefig.pad_inches"] if pad_in is None else pad_in
+    background = np.round(np.array(to_rgba(fig.get_facecolor())) * 255).astype(np.uint8)
+    if background[3] != 255 or rcParams["savefig.transparent"] or rcParams["savefig.facecolor"] != "auto":
+        # what savefig would paint behind the figure is not the canvas' opaque face: let it
+        fig.savefig(path, dpi=fig.dpi, bbox_inches="tight", pad_inches=pad_in)
+        return path
     _widen(fig, ROOM_IN)
     fig.canvas.draw()
     rgba = np.asarray(fig.canvas.buffer_rgba())
-    background = np.round(np.array(to_rgba(fig.get_facecolor())) * 255).astype(np.uint8)
     # a pixel as one uint32: a hundred times faster than comparing its four bytes apart
     ink = rgba.view(np.uint32)[..., 0] != background.view(np.uint32)[0]
     rows, cols = np.flatnonzero(ink.any(axis=1)), np.flatnonzero(ink.any(axis=0))
