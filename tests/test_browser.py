@@ -52,7 +52,19 @@ from cosim import cli
 pytestmark = pytest.mark.slow
 
 REPO = Path(__file__).resolve().parents[1]
-BUNDLE = REPO.parent / "shared" / "viewer" / "lichtblick-web.tar.zst"
+
+
+def _bundle() -> Path:
+    """shared/viewer/lichtblick-web.tar.zst beside the clone, or, in a git worktree, beside its main clone."""
+    here = REPO.parent / "shared" / "viewer" / "lichtblick-web.tar.zst"
+    dot_git = REPO / ".git"
+    if not here.is_file() and dot_git.is_file():     # a worktree's .git: "gitdir: MAIN/.git/worktrees/NAME"
+        main = Path(dot_git.read_text().partition("gitdir:")[2].strip()).parents[2]
+        return main.parent / "shared" / "viewer" / here.name
+    return here
+
+
+BUNDLE = _bundle()
 SHOTS = Path(__file__).resolve().parent / "browser-shots"
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 
@@ -204,18 +216,39 @@ def _of_hue(img: np.ndarray, rgb, within: float = 6, chroma: int = 30) -> int:
 
 # -- the browser -------------------------------------------------------------------------------------
 
+# How Chromium draws without a GPU. WebGL on Mesa's llvmpipe through ANGLE's EGL backend, and the page
+# composited in software: Chromium's own choices here (SwiftShader for WebGL, with
+# --use-angle=swiftshader also for compositing) cost far more. Measured on the 2-core machine (load 7-9):
+# with SwiftShader compositing the GPU process spent 19 of 20 s swapping the 1920 x 1200 window (215 ms a
+# frame), and every WebGL call that waits for it (getContext, getExtension, shader logs) held the page's
+# main thread, 10 s at once; with software compositing each WebGL canvas is read back once a frame, 214 ms
+# (SwiftShader) against 73 ms (llvmpipe). The file test took 73 s in the browser before and 49 s after; the
+# slow-motion live test 448 s (failed: the app fell behind) and 63 s. --ignore-gpu-blocklist: without
+# it Chromium refuses WebGL on llvmpipe.
+SOFTWARE_GL = ["--use-gl=angle", "--use-angle=gl-egl", "--ignore-gpu-blocklist", "--disable-gpu-compositing"]
+
+
+def _require_webgl(page) -> None:
+    """The page has WebGL 2 on Mesa's llvmpipe (the 3-D and image panels draw with it)."""
+    renderer = page.evaluate("""() => {
+        const gl = document.createElement("canvas").getContext("webgl2");
+        const info = gl && gl.getExtension("WEBGL_debug_renderer_info");
+        return gl ? (info ? gl.getParameter(info.UNMASKED_RENDERER_WEBGL) : "unknown") : null; }""")
+    _require(renderer is not None and "llvmpipe" in renderer,
+             f"no WebGL on Mesa's llvmpipe ({renderer}): apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri")
+
+
 @contextmanager
 def _browser(label: str):
-    """A headless Chromium page (1920 x 1200, software WebGL) and the list its console, page errors and
-    failed requests are written to, in order (saved as console-label.log)."""
+    """A headless Chromium page (1920 x 1200, WebGL in software: SOFTWARE_GL) and the list its console,
+    page errors and failed requests are written to, in order (saved as console-label.log)."""
     from playwright.sync_api import sync_playwright
     lines: list[str] = []
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True,
-                                     args=["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-                                           "--ignore-gpu-blocklist"])
+        browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=["--no-sandbox", *SOFTWARE_GL])
         try:
             page = browser.new_page(viewport={"width": 1920, "height": 1200})
+            _require_webgl(page)
             page.set_default_timeout(90_000)     # a screenshot waits for a frame: slow while a live stream floods it
             _listen(page, lines)
             yield page, lines
