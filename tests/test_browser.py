@@ -480,11 +480,14 @@ WHOLE_IGNORED = [r"called render done function twice", r"Disposing renderer",
 
 
 @pytest.mark.xfail(strict=False, reason=(
-    "measured on the 2-core machine shared by several sessions (load 7 to 13): Lichtblick's main thread "
-    "is blocked for 15 to 50 s (19 s at load 3) once the stream starts, creating its WebGL renderers and compiling their "
-    "shaders in software (SwiftShader: getContext, getExtension, getProgramInfoLog in a CPU profile), so "
-    "it draws nothing within the 12.6 s run; the server side (cosim/record/live.py, tests/test_live.py) "
-    "holds. A machine with a GPU, or an idle one, may pass it"))
+    "measured on the 2-core machine shared by several sessions (load 4 to 10), with SOFTWARE_GL: the page's "
+    "main thread is saturated while the stream goes on, not by WebGL setup but by the app's own work (at "
+    "--realtime 0.25 busy 5.7 of 6 s: timers 2.7 s, frames 1.2 s with the WebGL read-backs, worker messages "
+    "1.0 s), so it makes 1 to 6 main frames a second, no screencast frame, and a screenshot's redraw request "
+    "reaches it 13-14 s late; at --realtime 1 the first screenshot comes back at 17.9-18.6 s, after the run, "
+    "and the first plot point the page keeps is at 2.6-4.6 s. With SwiftShader compositing (the earlier "
+    "flags) the first 8.6-10 s went to WebGL calls waiting on the GPU process. The server side "
+    "(cosim/record/live.py, tests/test_live.py) holds. A machine with a GPU, or two idle cores, may pass it"))
 def test_the_shipped_layout_shows_a_whole_live_run_at_real_time(app, shots, fmu_dir, tmp_path):
     """The default run at --realtime 1 from its first message to its end, watched by a page that was
     open before it started, and by a second one that connects mid-run, is cut off and reconnects: the
