@@ -480,12 +480,13 @@ WHOLE_IGNORED = [r"called render done function twice", r"Disposing renderer",
 
 
 @pytest.mark.xfail(strict=False, reason=(
-    "measured on the 2-core machine shared by several sessions (load 4 to 10), with SOFTWARE_GL: the page's "
+    "measured on the 2-core machine shared by several sessions (load 1 to 10), with SOFTWARE_GL: the page's "
     "main thread is saturated while the stream goes on, not by WebGL setup but by the app's own work (at "
     "--realtime 0.25 busy 5.7 of 6 s: timers 2.7 s, frames 1.2 s with the WebGL read-backs, worker messages "
     "1.0 s), so it makes 1 to 6 main frames a second, no screencast frame, and a screenshot's redraw request "
-    "reaches it 13-14 s late; at --realtime 1 the first screenshot comes back at 17.9-18.6 s, after the run, "
-    "and the first plot point the page keeps is at 2.6-4.6 s. With SwiftShader compositing (the earlier "
+    "reaches it 13-14 s late; at --realtime 1 the first screenshot comes back at 15.8-18.6 s, after the run "
+    "(15.8 s with the load at 1 when it started), and the first plot point the page keeps is at 1.8-4.6 s; the "
+    "browser alone used 1.4 of the 2 cores. With SwiftShader compositing (the earlier "
     "flags) the first 8.6-10 s went to WebGL calls waiting on the GPU process. The server side "
     "(cosim/record/live.py, tests/test_live.py) holds. A machine with a GPU, or two idle cores, may pass it"))
 def test_the_shipped_layout_shows_a_whole_live_run_at_real_time(app, shots, fmu_dir, tmp_path):
