@@ -52,7 +52,19 @@ from cosim import cli
 pytestmark = pytest.mark.slow
 
 REPO = Path(__file__).resolve().parents[1]
-BUNDLE = REPO.parent / "shared" / "viewer" / "lichtblick-web.tar.zst"
+
+
+def _bundle() -> Path:
+    """shared/viewer/lichtblick-web.tar.zst beside the clone, or, in a git worktree, beside its main clone."""
+    here = REPO.parent / "shared" / "viewer" / "lichtblick-web.tar.zst"
+    dot_git = REPO / ".git"
+    if not here.is_file() and dot_git.is_file():     # a worktree's .git: "gitdir: MAIN/.git/worktrees/NAME"
+        main = Path(dot_git.read_text().partition("gitdir:")[2].strip()).parents[2]
+        return main.parent / "shared" / "viewer" / here.name
+    return here
+
+
+BUNDLE = _bundle()
 SHOTS = Path(__file__).resolve().parent / "browser-shots"
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 
@@ -204,18 +216,39 @@ def _of_hue(img: np.ndarray, rgb, within: float = 6, chroma: int = 30) -> int:
 
 # -- the browser -------------------------------------------------------------------------------------
 
+# How Chromium draws without a GPU. WebGL on Mesa's llvmpipe through ANGLE's EGL backend, and the page
+# composited in software: Chromium's own choices here (SwiftShader for WebGL, with
+# --use-angle=swiftshader also for compositing) cost far more. Measured on the 2-core machine (load 7-9):
+# with SwiftShader compositing the GPU process spent 19 of 20 s swapping the 1920 x 1200 window (215 ms a
+# frame), and every WebGL call that waits for it (getContext, getExtension, shader logs) held the page's
+# main thread, 10 s at once; with software compositing each WebGL canvas is read back once a frame, 214 ms
+# (SwiftShader) against 73 ms (llvmpipe). The file test took 73 s in the browser before and 49 s after; the
+# slow-motion live test 448 s (failed: the app fell behind) and 63 s. --ignore-gpu-blocklist: without
+# it Chromium refuses WebGL on llvmpipe.
+SOFTWARE_GL = ["--use-gl=angle", "--use-angle=gl-egl", "--ignore-gpu-blocklist", "--disable-gpu-compositing"]
+
+
+def _require_webgl(page) -> None:
+    """The page has WebGL 2 on Mesa's llvmpipe (the 3-D and image panels draw with it)."""
+    renderer = page.evaluate("""() => {
+        const gl = document.createElement("canvas").getContext("webgl2");
+        const info = gl && gl.getExtension("WEBGL_debug_renderer_info");
+        return gl ? (info ? gl.getParameter(info.UNMASKED_RENDERER_WEBGL) : "unknown") : null; }""")
+    _require(renderer is not None and "llvmpipe" in renderer,
+             f"no WebGL on Mesa's llvmpipe ({renderer}): apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri")
+
+
 @contextmanager
 def _browser(label: str):
-    """A headless Chromium page (1920 x 1200, software WebGL) and the list its console, page errors and
-    failed requests are written to, in order (saved as console-label.log)."""
+    """A headless Chromium page (1920 x 1200, WebGL in software: SOFTWARE_GL) and the list its console,
+    page errors and failed requests are written to, in order (saved as console-label.log)."""
     from playwright.sync_api import sync_playwright
     lines: list[str] = []
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True,
-                                     args=["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-                                           "--ignore-gpu-blocklist"])
+        browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=["--no-sandbox", *SOFTWARE_GL])
         try:
             page = browser.new_page(viewport={"width": 1920, "height": 1200})
+            _require_webgl(page)
             page.set_default_timeout(90_000)     # a screenshot waits for a frame: slow while a live stream floods it
             _listen(page, lines)
             yield page, lines
@@ -447,11 +480,15 @@ WHOLE_IGNORED = [r"called render done function twice", r"Disposing renderer",
 
 
 @pytest.mark.xfail(strict=False, reason=(
-    "measured on the 2-core machine shared by several sessions (load 7 to 13): Lichtblick's main thread "
-    "is blocked for 15 to 50 s (19 s at load 3) once the stream starts, creating its WebGL renderers and compiling their "
-    "shaders in software (SwiftShader: getContext, getExtension, getProgramInfoLog in a CPU profile), so "
-    "it draws nothing within the 12.6 s run; the server side (cosim/record/live.py, tests/test_live.py) "
-    "holds. A machine with a GPU, or an idle one, may pass it"))
+    "measured on the 2-core machine shared by several sessions (load 1 to 10), with SOFTWARE_GL: the page's "
+    "main thread is saturated while the stream goes on, not by WebGL setup but by the app's own work (at "
+    "--realtime 0.25 busy 5.7 of 6 s: timers 2.7 s, frames 1.2 s with the WebGL read-backs, worker messages "
+    "1.0 s), so it makes 1 to 6 main frames a second, no screencast frame, and a screenshot's redraw request "
+    "reaches it 13-14 s late; at --realtime 1 the first screenshot comes back at 15.8-18.6 s, after the run "
+    "(15.8 s with the load at 1 when it started), and the first plot point the page keeps is at 1.8-4.6 s; the "
+    "browser alone used 1.4 of the 2 cores. With SwiftShader compositing (the earlier "
+    "flags) the first 8.6-10 s went to WebGL calls waiting on the GPU process. The server side "
+    "(cosim/record/live.py, tests/test_live.py) holds. A machine with a GPU, or two idle cores, may pass it"))
 def test_the_shipped_layout_shows_a_whole_live_run_at_real_time(app, shots, fmu_dir, tmp_path):
     """The default run at --realtime 1 from its first message to its end, watched by a page that was
     open before it started, and by a second one that connects mid-run, is cut off and reconnects: the
