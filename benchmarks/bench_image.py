@@ -9,11 +9,11 @@ drift hits all alike:
   numpy   ImageEncoder(compiled=False).png, the reference
   c       ImageEncoder(compiled=True).png, what a run uses
   empty   the C encoder with no marks: the call, the background's segments, the CRC, the copy out
-  deflate zlib level 1 of just the rows the C encoder compresses anew, one compressobj a run of rows
-          as both encoders do it (Python's zlib, so with its call overhead): the part no encoder
-          with these bytes can skip
-  rle, stored  the same rows with zlib's run-length strategy, or stored uncompressed: what other
-          bytes (a changed log) would cost, with the frame's size
+  deflate zlib level 1 of just the rows under the marks, one compressobj a run of rows (Python's
+          zlib, so with its call overhead): what the encoders did with them before they stored
+          them as they are
+  rle, stored  the same rows with zlib's run-length strategy, or stored by zlib (level 0), with
+          what each makes of them
 Prints the median over repetitions of each one's mean time a frame, the median of the per-repetition
 ratios numpy / c, and what a simulated second of frames costs at 50 fps.
 
@@ -107,7 +107,7 @@ def frame_costs(n_frames: int, repeat: int) -> None:
     ratio = statistics.median(a / b for a, b in zip(per_frame["numpy"], per_frame["c"]))
     share = statistics.median(a / b for a, b in zip(per_frame["deflate"], per_frame["c"]))
     print(f"{len(marks)} frames of {WIDTH} x {HEIGHT}, 4 marks, {sum(map(len, rows)) / len(marks) / 1e3:.1f} kB of "
-          f"rows deflated a frame in {statistics.mean(runs_per_frame):.1f} runs; median of {repeat} repetitions")
+          f"rows under the marks a frame in {statistics.mean(runs_per_frame):.1f} runs; median of {repeat} repetitions")
     for name in cases:
         size = f"   rows to {made[name] / len(marks) / 1e3:5.1f} kB" if name in made else ""
         print(f"  {name:8s} {med[name] * 1e6:8.1f} us a frame   {med[name] * FPS * 1e3:6.2f} ms a simulated second"

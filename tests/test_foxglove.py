@@ -193,7 +193,8 @@ def test_image_data_is_a_640x480_grey_png(logs):
         assert msg["format"] == "png" and msg["frame_id"] == "camera"
         assert _frame(msg).shape == (480, 640)
         data = msg["data"]
-        assert len(data) < 20_000                                     # not 307 kB of raw pixels
+        # not 307 kB of raw pixels: the background's rows deflated, the rows under the marks stored
+        assert len(data) < 100_000
         zlib.decompress(data[33 + 8:-12 - 4])                         # the IDAT's zlib stream: its Adler-32 holds
 
 

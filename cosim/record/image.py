@@ -11,14 +11,18 @@ the convention of the camera's features and of Foxglove's annotations, which
 colour the marks on top of this image.
 
 PNG (lossless, in ``foxglove.CompressedImage``) rather than raw pixels: a frame
-is about 9 kB instead of 307 kB, which the log would otherwise compress again
+is about 40 kB instead of 307 kB, which the log would otherwise compress again
 at every frame (at 50 frames per second the raw image was four fifths of the
 bytes the log compressed and a third of its cost). The frames differ from the background
 only in the few rows under the marks, so `ImageEncoder` compresses the
 background's rows once, each into a deflate segment of its own (ended by a
 full flush: byte-aligned and referring to nothing before it, so segments can
-be put together in any order), and per frame compresses only the rows the
-marks touch. The stream's Adler-32 is the background's, corrected by the
+be put together in any order), and per frame writes only the rows the marks
+touch anew, as stored deflate blocks (the bytes as they are, `_stored`):
+deflating them (zlib's level 1) made a frame about 9 kB but was most of its cost, and the log's
+zstd compresses the stored rows as well (the default log 8.01 MB against 8.04)
+at less CPU in all (measured side by side on whole runs, 3 pairs: the run's
+process CPU 15 % lower, its wall time 10 % lower). The stream's Adler-32 is the background's, corrected by the
 pixels the marks changed: A = 1 + sum(d_i), B = n + sum((n - i) d_i) mod 65521
 over the n bytes d_i of the scanlines.
 
@@ -28,12 +32,9 @@ GIL), which `ImageEncoder.png` uses, and the NumPy code below, the readable
 reference, which takes over when the C one cannot be built (no compiler, no
 zlib header). A mark with a NaN or infinite coordinate draws nothing in either.
 Where a frame's time goes (``benchmarks/bench_image.py``, frames like
-tracking-compensated's): zlib. Its level-1 deflate of the rows under the marks
-(about 30 kB in two to four runs of rows, most of it for the few dozen bytes
-each mark puts on a row) is 80-85 % of the C encoder's time, and no encoder of
-these bytes can skip it; drawing, splicing and checksums are the rest. In NumPy
-the per-mark array work and the Python around it cost twice the deflate again,
-so C is about 3 times faster a frame, not 20.
+tracking-compensated's): with the rows under the marks deflated at level 1
+(about 30 kB in two to four runs of rows), zlib was 80-85 % of the C encoder's
+time; stored, drawing, copying and the checksums are what is left.
 """
 
 from __future__ import annotations
@@ -82,6 +83,18 @@ def _deflate(data: bytes, level: int = 1) -> bytes:
     return compressor.compress(data) + compressor.flush(zlib.Z_FULL_FLUSH)
 
 
+_STORED_MAX = 65535     # bytes a stored deflate block holds at most
+
+
+def _stored(data: bytes) -> bytes:
+    """`data` as one raw deflate segment of stored blocks, none final: each a zero head byte (the
+    segment is byte-aligned), its length and the length's complement (little-endian 16 bits),
+    then the bytes as they are. zlib's level 0 makes such blocks too, but cuts them where its
+    output buffer ends, which differs between callers."""
+    return b"".join(struct.pack("<BHH", 0, len(piece), len(piece) ^ 0xFFFF) + piece
+                    for piece in (data[k:k + _STORED_MAX] for k in range(0, len(data), _STORED_MAX)))
+
+
 def _png_chunk(kind: bytes, data: bytes) -> bytes:
     return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
 
@@ -97,7 +110,7 @@ def _png_background(width: int, height: int) -> tuple:
     """What every frame's PNG shares, once per image size (read-only): the scanlines (a filter
     byte, 0: none, then the row's pixels); each of the background's rows as a deflate segment at
     zlib's best level, 9 (rows alike share theirs: on the grid and off it; a frame's rows under the
-    marks are compressed at the fastest, 1); the Adler-32 weights n - i of the pixels; the
+    marks are stored, `_stored`); the Adler-32 weights n - i of the pixels; the
     background's two Adler-32 sums; the IHDR chunk.
 
     One segment per row rather than per block of rows: a PNG of blocks is smaller (3.3 kB, not
@@ -292,7 +305,7 @@ class ImageEncoder:
             scanlines = self._scanlines[y0:y1].copy()
             scanlines[:, 1:] = self._work[y0:y1]
             parts += self._row_segments[done:y0]
-            parts.append(_deflate(scanlines.tobytes()))
+            parts.append(_stored(scanlines.tobytes()))
             change = self._work[y0:y1, x0:x1].astype(np.int64) - self._background[y0:y1, x0:x1]
             total += int(change.sum())
             weighted += int((self._weights[y0:y1, x0:x1] * change).sum())

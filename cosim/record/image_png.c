@@ -2,8 +2,8 @@
  *
  * cosim/record/image.py is the reference and says why the format is built this way. In short: the
  * frame is the background (passed in once, with each of its rows already a deflate segment ended by
- * a full flush) plus a few anti-aliased marks; only the rows the marks touch are compressed anew, at
- * zlib's level 1, one segment per run of touched rows, and the stream's Adler-32 is the background's
+ * a full flush) plus a few anti-aliased marks; only the rows the marks touch are written anew, as
+ * stored deflate blocks, one segment per run of touched rows, and the stream's Adler-32 is the background's
  * corrected by the pixels the marks changed. Every floating-point step below is the one the NumPy
  * code takes, in the same order (no contraction into fused multiply-adds: built with
  * -ffp-contract=off), so the pixels, and therefore the bytes, are equal.
@@ -22,6 +22,7 @@
 #define EXPORT __attribute__((visibility("default")))
 
 #define ADLER_BASE 65521
+#define STORED_MAX 65535                /* bytes a stored deflate block holds at most */
 #define MAX_SIDE (1 << 24)              /* px: larger images are refused (see restore) */
 #define HEAD_BYTES (8 + 25 + 8 + 2)     /* signature, IHDR chunk, IDAT length and type, zlib header */
 #define TAIL_BYTES (2 + 4 + 4 + 12)     /* final empty block, Adler-32, IDAT's CRC, IEND chunk */
@@ -46,7 +47,6 @@ typedef struct {
     double *scratch;                    /* width doubles, for draw */
     int64_t sum, weighted;              /* the background's Adler-32 sums: sum(d_i), sum((n - i) d_i) */
     Shape disc, ring;
-    z_stream zs;
 } Encoder;
 
 static void put32(uint8_t *p, uint32_t v)
@@ -67,7 +67,6 @@ EXPORT void image_free(Encoder *e)
 {
     if (e == NULL)
         return;
-    deflateEnd(&e->zs);
     free(e->background);
     free(e->work);
     free(e->segments);
@@ -129,21 +128,18 @@ EXPORT Encoder *image_new(int64_t width, int64_t height, const uint8_t *scanline
     }
     e->disc = (Shape){disc[0], disc[1], disc[2], (int64_t)disc[3], 0};
     e->ring = (Shape){ring[0], ring[1], ring[2], (int64_t)ring[3], 1};
-    /* Python's zlib.compressobj(1, DEFLATED, -15): raw deflate, 32 kB window, memory level 8 */
-    if (deflateInit2(&e->zs, 1, Z_DEFLATED, -15, 8, Z_DEFAULT_STRATEGY) != Z_OK)
-        goto fail;
     return e;
 fail:
-    image_free(e);          /* deflateEnd ignores a stream deflateInit2 never set up */
+    image_free(e);
     return NULL;
 }
 
-/* The bytes image_png may write at most: the background's segments plus, for every row, as much as
- * deflate can make of it as a segment of its own (runs of rows compress to no more than that). */
+/* The bytes image_png may write at most: the background's segments plus every row as stored
+ * blocks (a 5-byte head per STORED_MAX bytes, at least one per run of rows). */
 EXPORT int64_t image_capacity(Encoder *e)
 {
-    int64_t row_bound = (int64_t)deflateBound(&e->zs, (uLong)e->stride) + 16;
-    return HEAD_BYTES + e->offsets[e->height] + e->height * row_bound + TAIL_BYTES;
+    int64_t rows = e->height * e->stride;
+    return HEAD_BYTES + e->offsets[e->height] + rows + 5 * (rows / STORED_MAX + e->height + 1) + TAIL_BYTES;
 }
 
 /* floor/ceil of a box edge, then clipped to [0, limit] in double: a mark far off the image (or at a
@@ -246,22 +242,29 @@ static void draw(Encoder *e, const Shape *s, double cx, double cy)
     }
 }
 
-/* rows [y0, y1) of the work frame as one deflate segment (full flush) at out; its length, or -1 when
- * it does not fit in `room` bytes */
-static int64_t deflate_rows(Encoder *e, int64_t y0, int64_t y1, uint8_t *out, int64_t room)
+/* rows [y0, y1) of the work frame as stored deflate blocks at out (image.py's _stored): each a
+ * zero head byte (not final, stored; the segment is byte-aligned), its length and the length's
+ * complement (little-endian), then up to STORED_MAX bytes as they are. Its length, or -1 when it
+ * does not fit in `room` bytes. */
+static int64_t stored_rows(const Encoder *e, int64_t y0, int64_t y1, uint8_t *out, int64_t room)
 {
-    z_stream *zs = &e->zs;
-    if (room <= 0)
-        return -1;
-    deflateReset(zs);
-    zs->next_in = e->work + y0 * e->stride;
-    zs->avail_in = (uInt)((y1 - y0) * e->stride);
-    zs->next_out = out;
-    zs->avail_out = (uInt)room;
-    int status = deflate(zs, Z_FULL_FLUSH);
-    if (status != Z_OK || zs->avail_in != 0 || zs->avail_out == 0)
-        return -1;
-    return room - (int64_t)zs->avail_out;
+    const uint8_t *data = e->work + y0 * e->stride;
+    int64_t left = (y1 - y0) * e->stride, pos = 0;
+    while (left > 0) {
+        int64_t n = left < STORED_MAX ? left : STORED_MAX;
+        if (pos + 5 + n > room)
+            return -1;
+        out[pos] = 0;
+        out[pos + 1] = (uint8_t)n;
+        out[pos + 2] = (uint8_t)(n >> 8);
+        out[pos + 3] = (uint8_t)~n;
+        out[pos + 4] = (uint8_t)(~n >> 8);
+        memcpy(out + pos + 5, data, (size_t)n);
+        pos += 5 + n;
+        data += n;
+        left -= n;
+    }
+    return pos;
 }
 
 /* Undo rows [y0, y1)'s marks, adding what they changed to the Adler-32 sums: row by row, the
@@ -341,7 +344,7 @@ EXPORT int64_t image_png(Encoder *e, const double *tool, int64_t n_tool, const d
         while (y1 < height && e->end[y1] > 0)
             y1++;
         put_background(e, done, y, out, &pos, &crc);
-        int64_t made = failed ? -1 : deflate_rows(e, y, y1, out + pos, capacity - pos - TAIL_BYTES
+        int64_t made = failed ? -1 : stored_rows(e, y, y1, out + pos, capacity - pos - TAIL_BYTES
                                                   - (e->offsets[height] - e->offsets[y1]));
         failed |= made < 0;
         if (made > 0) {
