@@ -16,6 +16,7 @@ every message it was given, marked "interrupted" with the signal's name.
 from __future__ import annotations
 
 import datetime as _dt
+import gc
 import json
 import math
 import os
@@ -263,9 +264,15 @@ def _run(scenario: Scenario, options: RunOptions, progress, stop) -> RunSummary:
                                                   fmu_dir=scenario.fmu_dir))
                 observers.append(log)
             master = make_master(engine, system, components, observers, scenario.fmu_dir)
-            start = time.perf_counter()
-            result = master.run(progress=progress, stop_requested=stop)
-            wall = time.perf_counter() - start
+            # what the set-up made (model descriptions, schemas, parameters) lives through the run: a
+            # full collection during it would walk all of that again (16 ms, against a run of 160)
+            gc.freeze()
+            try:
+                start = time.perf_counter()
+                result = master.run(progress=progress, stop_requested=stop)
+                wall = time.perf_counter() - start
+            finally:
+                gc.unfreeze()
         except BaseException:
             if log is not None:
                 log.abort()
