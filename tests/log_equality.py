@@ -6,17 +6,19 @@ instance message to the last bit, whatever the encoding (the JSON of version 0.1
 Instance channels are compared field by field as float64 bit patterns (so -0.0 differs from 0.0,
 and NaN equals only the same NaN), with the same log times; the other channels (Foxglove topics,
 the status channel) by their decoded messages, each log's in its own encoding (JSON and protobuf
-compared field by field: `_same`), when both logs have the same message type, else by their log
-times alone. A display topic written at another rate in one log (every step in 0.1, 50 Hz now) is
+compared field by field: `_same`; a PNG image by its pixels), when both logs have the same message
+type, else by their log times alone. A display topic written at another rate in one log (every step in 0.1, 50 Hz now) is
 compared at the times both logs have, which must be all of the sparser one's.
 """
 
 from __future__ import annotations
 
 import base64
+import io
 import sys
 
 import numpy as np
+from PIL import Image
 
 from cosim.record.reader import read_log
 
@@ -25,10 +27,22 @@ def _bits(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float64).view(np.int64)
 
 
+def _pixels(data) -> tuple:
+    """A PNG file's size, mode and pixels (`data`: its bytes, or base64 text)."""
+    image = Image.open(io.BytesIO(base64.b64decode(data) if isinstance(data, str) else data))
+    image.load()
+    return image.size, image.mode, image.tobytes()
+
+
 def _same(x, y) -> bool:
     """Whether two decoded messages (or parts) say the same, each JSON (version 0.1's Foxglove topics:
     times as {sec, nsec}, bytes as base64 text) or protobuf (times as {seconds, nanos}, bytes as bytes,
-    every field present, defaults included)."""
+    every field present, defaults included). A PNG image says the same when its pixels are the same
+    (the encoder changed how it compresses them, never what they are)."""
+    if isinstance(x, dict) and isinstance(y, dict) and x.get("format") == y.get("format") == "png" \
+            and "data" in x and "data" in y:
+        return _same({k: v for k, v in x.items() if k != "data"}, {k: v for k, v in y.items() if k != "data"}) \
+            and _pixels(x["data"]) == _pixels(y["data"])
     if isinstance(x, dict) and isinstance(y, dict):
         rename = {"sec": "seconds", "nsec": "nanos"}
         x, y = ({rename.get(k, k): v for k, v in d.items()} for d in (x, y))
