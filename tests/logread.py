@@ -11,8 +11,21 @@ their points here, from the fields' lengths in the channel's metadata: one dict 
 import json
 from pathlib import Path
 
+from google.protobuf import descriptor_pb2
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
+
+
+def descriptor_files(descriptor_set: bytes) -> dict:
+    """{file name: FileDescriptorProto} of a FileDescriptorSet, without the json_name that only some
+    compilers fill in (protobuf readers derive it from the field name)."""
+    files = {}
+    for f in descriptor_pb2.FileDescriptorSet.FromString(descriptor_set).file:
+        for m in f.message_type:
+            for field in m.field:
+                field.ClearField("json_name")
+        files[f.name] = f
+    return files
 
 
 def as_dict(message) -> dict:

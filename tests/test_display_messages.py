@@ -25,6 +25,7 @@ from cosim.record import display_schema as ds
 from cosim.record import messages as fx
 from cosim.record import protobuf_wire as pb
 from cosim.record.protobuf_wire import Hole
+from logread import descriptor_files
 
 RNG = np.random.default_rng(5)
 PLANT = fx.PlantGeometry(0.45, 0.35, 0.55)
@@ -189,16 +190,6 @@ def test_calibration_image_annotations_and_log_decode_to_what_they_say():
 
 # -- the schemas --------------------------------------------------------------------------------------
 
-def _without_json_names(data: bytes) -> dict:
-    files = {}
-    for f in descriptor_pb2.FileDescriptorSet.FromString(data).file:
-        for m in f.message_type:
-            for field in m.field:
-                field.ClearField("json_name")
-        files[f.name] = f
-    return files
-
-
 @pytest.mark.parametrize("name", ds.FOXGLOVE_TYPES)
 def test_foxglove_descriptor_sets_are_foxglove_sdks(name):
     with warnings.catch_warnings():
@@ -206,7 +197,7 @@ def test_foxglove_descriptor_sets_are_foxglove_sdks(name):
         import foxglove.messages
     sdk = getattr(foxglove.messages, name.split(".")[1]).get_schema()
     mine = ds.foxglove_descriptor_set(name)
-    assert _without_json_names(mine) == _without_json_names(sdk.data)
+    assert descriptor_files(mine) == descriptor_files(sdk.data)
     assert _class(mine, name).DESCRIPTOR.full_name == name
 
 

@@ -27,7 +27,7 @@ from cosim.geometry import CameraModel, quat_from_matrix
 from cosim.run import RunOptions, run_scenario
 from cosim.errors import ScenarioError
 from cosim.system.scenario import load_scenario
-from logread import as_dict, counted_messages, outcome_record, read_log
+from logread import as_dict, counted_messages, descriptor_files, outcome_record, read_log
 from mcap.reader import make_reader
 
 REPO = Path(__file__).resolve().parent.parent
@@ -68,25 +68,12 @@ def _params(log, instance):
 
 # -- schemas ------------------------------------------------------------------------------------
 
-def _types(descriptor_set: bytes) -> dict:
-    """{file name: FileDescriptorProto} of a FileDescriptorSet, without the json_name that only some
-    compilers fill in (protobuf readers derive it from the field name)."""
-    from google.protobuf import descriptor_pb2
-    files = {}
-    for f in descriptor_pb2.FileDescriptorSet.FromString(descriptor_set).file:
-        for m in f.message_type:
-            for field in m.field:
-                field.ClearField("json_name")
-        files[f.name] = f
-    return files
-
-
 def _sdk_class(name: str):
     """Foxglove's message class of `name`, made from foxglove-sdk's own descriptor set (its
     ``get_schema()``), independently of the package's."""
     from google.protobuf import descriptor_pool, message_factory
     pool = descriptor_pool.DescriptorPool()
-    for f in _types(_sdk_schema(name).data).values():
+    for f in descriptor_files(_sdk_schema(name).data).values():
         pool.Add(f)
     return message_factory.GetMessageClass(pool.FindMessageTypeByName(name))
 
@@ -110,7 +97,7 @@ def test_foxglove_topics_carry_foxglove_sdk_s_descriptors(logs):
         assert (channel.message_encoding, schema.encoding, schema.name) == ("protobuf", "protobuf", name)
         sdk = _sdk_schema(name)
         assert (sdk.name, sdk.encoding) == (name, "protobuf")
-        mine, theirs = _types(schema.data), _types(sdk.data)
+        mine, theirs = descriptor_files(schema.data), descriptor_files(sdk.data)
         assert mine == theirs, topic
         assert "google/protobuf/timestamp.proto" in mine
         seen = set()
