@@ -77,7 +77,7 @@ def _background(width: int, height: int) -> np.ndarray:
     return img
 
 
-def _deflate(data: bytes, level: int = 1) -> bytes:
+def _deflate(data: bytes, level: int) -> bytes:
     """`data` as one raw deflate segment ended by a full flush (not a final block)."""
     compressor = zlib.compressobj(level, zlib.DEFLATED, -15)
     return compressor.compress(data) + compressor.flush(zlib.Z_FULL_FLUSH)
