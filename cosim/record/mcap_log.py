@@ -108,24 +108,25 @@ class _Block:
         return times[rows - 1:count:rows].tolist(), [message.tobytes() for message in raw]
 
 
-def _file_chunks(ready: np.ndarray, windows: np.ndarray, payloads: list) -> list[np.ndarray]:
+def _file_chunks(ready: np.ndarray, windows: np.ndarray, payloads: list) -> list[tuple]:
     """The messages `ready` (queue positions, in file order: by window first) cut into file chunks:
     one per window, a window of more than CHUNK_BYTES of payloads (the /scene, written at the end)
     cut before the message that would take it over (so a chunk stays far below what a reader
-    accepts)."""
+    accepts). Per chunk: its queue positions, its payloads and their sizes."""
     out = []
     for picked in np.split(ready, np.flatnonzero(np.diff(windows[ready])) + 1):
-        sizes = np.fromiter(map(len, map(payloads.__getitem__, picked.tolist())), dtype=np.int64, count=len(picked))
+        mine = list(map(payloads.__getitem__, picked.tolist()))
+        sizes = np.fromiter(map(len, mine), dtype=np.int64, count=len(mine))
         if sizes.sum() <= CHUNK_BYTES:
-            out.append(picked)
+            out.append((picked, mine, sizes))
             continue
         start, total = 0, 0
         for k, size in enumerate(sizes.tolist()):
             if k > start and total + size > CHUNK_BYTES:
-                out.append(picked[start:k])
+                out.append((picked[start:k], mine[start:k], sizes[start:k]))
                 start, total = k, 0
             total += size
-        out.append(picked[start:])
+        out.append((picked[start:], mine[start:], sizes[start:]))
     return out
 
 
@@ -329,11 +330,10 @@ class McapLog:
             # each chunk's records, compressed in the log's thread while the next one's are laid out
             sequence = np.array(self._sequence, dtype=np.int64)
             pending = []
-            for picked in _file_chunks(ready, windows, payloads):
+            for picked, mine, sizes in _file_chunks(ready, windows, payloads):
                 chans = channels[picked]
                 chunk = self._writer.prepare_chunk(chans, sequence[chans] + _ranks(chans),
-                                                   times[picked] + self.epoch_ns,
-                                                   list(map(payloads.__getitem__, picked.tolist())))
+                                                   times[picked] + self.epoch_ns, mine, sizes)
                 sequence = sequence + np.bincount(chans, minlength=len(sequence))
                 pending.append((picked, sequence, chunk, self._pool.submit(self._writer.compress, chunk.records)))
             for picked, sequence, chunk, data in pending:

@@ -157,16 +157,19 @@ class ChunkWriter:
         if chunk is not None:
             self.write_prepared(chunk)
 
-    def prepare_chunk(self, channels, sequences, log_times, payloads: list) -> "PreparedChunk | None":
+    def prepare_chunk(self, channels, sequences, log_times, payloads: list,
+                      lengths: np.ndarray | None = None) -> "PreparedChunk | None":
         """`write_chunk`'s first half: the chunk's records and what its index needs, nothing written
-        (None for no messages). The caller may compress ``records`` elsewhere (another thread:
-        zstandard lets go of the GIL) and give the result to `write_prepared`."""
+        (None for no messages); `lengths`: the payloads' sizes, if the caller has them already.
+        The caller may compress ``records`` elsewhere (another thread: zstandard lets go of the
+        GIL) and give the result to `write_prepared`."""
         n = len(payloads)
         if not n:
             return None
         channels = np.asarray(channels, dtype=np.int64)
         log_times = np.asarray(log_times, dtype=np.int64)
-        lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=n)
+        if lengths is None:
+            lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=n)
         heads = np.empty(n, dtype=_MESSAGE_HEAD)
         heads["opcode"] = _MESSAGE
         heads["length"] = lengths + (_HEAD_BYTES - 9)
