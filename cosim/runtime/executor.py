@@ -211,8 +211,8 @@ class CompiledMaster(Master):
         is stepped in a thread of the executor's (ctypes lets go of the GIL in the C call), so the
         FMUs' time and the observers' overlap on two cores. A stop request is asked before each
         chunk is stepped and again before it is delivered: a chunk stepped ahead of a stop, a
-        failure or an observer's error is never delivered (the FMUs stepped one chunk further,
-        which nothing observes)."""
+        failure or an observer's error is never delivered (the FMUs may have stepped up to two
+        chunks past the run's end, which nothing observes)."""
         bound = _Bound(self)
         plan = bound.plan
 
