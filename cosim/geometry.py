@@ -117,12 +117,16 @@ class CameraModel:
         return Transform("world", "camera", self.t_c, quat_from_matrix(camera_rotation(self.theta).T))
 
     def second_mark(self, s) -> tuple[float, float]:
-        """Image position (px) of the second mark, from delivered features s = [x1, y1, d_I].
+        """Image position (px) of the second mark, from delivered features s = [x1, y1, d_I]."""
+        x, y = self.second_marks(np.array([s], dtype=np.float64))[0].tolist()
+        return (x, y)
+
+    def second_marks(self, s: np.ndarray) -> np.ndarray:
+        """`second_mark` of each row of s (n x 3 features: x1, y1, d_I, px), n x 2 px.
 
         The marks p and p + d_x e_x have the same depth Z, so their image points
         differ by alpha/Z R (d_x e_x) = d_I [sin theta, -cos theta]."""
-        x1, y1, d_i = (float(v) for v in s)
-        return (x1 + d_i * math.sin(self.theta), y1 - d_i * math.cos(self.theta))
+        return np.column_stack((s[:, 0] + s[:, 2] * math.sin(self.theta), s[:, 1] - s[:, 2] * math.cos(self.theta)))
 
     def ray(self, u: float, v: float, depth: float) -> tuple[float, float, float]:
         """The point in camera coordinates (m) seen at image point (u, v) px at `depth` m."""

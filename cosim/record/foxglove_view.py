@@ -310,9 +310,8 @@ class FoxgloveView:
 
     def _marks(self, s: np.ndarray) -> list[list[tuple[float, float]]]:
         """Both marks' image points (px) of each of a camera's delivered features s (n x 3:
-        x1, y1, d_I), as `CameraModel.second_mark` gives the second, a row at a time in NumPy."""
-        theta = self.camera.theta
-        second = np.column_stack((s[:, 0] + s[:, 2] * math.sin(theta), s[:, 1] - s[:, 2] * math.cos(theta)))
+        x1, y1, d_I), the second from `CameraModel.second_marks`."""
+        second = self.camera.second_marks(s)
         return [[(a, b), (c, d)] for (a, b), (c, d) in zip(s[:, :2].tolist(), second.tolist())]
 
     def _write_camera(self, at: np.ndarray, cams: np.ndarray, targets: np.ndarray, have: np.ndarray) -> None:
